@@ -1,0 +1,180 @@
+"""Physical parameters of the landing gear, as frozen dataclasses with units in every name.
+
+The values here are defaults only; the scenario TOML files in ``configs/scenarios/`` set them
+and say where they come from (the paper's Table 1, ``../shared/notes/anchors.md``, or a
+documented departure).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+GRAVITY_MPS2 = 9.80665
+
+
+@dataclass(frozen=True, slots=True)
+class AircraftParams:
+    """Rigid aircraft, longitudinal motion only."""
+
+    mass_kg: float = 5000.0
+    """Landing mass [kg] (paper Table 1: 5000 kg)."""
+    braked_wheels: int = 2
+    """Number of braked main wheels, each with its own EMA and controller (paper: n = 2)."""
+    braked_load_fraction: float = 0.9
+    """Share of the on-ground weight carried by the braked wheels together [-]; the rest is on
+    unbraked wheels (nose gear). The paper's loading, F_z = m*g/4 per braked wheel, is 0.5."""
+    wing_area_m2: float = 12.0
+    """Reference area for lift and drag [m^2]."""
+    air_density_kgpm3: float = 1.225
+    """Air density [kg/m^3]."""
+    lift_coefficient: float = 0.0
+    """Ground-roll lift coefficient with lift dumpers retracted [-]."""
+    lift_coefficient_dumped: float = 0.0
+    """Lift coefficient once the lift dumpers are deployed [-]."""
+    lift_dumper_delay_s: float | None = None
+    """Time after touchdown at which lift dumpers deploy [s]; None: the aircraft has none."""
+    drag_coefficient: float = 0.0
+    """Ground-roll drag coefficient [-]."""
+    rolling_resistance: float = 0.0
+    """Rolling-resistance coefficient of the unbraked wheels [-] (about 0.02 on asphalt)."""
+
+    def lift_n(self, speed_mps: float, t_s: float) -> float:
+        """Aerodynamic lift [N] at ground speed ``speed_mps`` (no wind), ``t_s`` after touchdown."""
+        cl = self.lift_coefficient
+        if self.lift_dumper_delay_s is not None and t_s >= self.lift_dumper_delay_s:
+            cl = self.lift_coefficient_dumped
+        return 0.5 * self.air_density_kgpm3 * self.wing_area_m2 * cl * speed_mps * speed_mps
+
+    def drag_n(self, speed_mps: float) -> float:
+        """Aerodynamic drag [N]."""
+        return (0.5 * self.air_density_kgpm3 * self.wing_area_m2 * self.drag_coefficient
+                * speed_mps * speed_mps)
+
+
+@dataclass(frozen=True, slots=True)
+class WheelParams:
+    """One braked main wheel and its tyre."""
+
+    radius_m: float = 0.3
+    """Effective rolling radius R [m] (paper Table 1)."""
+    inertia_kgm2: float = 0.95
+    """Wheel moment of inertia J_w [kg m^2] (paper Table 1)."""
+    axle_friction_nmps: float = 0.01
+    """Axle viscous friction B_w [N m s/rad] (paper Table 1)."""
+
+
+@dataclass(frozen=True, slots=True)
+class EmaParams:
+    """Electro-mechanical actuator: motor -> gear -> ball screw -> pads -> disc stack.
+
+    Departures from the paper's Table 1 (its sizing cannot stop the aircraft; see
+    ``docs/derivation.md`` section 3) are ``gear_ratio``, ``gear_efficiency``,
+    ``torque_per_force_m`` and ``current_limit_a``.
+    """
+
+    torque_constant_nmpa: float = 0.4
+    """Motor torque constant K_T [N m/A] (paper Table 1)."""
+    rotor_inertia_kgm2: float = 6.38e-4
+    """Motor + gear inertia J at the motor shaft [kg m^2] (paper Table 1)."""
+    viscous_damping_nmps: float = 0.02
+    """Motor viscous damping B_v [N m s/rad] (paper Table 1)."""
+    current_limit_a: float = 30.0
+    """Motor current limit [A], symmetric (departure: the paper gives none)."""
+    electrical_time_constant_s: float = 0.0
+    """Current-loop time constant [s]; 0 means the drive tracks the current command at once."""
+    gear_ratio: float = 5.0
+    """Motor turns per ball-screw turn N_g [-] (departure: the paper has none, i.e. 1)."""
+    gear_efficiency: float = 0.9
+    """Gear + screw efficiency eta [-] (departure: the paper has none, i.e. 1)."""
+    screw_lead_m: float = 0.008
+    """Ball-screw lead L0 [m per screw turn] (paper Table 1)."""
+    disc_stiffness_npm: float = 5.0e6
+    """Disc-stack stiffness c_b [N/m] (paper Table 1)."""
+    pad_clearance_m: float = 0.0005
+    """Running clearance between pads and disc at full release [m]."""
+    torque_per_force_m: float = 0.17
+    """Brake torque per clamp force K_b [N m/N] (departure: paper 3.7e-4 is inconsistent).
+    Multi-disc: pad friction 0.35 x 4 faces x 0.12 m mean radius."""
+
+    @property
+    def screw_travel_per_motor_rad_m(self) -> float:
+        """Ball-screw travel per radian of motor rotation, L0/(2*pi*N_g) [m/rad]."""
+        return self.screw_lead_m / (2.0 * math.pi * self.gear_ratio)
+
+    @property
+    def stall_clamp_force_n(self) -> float:
+        """Clamp force at which the motor at its current limit stalls [N]:
+        K_T*i_max = L0*P_A/(2*pi*N_g*eta)."""
+        return (self.torque_constant_nmpa * self.current_limit_a * self.gear_efficiency
+                / self.screw_travel_per_motor_rad_m)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorParams:
+    """Sensor models; all noise is drawn from the run's seeded generator."""
+
+    encoder_counts_per_rev: int = 4096
+    """Wheel-speed encoder resolution [counts/rev]."""
+    ground_speed_rate_hz: float = 10.0
+    """Ground-speed update rate, as from GNSS over MAVLink [Hz]."""
+    ground_speed_latency_s: float = 0.1
+    """Ground-speed latency [s]."""
+    ground_speed_noise_mps: float = 0.05
+    """Ground-speed noise, standard deviation [m/s]."""
+    accel_noise_mps2: float = 0.05
+    """Longitudinal accelerometer noise, standard deviation [m/s^2]."""
+    current_noise_a: float = 0.05
+    """EMA motor-current sensor noise, standard deviation [A]."""
+    clamp_force_noise_n: float = 20.0
+    """EMA clamp-force sensor noise, standard deviation [N]."""
+    motor_speed_noise_radps: float = 0.5
+    """EMA motor-speed sensor noise, standard deviation [rad/s]."""
+
+
+@dataclass(frozen=True, slots=True)
+class FrictionPatch:
+    """A stretch of runway with one friction law, from ``start_m`` to the next patch."""
+
+    start_m: float
+    """Distance from the touchdown point where the patch begins [m]."""
+    surface: str
+    """Surface name (a row of the surface table, e.g. 'dry-asphalt'), for reports."""
+    model: str
+    """Friction model name in the registry ('burckhardt')."""
+    coefficients: tuple[float, ...]
+    """Model coefficients; Burckhardt: (c1, c2, c3, c4 [s/m])."""
+
+
+@dataclass(frozen=True, slots=True)
+class Runway:
+    """The runway as a sequence of patches; each braked wheel has its own sequence (mu-split)."""
+
+    patches_by_wheel: tuple[tuple[FrictionPatch, ...], ...]
+
+
+@dataclass(frozen=True, slots=True)
+class InitialConditions:
+    speed_mps: float = 87.0
+    """Aircraft ground speed at touchdown [m/s] (paper: 87 m/s)."""
+    wheel_slip: float | None = 0.0
+    """Initial slip of every braked wheel [-]; None means the wheels are at rest (spin-up)."""
+    brake_onset_s: float = 0.0
+    """Time after touchdown at which braking is allowed to start [s]."""
+
+
+@dataclass(frozen=True, slots=True)
+class PlantParams:
+    aircraft: AircraftParams = field(default_factory=AircraftParams)
+    wheel: WheelParams = field(default_factory=WheelParams)
+    ema: EmaParams = field(default_factory=EmaParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    runway: Runway = field(default_factory=lambda: Runway(patches_by_wheel=()))
+    initial: InitialConditions = field(default_factory=InitialConditions)
+    plant_rate_hz: float = 2000.0
+    """Fixed integration rate of the plant [Hz]; the controller rate must divide it."""
+
+    def static_load_per_braked_wheel_n(self) -> float:
+        """Vertical load on each braked wheel with no lift [N]."""
+        a = self.aircraft
+        return a.mass_kg * GRAVITY_MPS2 * a.braked_load_fraction / a.braked_wheels
