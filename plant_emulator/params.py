@@ -1,14 +1,14 @@
 """Physical parameters of the landing gear, as frozen dataclasses with units in every name.
 
-The values here are defaults only; the scenario TOML files in ``configs/scenarios/`` set them
-and say where they come from (the paper's Table 1, ``../shared/notes/anchors.md``, or a
-documented departure).
+The classes carry no default values: every value lives once, in ``configs/scenarios/``
+(``_common.toml`` and the scenario files), beside a comment that says where it comes from (the
+paper's Table 1, ``../shared/notes/anchors.md``, or a documented departure).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 GRAVITY_MPS2 = 9.80665
 
@@ -17,32 +17,33 @@ GRAVITY_MPS2 = 9.80665
 class AircraftParams:
     """Rigid aircraft, longitudinal motion only."""
 
-    mass_kg: float = 5000.0
+    mass_kg: float
     """Landing mass [kg] (paper Table 1: 5000 kg)."""
-    braked_wheels: int = 2
+    braked_wheels: int
     """Number of braked main wheels, each with its own EMA and controller (paper: n = 2)."""
-    braked_load_fraction: float = 0.9
+    braked_load_fraction: float
     """Share of the on-ground weight carried by the braked wheels together [-]; the rest is on
     unbraked wheels (nose gear). The paper's loading, F_z = m*g/4 per braked wheel, is 0.5."""
-    wing_area_m2: float = 12.0
+    wing_area_m2: float
     """Reference area for lift and drag [m^2]."""
-    air_density_kgpm3: float = 1.225
+    air_density_kgpm3: float
     """Air density [kg/m^3]."""
-    lift_coefficient: float = 0.0
+    lift_coefficient: float
     """Ground-roll lift coefficient with lift dumpers retracted [-]."""
-    lift_coefficient_dumped: float = 0.0
+    lift_coefficient_dumped: float
     """Lift coefficient once the lift dumpers are deployed [-]."""
-    lift_dumper_delay_s: float | None = None
-    """Time after touchdown at which lift dumpers deploy [s]; None: the aircraft has none."""
-    drag_coefficient: float = 0.0
+    lift_dumper_delay_s: float
+    """Time after touchdown at which lift dumpers deploy [s] (no dumpers: set both lift
+    coefficients equal)."""
+    drag_coefficient: float
     """Ground-roll drag coefficient [-]."""
-    rolling_resistance: float = 0.0
+    rolling_resistance: float
     """Rolling-resistance coefficient of the unbraked wheels [-] (about 0.02 on asphalt)."""
 
     def lift_n(self, speed_mps: float, t_s: float) -> float:
         """Aerodynamic lift [N] at ground speed ``speed_mps`` (no wind), ``t_s`` after touchdown."""
         cl = self.lift_coefficient
-        if self.lift_dumper_delay_s is not None and t_s >= self.lift_dumper_delay_s:
+        if t_s >= self.lift_dumper_delay_s:
             cl = self.lift_coefficient_dumped
         return 0.5 * self.air_density_kgpm3 * self.wing_area_m2 * cl * speed_mps * speed_mps
 
@@ -56,11 +57,11 @@ class AircraftParams:
 class WheelParams:
     """One braked main wheel and its tyre."""
 
-    radius_m: float = 0.3
+    radius_m: float
     """Effective rolling radius R [m] (paper Table 1)."""
-    inertia_kgm2: float = 0.95
+    inertia_kgm2: float
     """Wheel moment of inertia J_w [kg m^2] (paper Table 1)."""
-    axle_friction_nmps: float = 0.01
+    axle_friction_nmps: float
     """Axle viscous friction B_w [N m s/rad] (paper Table 1)."""
 
 
@@ -73,27 +74,27 @@ class EmaParams:
     ``torque_per_force_m`` and ``current_limit_a``.
     """
 
-    torque_constant_nmpa: float = 0.4
+    torque_constant_nmpa: float
     """Motor torque constant K_T [N m/A] (paper Table 1)."""
-    rotor_inertia_kgm2: float = 6.38e-4
+    rotor_inertia_kgm2: float
     """Motor + gear inertia J at the motor shaft [kg m^2] (paper Table 1)."""
-    viscous_damping_nmps: float = 0.02
+    viscous_damping_nmps: float
     """Motor viscous damping B_v [N m s/rad] (paper Table 1)."""
-    current_limit_a: float = 30.0
+    current_limit_a: float
     """Motor current limit [A], symmetric (departure: the paper gives none)."""
-    electrical_time_constant_s: float = 0.0
+    electrical_time_constant_s: float
     """Current-loop time constant [s]; 0 means the drive tracks the current command at once."""
-    gear_ratio: float = 5.0
+    gear_ratio: float
     """Motor turns per ball-screw turn N_g [-] (departure: the paper has none, i.e. 1)."""
-    gear_efficiency: float = 0.9
+    gear_efficiency: float
     """Gear + screw efficiency eta [-] (departure: the paper has none, i.e. 1)."""
-    screw_lead_m: float = 0.008
+    screw_lead_m: float
     """Ball-screw lead L0 [m per screw turn] (paper Table 1)."""
-    disc_stiffness_npm: float = 5.0e6
+    disc_stiffness_npm: float
     """Disc-stack stiffness c_b [N/m] (paper Table 1)."""
-    pad_clearance_m: float = 0.0005
+    pad_clearance_m: float
     """Running clearance between pads and disc at full release [m]."""
-    torque_per_force_m: float = 0.17
+    torque_per_force_m: float
     """Brake torque per clamp force K_b [N m/N] (departure: paper 3.7e-4 is inconsistent).
     Multi-disc: pad friction 0.35 x 4 faces x 0.12 m mean radius."""
 
@@ -114,21 +115,21 @@ class EmaParams:
 class SensorParams:
     """Sensor models; all noise is drawn from the run's seeded generator."""
 
-    encoder_counts_per_rev: int = 4096
+    encoder_counts_per_rev: int
     """Wheel-speed encoder resolution [counts/rev]."""
-    ground_speed_rate_hz: float = 10.0
+    ground_speed_rate_hz: float
     """Ground-speed update rate, as from GNSS over MAVLink [Hz]."""
-    ground_speed_latency_s: float = 0.1
+    ground_speed_latency_s: float
     """Ground-speed latency [s]."""
-    ground_speed_noise_mps: float = 0.05
+    ground_speed_noise_mps: float
     """Ground-speed noise, standard deviation [m/s]."""
-    accel_noise_mps2: float = 0.05
+    accel_noise_mps2: float
     """Longitudinal accelerometer noise, standard deviation [m/s^2]."""
-    current_noise_a: float = 0.05
+    current_noise_a: float
     """EMA motor-current sensor noise, standard deviation [A]."""
-    clamp_force_noise_n: float = 20.0
+    clamp_force_noise_n: float
     """EMA clamp-force sensor noise, standard deviation [N]."""
-    motor_speed_noise_radps: float = 0.5
+    motor_speed_noise_radps: float
     """EMA motor-speed sensor noise, standard deviation [rad/s]."""
 
 
@@ -155,23 +156,38 @@ class Runway:
 
 @dataclass(frozen=True, slots=True)
 class InitialConditions:
-    speed_mps: float = 87.0
+    speed_mps: float
     """Aircraft ground speed at touchdown [m/s] (paper: 87 m/s)."""
-    wheel_slip: float | None = 0.0
+    wheel_slip: float | None
     """Initial slip of every braked wheel [-]; None means the wheels are at rest (spin-up)."""
-    brake_onset_s: float = 0.0
+    brake_onset_s: float
     """Time after touchdown at which braking is allowed to start [s]."""
 
 
 @dataclass(frozen=True, slots=True)
+class DisturbanceParams:
+    """Bounded disturbances of the paper's Assumption 1, as sinusoids (eq. (1): Delta_1, Delta_2)."""
+
+    clamp_force_rate_amplitude_nps: float
+    """Amplitude of D1, added to the clamp-force rate [N/s]."""
+    clamp_force_rate_frequency_hz: float
+    """Frequency of D1 [Hz]."""
+    motor_accel_amplitude_radps2: float
+    """Amplitude of D2, added to the motor acceleration [rad/s^2]."""
+    motor_accel_frequency_hz: float
+    """Frequency of D2 [Hz]."""
+
+
+@dataclass(frozen=True, slots=True)
 class PlantParams:
-    aircraft: AircraftParams = field(default_factory=AircraftParams)
-    wheel: WheelParams = field(default_factory=WheelParams)
-    ema: EmaParams = field(default_factory=EmaParams)
-    sensors: SensorParams = field(default_factory=SensorParams)
-    runway: Runway = field(default_factory=lambda: Runway(patches_by_wheel=()))
-    initial: InitialConditions = field(default_factory=InitialConditions)
-    plant_rate_hz: float = 2000.0
+    aircraft: AircraftParams
+    wheel: WheelParams
+    ema: EmaParams
+    sensors: SensorParams
+    runway: Runway
+    initial: InitialConditions
+    disturbance: DisturbanceParams
+    plant_rate_hz: float
     """Fixed integration rate of the plant [Hz]; the controller rate must divide it."""
 
     def static_load_per_braked_wheel_n(self) -> float:

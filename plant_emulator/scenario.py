@@ -1,0 +1,170 @@
+"""Scenario files: ``configs/scenarios/NAME.toml``, each optionally ``extends`` another.
+
+A scenario sets every plant parameter (the dataclasses in ``params.py`` have no defaults), the
+runway as patches along distance, the controller rate and the default slip reference.
+
+``[[runway]]`` entries: ``start_m``, ``surface`` (a row of ``friction.SURFACES``, or any name if
+``coefficients`` are given), optional ``coefficients = [c1, c2, c3]``, optional ``c4`` [s/m]
+(speed dependence), optional ``wheels = [0, 1]`` (default: every braked wheel; this is how a
+mu-split is written). An extending file's ``runway`` replaces the base's; tables merge.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from plant_emulator.friction import SURFACES
+from plant_emulator.params import (
+    AircraftParams,
+    DisturbanceParams,
+    EmaParams,
+    FrictionPatch,
+    InitialConditions,
+    PlantParams,
+    Runway,
+    SensorParams,
+    WheelParams,
+)
+from service.controllers.base import ConfigError, SlipReference
+
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    description: str
+    plant: PlantParams
+    controller_rate_hz: float
+    """Control-loop rate [Hz]; must divide the plant rate."""
+    slip_reference: SlipReference
+    """The scenario's default slip reference (``--slip-reference`` overrides it)."""
+    max_time_s: float
+    """The simulation gives up after this long [s] (the stop was not reached)."""
+
+
+def available() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml") if not p.stem.startswith("_"))
+
+
+def _read(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    if path in seen:
+        raise ConfigError(f"scenario {path}: 'extends' loops back on itself")
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"cannot read scenario {path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"scenario {path}: {e}") from None
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        return data
+    base = _read(path.parent / base_name, (*seen, path))
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            base[key] = {**base[key], **value}
+        else:
+            base[key] = value
+    return base
+
+
+def _build(cls: type, table: dict[str, Any], where: str) -> Any:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(table) - names)
+    missing = sorted(names - set(table))
+    if unknown or missing:
+        raise ConfigError(f"{where}: unknown key(s) {unknown or 'none'}; "
+                          f"missing key(s) {missing or 'none'}")
+    try:
+        return cls(**table)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
+    if not entries:
+        raise ConfigError(f"{where}: at least one [[runway]] patch is needed")
+    per_wheel: list[list[FrictionPatch]] = [[] for _ in range(n_wheels)]
+    for k, entry in enumerate(entries):
+        e = dict(entry)
+        here = f"{where} [[runway]] #{k + 1}"
+        try:
+            start = float(e.pop("start_m"))
+            surface = str(e.pop("surface"))
+        except KeyError as missing:
+            raise ConfigError(f"{here}: missing {missing}") from None
+        coefficients = e.pop("coefficients", None)
+        if coefficients is None:
+            if surface not in SURFACES:
+                raise ConfigError(f"{here}: unknown surface {surface!r}; known: "
+                                  f"{', '.join(SURFACES)} (or give coefficients)")
+            coefficients = SURFACES[surface]
+        c4 = float(e.pop("c4", 0.0))
+        wheels = e.pop("wheels", list(range(n_wheels)))
+        model = str(e.pop("model", "burckhardt"))
+        if e:
+            raise ConfigError(f"{here}: unknown key(s) {sorted(e)}")
+        if any(not isinstance(w, int) or not 0 <= w < n_wheels for w in wheels):
+            raise ConfigError(f"{here}: wheels must be indices in 0..{n_wheels - 1}")
+        patch = FrictionPatch(start, surface, model, (*map(float, coefficients), c4))
+        for w in wheels:
+            per_wheel[w].append(patch)
+    for w, patches in enumerate(per_wheel):
+        if not patches or min(p.start_m for p in patches) > 0.0:
+            raise ConfigError(f"{where}: wheel {w} has no runway patch starting at 0 m")
+    return Runway(tuple(tuple(sorted(p, key=lambda q: q.start_m)) for p in per_wheel))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by name (``configs/scenarios/NAME.toml``) or by path."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            raise ConfigError(f"unknown scenario {name_or_path!r}; available: "
+                              f"{', '.join(available())} (or give a path to a .toml file)")
+    data = _read(path)
+    where = f"scenario {path.name}"
+    try:
+        initial = dict(data["initial"])
+        if initial.get("wheel_slip") == "rest":
+            initial["wheel_slip"] = None
+        aircraft = _build(AircraftParams, data["aircraft"], f"{where} [aircraft]")
+        plant = PlantParams(
+            aircraft=aircraft,
+            wheel=_build(WheelParams, data["wheel"], f"{where} [wheel]"),
+            ema=_build(EmaParams, data["ema"], f"{where} [ema]"),
+            sensors=_build(SensorParams, data["sensors"], f"{where} [sensors]"),
+            runway=_runway(data["runway"], aircraft.braked_wheels, where),
+            initial=_build(InitialConditions, initial, f"{where} [initial]"),
+            disturbance=_build(DisturbanceParams, data["disturbance"], f"{where} [disturbance]"),
+            plant_rate_hz=float(data["plant_rate_hz"]),
+        )
+        rate = float(data["controller_rate_hz"])
+        scenario = Scenario(
+            name=str(data.get("name", path.stem)),
+            description=str(data.get("description", "")),
+            plant=plant,
+            controller_rate_hz=rate,
+            slip_reference=SlipReference.parse(str(data["slip_reference"])),
+            max_time_s=float(data["max_time_s"]),
+        )
+    except KeyError as missing:
+        raise ConfigError(f"{where}: missing {missing}") from None
+    ratio = plant.plant_rate_hz / rate
+    if rate <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(f"{where}: controller_rate_hz {rate:g} must divide plant_rate_hz "
+                          f"{plant.plant_rate_hz:g}")
+    if plant.plant_rate_hz < 2000.0:
+        raise ConfigError(f"{where}: plant_rate_hz must be at least 2000 (got "
+                          f"{plant.plant_rate_hz:g})")
+    return scenario
+
+
+def with_slip_reference(scenario: Scenario, slip_reference: SlipReference) -> Scenario:
+    return dataclasses.replace(scenario, slip_reference=slip_reference)

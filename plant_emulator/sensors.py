@@ -1,0 +1,82 @@
+"""Sensor models: what the controller would see on the aircraft, sampled from the plant.
+
+Noise comes from one ``random.Random(seed)`` per run, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass
+
+from plant_emulator.params import SensorParams
+from plant_emulator.plant import Plant
+
+
+@dataclass(frozen=True, slots=True)
+class GroundSpeedSample:
+    speed_mps: float
+    """Measured ground speed [m/s]."""
+    measured_at_s: float
+    """Plant time at which it was measured [s]; it arrives ``latency`` later."""
+
+
+@dataclass(frozen=True, slots=True)
+class SensorFrame:
+    """One controller tick's worth of measurements."""
+
+    t_s: float
+    wheel_speed_radps: tuple[float, ...]
+    motor_current_a: tuple[float, ...]
+    clamp_force_n: tuple[float, ...]
+    motor_speed_radps: tuple[float, ...]
+    accel_mps2: float
+    ground_speed: GroundSpeedSample | None
+    """A ground-speed sample that arrived since the last tick, or None."""
+
+
+class Sensors:
+    def __init__(self, params: SensorParams, plant: Plant, seed: int) -> None:
+        self.params = params
+        self.rng = random.Random(seed)
+        self._counts_per_rad = params.encoder_counts_per_rev / (2.0 * math.pi)
+        self._last_counts = [self._counts(a) for a in plant.wheel_angle_rad]
+        self._last_t_s = plant.t_s
+        self._gs_period_s = 1.0 / params.ground_speed_rate_hz
+        self._next_gs_s = plant.t_s
+        self._in_flight: deque[GroundSpeedSample] = deque()
+
+    def _counts(self, angle_rad: float) -> int:
+        return math.floor(angle_rad * self._counts_per_rad)
+
+    def sample(self, plant: Plant) -> SensorFrame:
+        """Measure the plant now. Call once per controller tick, after the plant steps."""
+        p, g = self.params, self.rng.gauss
+        dt = plant.t_s - self._last_t_s
+        counts = [self._counts(a) for a in plant.wheel_angle_rad]
+        if dt > 0.0:
+            wheel = tuple((c - c0) / self._counts_per_rad / dt
+                          for c, c0 in zip(counts, self._last_counts, strict=True))
+        else:
+            wheel = tuple(plant.wheel_speed_radps)
+        self._last_counts, self._last_t_s = counts, plant.t_s
+        # Ground speed is measured on its own schedule and delivered after the latency.
+        while self._next_gs_s <= plant.t_s + 1e-12:
+            self._in_flight.append(GroundSpeedSample(
+                max(plant.speed_mps + g(0.0, p.ground_speed_noise_mps), 0.0), self._next_gs_s))
+            self._next_gs_s += self._gs_period_s
+        arrived = None
+        while self._in_flight and (self._in_flight[0].measured_at_s + p.ground_speed_latency_s
+                                   <= plant.t_s + 1e-12):
+            arrived = self._in_flight.popleft()
+        return SensorFrame(
+            t_s=plant.t_s,
+            wheel_speed_radps=wheel,
+            motor_current_a=tuple(i + g(0.0, p.current_noise_a) for i in plant.motor_current_a),
+            clamp_force_n=tuple(f + g(0.0, p.clamp_force_noise_n) for f in plant.clamp_force_n),
+            motor_speed_radps=tuple(w + g(0.0, p.motor_speed_noise_radps)
+                                    for w in plant.motor_speed_radps),
+            accel_mps2=plant.accel_mps2 + g(0.0, p.accel_noise_mps2),
+            ground_speed=arrived,
+        )

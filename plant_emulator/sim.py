@@ -1,0 +1,203 @@
+"""The lockstep simulator: the plant, its sensors and the service's pure pipeline in one loop.
+
+Each control tick: sample the sensors, run ``BrakePipeline.step``, hold the commands for
+``plant_rate / controller_rate`` plant steps. No threads, no clock but the wall time it reports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plant_emulator.oracle import STOP_SPEED_MPS, ideal_stop
+from plant_emulator.params import PlantParams
+from plant_emulator.plant import Plant
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import Sensors
+from service import controllers
+from service.controllers.base import NominalModel, SlipReference
+from service.metrics import landing_metrics
+from service.pipeline import BrakePipeline, PipelineConfig, WheelSensors
+
+DEFAULT_SERVICE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "service.toml"
+
+LoopSink = Callable[[dict[str, Any]], None]
+"""Receives one loop record per tick (the MCAP schema's ``/uavbrake/loop`` message)."""
+
+
+def nominal_model(params: PlantParams) -> NominalModel:
+    """What the controller is allowed to know of this plant: everything but the runway."""
+    a, w, e = params.aircraft, params.wheel, params.ema
+    return NominalModel(
+        mass_kg=a.mass_kg, braked_wheels=a.braked_wheels, wheel_radius_m=w.radius_m,
+        wheel_inertia_kgm2=w.inertia_kgm2, axle_friction_nmps=w.axle_friction_nmps,
+        torque_per_force_m=e.torque_per_force_m, torque_constant_nmpa=e.torque_constant_nmpa,
+        rotor_inertia_kgm2=e.rotor_inertia_kgm2, viscous_damping_nmps=e.viscous_damping_nmps,
+        screw_travel_per_motor_rad_m=e.screw_travel_per_motor_rad_m,
+        gear_efficiency=e.gear_efficiency, disc_stiffness_npm=e.disc_stiffness_npm,
+        current_limit_a=e.current_limit_a, stall_clamp_force_n=e.stall_clamp_force_n)
+
+
+def plant_summary(params: PlantParams) -> dict[str, Any]:
+    """The resolved physical parameters, for ``--json`` and the log header."""
+    return {
+        "mass_kg": params.aircraft.mass_kg,
+        "braked_wheels": params.aircraft.braked_wheels,
+        "v0_mps": params.initial.speed_mps,
+        "load_per_braked_wheel_n": params.static_load_per_braked_wheel_n(),
+        "load_model": "(m*g - lift(v, t)) * braked_load_fraction / braked_wheels",
+        "aircraft": dataclasses.asdict(params.aircraft),
+        "wheel": dataclasses.asdict(params.wheel),
+        "ema": {**dataclasses.asdict(params.ema),
+                "stall_clamp_force_n": params.ema.stall_clamp_force_n},
+        "sensors": dataclasses.asdict(params.sensors),
+        "initial": dataclasses.asdict(params.initial),
+        "disturbance": dataclasses.asdict(params.disturbance),
+        "runway": [[{"start_m": p.start_m, "surface": p.surface, "model": p.model,
+                     "coefficients": list(p.coefficients)} for p in patches]
+                   for patches in params.runway.patches_by_wheel],
+        "plant_rate_hz": params.plant_rate_hz,
+    }
+
+
+@dataclass
+class SimResult:
+    metrics: dict[str, Any]
+    """The ``uavbrake sim --json`` object."""
+    trace: dict[str, np.ndarray]
+    """Per-tick arrays: scalars [n]; per wheel [n, wheels]; controller state ``state.KEY``."""
+    plant: Plant
+    """The plant at the end of the run (energies, final state)."""
+
+
+def simulate(scenario: Scenario, controller: str = "pid",
+             slip_reference: SlipReference | None = None, seed: int = 0,
+             gains: Mapping[str, Any] | None = None,
+             service_config: Path = DEFAULT_SERVICE_CONFIG,
+             loop_sink: LoopSink | None = None,
+             progress: Callable[[float, float], None] | None = None) -> SimResult:
+    """Run one landing to the stop (or ``scenario.max_time_s``).
+
+    ``progress(t_s, speed_mps)`` is called about once per simulated second.
+    """
+    params = scenario.plant
+    ref = slip_reference or scenario.slip_reference
+    model = nominal_model(params)
+    config = PipelineConfig.load(service_config)
+    controllers.create(controller, model, ref, gains)  # fail on bad gains before any work
+    pipeline = BrakePipeline(model, config, lambda: controllers.create(controller, model, ref,
+                                                                       gains),
+                             params.aircraft.braked_wheels)
+    plant = Plant(params)
+    sensors = Sensors(params.sensors, plant, seed)
+    n_sub = round(params.plant_rate_hz / scenario.controller_rate_hz)
+    dt_plant = 1.0 / params.plant_rate_hz
+    dt_ctrl = n_sub * dt_plant
+    nw = plant.n_wheels
+
+    rec: dict[str, list[Any]] = {k: [] for k in (
+        "t_s", "speed_mps", "position_m", "v_ref_mps", "slip", "slip_measured",
+        "slip_reference", "current_cmd_a", "motor_current_a", "clamp_force_n", "mu", "load_n",
+        "mode")}
+    states: dict[str, list[list[float]]] = {}
+    currents = [0.0] * nw
+    onset_index: int | None = None
+    onset_state = (0.0, 0.0, 0.0)
+    wall0 = time.perf_counter()
+    next_progress = 1.0
+    tick = 0
+    while True:
+        frame = sensors.sample(plant)
+        gs = frame.ground_speed
+        allowed = plant.t_s >= params.initial.brake_onset_s - 1e-12
+        if allowed and onset_index is None:
+            onset_index = tick
+            onset_state = (plant.t_s, plant.position_m, plant.speed_mps)
+        outputs = pipeline.step(
+            [WheelSensors(*vals) for vals in zip(frame.wheel_speed_radps, frame.motor_current_a,
+                                                  frame.clamp_force_n, frame.motor_speed_radps,
+                                                  strict=True)],
+            frame.accel_mps2, dt_ctrl, allowed,
+            None if gs is None else gs.speed_mps,
+            0.0 if gs is None else plant.t_s - gs.measured_at_s)
+        currents = [o.command.current_a for o in outputs]
+        v_ref = pipeline.reference.speed_mps
+        rec["t_s"].append(plant.t_s)
+        rec["speed_mps"].append(plant.speed_mps)
+        rec["position_m"].append(plant.position_m)
+        rec["v_ref_mps"].append(np.nan if v_ref is None else v_ref)
+        rec["slip"].append(list(plant.slip))
+        rec["slip_measured"].append([o.slip for o in outputs])
+        rec["slip_reference"].append([o.command.slip_reference for o in outputs])
+        rec["current_cmd_a"].append(currents)
+        rec["motor_current_a"].append(list(plant.motor_current_a))
+        rec["clamp_force_n"].append(list(plant.clamp_force_n))
+        rec["mu"].append(list(plant.mu))
+        rec["load_n"].append([plant.load_per_wheel_n] * nw)
+        rec["mode"].append([o.mode for o in outputs])
+        wheel_states = [c.state() for c in pipeline.controllers]
+        for key in wheel_states[0]:
+            states.setdefault(key, []).append([s[key] for s in wheel_states])
+        if loop_sink is not None:
+            loop_sink(_loop_record(tick, plant, frame, v_ref, outputs, wheel_states))
+        if (onset_index is not None and plant.speed_mps <= STOP_SPEED_MPS) or \
+                plant.t_s >= scenario.max_time_s:
+            break
+        for _ in range(n_sub):
+            plant.step(currents, dt_plant)
+        tick += 1
+        if progress is not None and plant.t_s >= next_progress:
+            progress(plant.t_s, plant.speed_mps)
+            next_progress += 1.0
+    wall = time.perf_counter() - wall0
+
+    trace = {k: np.asarray(v) for k, v in rec.items()}
+    for key, values in states.items():
+        trace[f"state.{key}"] = np.asarray(values, dtype=float)
+    onset = onset_index if onset_index is not None else len(trace["t_s"]) - 1
+    ideal = ideal_stop(params, *onset_state)
+    metrics: dict[str, Any] = {"scenario": scenario.name, "controller": controller,
+                               "slip_reference": str(ref), "seed": seed}
+    metrics.update(landing_metrics(
+        trace["t_s"], trace["speed_mps"], trace["position_m"], trace["slip"],
+        trace["slip_reference"], trace["motor_current_a"], trace["mode"], onset,
+        config.cutoff_speed_mps, ideal.distance_m))
+    metrics.update({
+        "controller_steps": int(np.count_nonzero(trace["mode"] == "BRAKING")),
+        "wall_time_s": wall,
+        "realtime_factor": plant.t_s / wall if wall > 0 else float("inf"),
+        "plant": plant_summary(params),
+    })
+    return SimResult(metrics, trace, plant)
+
+
+def _loop_record(tick: int, plant: Plant, frame: Any, v_ref: float | None, outputs: list[Any],
+                 wheel_states: list[dict[str, float]]) -> dict[str, Any]:
+    """One ``/uavbrake/loop`` record (protocols/log_schema.json), with the plant's truth."""
+    nan = float("nan")
+    return {
+        "t_s": plant.t_s,
+        "loop": {"index": tick, "start_ns": round(plant.t_s * 1e9), "compute_us": 0.0,
+                 "lateness_us": 0.0, "overruns": 0},
+        "aircraft": {"speed_mps": nan if v_ref is None else v_ref, "speed_age_s": 0.0,
+                     "accel_mps2": frame.accel_mps2, "accel_age_s": 0.0,
+                     "mode": outputs[0].mode},
+        "wheels": [{
+            "wheel_speed_radps": frame.wheel_speed_radps[w], "wheel_speed_age_s": 0.0,
+            "motor_current_a": frame.motor_current_a[w], "clamp_force_n": frame.clamp_force_n[w],
+            "motor_speed_radps": frame.motor_speed_radps[w], "ema_age_s": 0.0,
+            "slip": o.slip, "slip_reference": o.command.slip_reference,
+            "current_cmd_a": o.command.current_a, "mode": o.mode,
+            "controller": wheel_states[w]} for w, o in enumerate(outputs)],
+        "truth": {"position_m": plant.position_m, "speed_mps": plant.speed_mps,
+                  "wheels": [{"slip": plant.slip[w], "mu": plant.mu[w],
+                              "load_n": plant.load_per_wheel_n,
+                              "clamp_force_n": plant.clamp_force_n[w]}
+                             for w in range(plant.n_wheels)]},
+    }

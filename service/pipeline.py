@@ -1,0 +1,198 @@
+"""The pure brake pipeline: reference speed, per-wheel modes, and the slip controllers.
+
+``BrakePipeline.step(inputs, dt_s)`` is what runs every control loop, in the lockstep simulator,
+against the emulator and on the aircraft. It reads no clock and does no I/O.
+
+Modes per wheel (SAE AIR1739 features in brackets):
+
+- ``STANDBY``: braking not allowed yet (in the air, or before the brake onset). Pads released.
+- ``SPIN_UP``: on the ground, waiting for the wheel to spin up [touchdown protection]: no clamp
+  force until ``R*omega >= spin_up_ratio * v_ref``.
+- ``BRAKING``: the slip controller is in command.
+- ``LOW_SPEED``: below ``cutoff_speed_mps`` slip is ill-conditioned (it divides by v), so the
+  clamp force at hand-over is held by a force loop down to the stop [low-speed hand-over].
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from service.controllers.base import (
+    ConfigError,
+    NominalModel,
+    WheelCommand,
+    WheelController,
+    WheelInput,
+    slip,
+)
+
+STANDBY, SPIN_UP, BRAKING, LOW_SPEED = "STANDBY", "SPIN_UP", "BRAKING", "LOW_SPEED"
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineConfig:
+    """Settings shared by every controller; loaded from ``configs/service.toml`` ``[pipeline]``."""
+
+    cutoff_speed_mps: float
+    """Below this reference speed the slip loop hands over to the force hold [m/s]."""
+    spin_up_ratio: float
+    """Touchdown protection: braking starts once R*omega >= ratio * v_ref [-]."""
+    release_current_a: float
+    """Current that retracts the pads in STANDBY and SPIN_UP [A] (negative: release)."""
+    force_hold_gain_apn: float
+    """Proportional gain of the low-speed clamp-force hold [A/N]."""
+    ground_speed_gain: float
+    """Share of each ground-speed residual applied to the reference speed [-], in (0, 1]."""
+    ground_speed_history_s: float
+    """How far back the reference-speed history reaches to meet late samples [s]."""
+
+    @classmethod
+    def load(cls, path: Path) -> PipelineConfig:
+        try:
+            with path.open("rb") as f:
+                table = tomllib.load(f).get("pipeline", {})
+        except OSError as e:
+            raise ConfigError(f"cannot read {path}: {e.strerror}") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: {e}") from None
+        names = [f.name for f in fields(cls)]
+        missing = [n for n in names if n not in table]
+        unknown = [k for k in table if k not in names]
+        if missing or unknown:
+            raise ConfigError(f"{path} [pipeline]: missing {missing or 'nothing'}, "
+                              f"unknown {unknown or 'nothing'}")
+        try:
+            return cls(**{n: float(table[n]) for n in names})
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"{path} [pipeline]: {e}") from None
+
+
+class ReferenceSpeedEstimator:
+    """Aircraft speed between slow, late ground-speed samples: integrate the accelerometer and
+    correct with each ground-speed sample against the estimate *at the time it was measured*."""
+
+    def __init__(self, gain: float, history_s: float) -> None:
+        self.gain = gain
+        self.history_s = history_s
+        self.t_s = 0.0
+        self.speed_mps: float | None = None
+        self._history: deque[tuple[float, float]] = deque()
+
+    def step(self, accel_mps2: float, dt_s: float,
+             ground_speed_mps: float | None = None, ground_speed_age_s: float = 0.0) -> float | None:
+        """Advance by ``dt_s``; ``ground_speed_mps`` is a new sample measured ``age`` ago.
+        Returns the estimate [m/s], or None until the first sample."""
+        self.t_s += dt_s
+        if self.speed_mps is not None:
+            self.speed_mps = max(self.speed_mps + accel_mps2 * dt_s, 0.0)
+            self._history.append((self.t_s, self.speed_mps))
+            while self._history and self._history[0][0] < self.t_s - self.history_s:
+                self._history.popleft()
+        if ground_speed_mps is not None:
+            measured_at = self.t_s - ground_speed_age_s
+            if self.speed_mps is None:
+                self.speed_mps = ground_speed_mps + accel_mps2 * ground_speed_age_s
+                self._history.append((self.t_s, self.speed_mps))
+            else:
+                then = self._at(measured_at)
+                correction = self.gain * (ground_speed_mps - then)
+                self.speed_mps = max(self.speed_mps + correction, 0.0)
+                self._history = deque((t, v + correction) for t, v in self._history)
+        return self.speed_mps
+
+    def _at(self, t_s: float) -> float:
+        """The estimate at time ``t_s``, from the history (clamped to its ends)."""
+        h = self._history
+        if not h or t_s >= h[-1][0]:
+            return self.speed_mps if self.speed_mps is not None else 0.0
+        if t_s <= h[0][0]:
+            return h[0][1]
+        lo, hi = 0, len(h) - 1
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if h[mid][0] <= t_s:
+                lo = mid
+            else:
+                hi = mid
+        (t0, v0), (t1, v1) = h[lo], h[hi]
+        return v0 + (v1 - v0) * (t_s - t0) / (t1 - t0)
+
+
+@dataclass(frozen=True, slots=True)
+class WheelSensors:
+    wheel_speed_radps: float
+    motor_current_a: float
+    clamp_force_n: float
+    motor_speed_radps: float
+
+
+@dataclass(frozen=True, slots=True)
+class WheelOutput:
+    mode: str
+    slip: float
+    """Measured slip against the reference speed [-] (NaN without a reference speed)."""
+    command: WheelCommand
+
+
+class BrakePipeline:
+    """Reference speed + per-wheel supervisor + per-wheel controller, one ``step`` per loop."""
+
+    def __init__(self, model: NominalModel, config: PipelineConfig,
+                 make_controller: Callable[[], WheelController], n_wheels: int) -> None:
+        self.model = model
+        self.config = config
+        self.make_controller = make_controller
+        self.controllers = [make_controller() for _ in range(n_wheels)]
+        self.reference = ReferenceSpeedEstimator(config.ground_speed_gain,
+                                                 config.ground_speed_history_s)
+        self.modes = [STANDBY] * n_wheels
+        self._hold_force_n = [0.0] * n_wheels
+
+    def step(self, wheels: Sequence[WheelSensors], accel_mps2: float, dt_s: float,
+             brake_allowed: bool, ground_speed_mps: float | None = None,
+             ground_speed_age_s: float = 0.0) -> list[WheelOutput]:
+        cfg, model = self.config, self.model
+        v_ref = self.reference.step(accel_mps2, dt_s, ground_speed_mps, ground_speed_age_s)
+        release = WheelCommand(cfg.release_current_a, float("nan"))
+        out: list[WheelOutput] = []
+        for w, sensors in enumerate(wheels):
+            mode = self.modes[w]
+            lam = float("nan")
+            if v_ref is not None and v_ref > 0.0:
+                lam = slip(v_ref, sensors.wheel_speed_radps, model.wheel_radius_m)
+            if not brake_allowed or v_ref is None:
+                mode = STANDBY
+            elif mode == STANDBY:
+                mode = SPIN_UP
+            if mode == SPIN_UP and (model.wheel_radius_m * sensors.wheel_speed_radps
+                                    >= cfg.spin_up_ratio * v_ref):
+                mode = BRAKING
+            if mode == BRAKING and v_ref < cfg.cutoff_speed_mps:
+                mode = LOW_SPEED
+                self._hold_force_n[w] = max(sensors.clamp_force_n, 0.0)
+            if mode == BRAKING:
+                cmd = self.controllers[w].step(WheelInput(
+                    aircraft_speed_mps=v_ref, aircraft_accel_mps2=accel_mps2,
+                    wheel_speed_radps=sensors.wheel_speed_radps,
+                    motor_current_a=sensors.motor_current_a,
+                    clamp_force_n=sensors.clamp_force_n,
+                    motor_speed_radps=sensors.motor_speed_radps), dt_s)
+            elif mode == LOW_SPEED:
+                cmd = WheelCommand(self._force_hold_a(self._hold_force_n[w],
+                                                      sensors.clamp_force_n), float("nan"))
+            else:
+                cmd = release
+            self.modes[w] = mode
+            out.append(WheelOutput(mode, lam, cmd))
+        return out
+
+    def _force_hold_a(self, target_n: float, measured_n: float) -> float:
+        """Static torque balance K_T i = a P/eta as feed-forward, plus a proportional term."""
+        m = self.model
+        i = (target_n / m.stall_clamp_force_n * m.current_limit_a
+             + self.config.force_hold_gain_apn * (target_n - measured_n))
+        return min(max(i, -m.current_limit_a), m.current_limit_a)
