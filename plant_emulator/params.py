@@ -166,7 +166,7 @@ class InitialConditions:
 
 @dataclass(frozen=True, slots=True)
 class DisturbanceParams:
-    """Bounded disturbances of the paper's Assumption 1, as sinusoids (eq. (1): Delta_1, Delta_2)."""
+    """Bounded disturbances of the paper's Assumption 1, as sinusoids (eq. (1): Delta_1, 2)."""
 
     clamp_force_rate_amplitude_nps: float
     """Amplitude of D1, added to the clamp-force rate [N/s]."""

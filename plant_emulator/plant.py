@@ -56,12 +56,16 @@ class RunwayTrack:
         self.starts_m = [p.start_m for p in ordered]
         self.patches = ordered
         self.laws: list[FrictionLaw] = [make_law(p.model, p.coefficients) for p in ordered]
+        self._last = 0
 
     def index_at(self, position_m: float) -> int:
-        i = 0
-        for k, start in enumerate(self.starts_m):
-            if position_m >= start:
-                i = k
+        """Index of the patch at ``position_m``; fast when called with growing positions."""
+        i = self._last
+        if position_m < self.starts_m[i]:
+            i = 0
+        while i + 1 < len(self.starts_m) and position_m >= self.starts_m[i + 1]:
+            i += 1
+        self._last = i
         return i
 
     def law_at(self, position_m: float) -> FrictionLaw:
@@ -118,16 +122,20 @@ class Plant:
         return self.tracks[wheel].law_at(self.position_m)
 
     # --- dynamics ----------------------------------------------------------------------------
-    def _powers(self, omega: list[float], clamp: list[float], mu: list[float], load: float,
-                drag: float, rolling: float) -> tuple[float, float, float, float, float]:
+    def _powers(self, drag_n: float, rolling_n: float) -> tuple[float, float, float, float, float]:
+        """Instantaneous dissipation [W]: brake, tyre slip, axle, drag, rolling."""
         v = self.speed_mps
         r = self.params.wheel.radius_m
         kb = self.params.ema.torque_per_force_m
         bw = self.params.wheel.axle_friction_nmps
-        brake = sum(kb * p * abs(o) for p, o in zip(clamp, omega, strict=True))
-        tyre = sum(m * load * (v - r * o) for m, o in zip(mu, omega, strict=True))
-        axle = sum(bw * o * o for o in omega)
-        return brake, tyre, axle, drag * v, rolling * v
+        load = self.load_per_wheel_n
+        brake = tyre = axle = 0.0
+        for w in range(self.n_wheels):
+            o = self.wheel_speed_radps[w]
+            brake += kb * self.clamp_force_n[w] * abs(o)
+            tyre += self.mu[w] * load * (v - r * o)
+            axle += bw * o * o
+        return brake, tyre, axle, drag_n * v, rolling_n * v
 
     def step(self, current_cmd_a: list[float], dt_s: float) -> None:
         """Advance by ``dt_s`` with the motor-current commands held (zero-order hold)."""
@@ -141,8 +149,7 @@ class Plant:
         unbraked_load = max(ac.mass_kg * GRAVITY_MPS2 - ac.lift_n(v, self.t_s), 0.0) * (
             1.0 - ac.braked_load_fraction)
         rolling = ac.rolling_resistance * unbraked_load if v > 0.0 else 0.0
-        p_before = self._powers(self.wheel_speed_radps, self.clamp_force_n, self.mu, load,
-                                drag, rolling)
+        p_before = self._powers(drag, rolling)
 
         vden = max(v, SLIP_SPEED_FLOOR_MPS)
         travel = self._travel_m_per_rad
@@ -163,9 +170,8 @@ class Plant:
             else:
                 i = i_cmd
             self.motor_current_a[w] = i
-            clamp = self.clamp_force_n[w]
             om = self.motor_speed_radps[w]
-            om += dt_s * ((kt * i - bv * om - travel * clamp / eta) / jm + d2)
+            om += dt_s * ((kt * i - bv * om - travel * self.clamp_force_n[w] / eta) / jm + d2)
             th = self.motor_angle_rad[w] + dt_s * om
             if th < 0.0:  # retract end stop
                 th = 0.0
@@ -174,28 +180,33 @@ class Plant:
             self.motor_angle_rad[w] = th
             self.disturbance_force_n[w] += dt_s * d1
             gap = travel * th - ema.pad_clearance_m
-            contact = ema.disc_stiffness_npm * gap if gap > 0.0 else 0.0
-            clamp = contact + self.disturbance_force_n[w] if contact > 0.0 else 0.0
-            self.clamp_force_n[w] = max(clamp, 0.0)
+            clamp = ema.disc_stiffness_npm * gap + self.disturbance_force_n[w] if gap > 0.0 \
+                else 0.0
+            clamp = max(clamp, 0.0)
+            self.clamp_force_n[w] = clamp
 
             # Wheel: linearly implicit Euler on omega (stiff at low speed).
             omega = self.wheel_speed_radps[w]
-            law = self.tracks[w].law_at(self.position_m)
-            slip = (v - r * omega) / vden
-            mu, dmu = law.mu_and_slope(slip, v)
-            brake_torque = kb * self.clamp_force_n[w] if omega > 0.0 else 0.0
-            f = (mu * load * r - brake_torque - bw * omega) / jw
-            dfdomega = (-dmu * load * r * r / vden - bw) / jw
-            denom = 1.0 - dt_s * dfdomega if dfdomega < 0.0 else 1.0
-            omega_next = omega + dt_s * f / denom
-            if omega_next < 0.0:  # the brake holds a locked wheel; it never spins it backwards
-                omega_next = 0.0
+            track = self.tracks[w]
+            law = track.law_at(self.position_m)
+            mu, dmu = law.mu_and_slope((v - r * omega) / vden, v)
+            drive_torque = mu * load * r - bw * omega
+            brake_torque = kb * clamp
+            if omega <= 0.0 and drive_torque <= brake_torque:
+                omega_next = 0.0  # a locked wheel stays locked while the brake holds it
+            else:
+                f = (drive_torque - brake_torque) / jw
+                dfdomega = (-dmu * load * r * r / vden - bw) / jw
+                denom = 1.0 - dt_s * dfdomega if dfdomega < 0.0 else 1.0
+                # The brake is a friction torque: it stops the wheel, never reverses it.
+                omega_next = max(omega + dt_s * f / denom, 0.0)
             self.wheel_speed_radps[w] = omega_next
             self.wheel_angle_rad[w] += 0.5 * dt_s * (omega + omega_next)
             slip_next = (v - r * omega_next) / vden
-            self.mu[w] = law.mu_and_slope(slip_next, v)[0]
+            mu_next = law.mu_and_slope(slip_next, v)[0]
+            self.mu[w] = mu_next
             self.slip[w] = slip_next
-            friction_force += self.mu[w] * load
+            friction_force += mu_next * load
 
         # Aircraft: explicit in the forces just computed, trapezoid for position.
         accel = -(friction_force + drag + rolling) / ac.mass_kg if v > 0.0 else 0.0
@@ -204,13 +215,13 @@ class Plant:
         self.speed_mps = v_next
         self.accel_mps2 = accel
         self.t_s += dt_s
-        self.load_per_wheel_n = self._load_n()
 
-        p_after = self._powers(self.wheel_speed_radps, self.clamp_force_n, self.mu, load,
-                               drag, rolling)
+        p_after = self._powers(drag, rolling)
+        self.load_per_wheel_n = self._load_n()
         en = self.energies
-        en.brake_j += 0.5 * dt_s * (p_before[0] + p_after[0])
-        en.tyre_slip_j += 0.5 * dt_s * (p_before[1] + p_after[1])
-        en.axle_j += 0.5 * dt_s * (p_before[2] + p_after[2])
-        en.drag_j += 0.5 * dt_s * (p_before[3] + p_after[3])
-        en.rolling_j += 0.5 * dt_s * (p_before[4] + p_after[4])
+        h = 0.5 * dt_s
+        en.brake_j += h * (p_before[0] + p_after[0])
+        en.tyre_slip_j += h * (p_before[1] + p_after[1])
+        en.axle_j += h * (p_before[2] + p_after[2])
+        en.drag_j += h * (p_before[3] + p_after[3])
+        en.rolling_j += h * (p_before[4] + p_after[4])

@@ -44,7 +44,9 @@ class Sensors:
         self._last_counts = [self._counts(a) for a in plant.wheel_angle_rad]
         self._last_t_s = plant.t_s
         self._gs_period_s = 1.0 / params.ground_speed_rate_hz
-        self._next_gs_s = plant.t_s
+        # The aircraft had ground speed in the air: the first sample, measured one latency
+        # before touchdown, arrives at touchdown.
+        self._next_gs_s = plant.t_s - params.ground_speed_latency_s
         self._in_flight: deque[GroundSpeedSample] = deque()
 
     def _counts(self, angle_rad: float) -> int:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_emulator.oracle import STOP_SPEED_MPS
-from service.pipeline import BRAKING
+from service.pipeline import BRAKING, LOW_SPEED
 
 LOCK_SLIP = 0.5
 """A braked wheel above this slip counts as locked [-]."""
@@ -65,7 +65,9 @@ def landing_metrics(t_s: np.ndarray, speed_mps: np.ndarray, position_m: np.ndarr
     err = np.where(braking, lam - np.nan_to_num(ref), 0.0)
     n_braking = int(np.count_nonzero(braking))
     fast = v > cutoff_speed_mps
-    locked_any = np.any((lam > LOCK_SLIP) & fast[:, None], axis=1)
+    # A wheel still spinning up after touchdown (SPIN_UP, STANDBY) is not a locked wheel.
+    engaged = (md == BRAKING) | (md == LOW_SPEED)
+    locked_any = np.any((lam > LOCK_SLIP) & engaged & fast[:, None], axis=1)
     distance = stop.position_m - float(position_m[onset_index])
     stop_time = stop.time_s - float(t_s[onset_index])
     return {
@@ -76,7 +78,8 @@ def landing_metrics(t_s: np.ndarray, speed_mps: np.ndarray, position_m: np.ndarr
         "braking_efficiency": (ideal_stopping_distance_m / distance
                                if stop.stopped and distance > 0 else 0.0),
         "slip_rms_error": float(np.sqrt(np.sum(err ** 2) / n_braking)) if n_braking else 0.0,
-        "max_slip": float(np.max(np.where(fast[:, None], lam, -np.inf))) if np.any(fast) else 0.0,
+        "max_slip": float(np.max(np.where(engaged & fast[:, None], lam, -np.inf)))
+    if np.any(engaged & fast[:, None]) else 0.0,
         "wheel_lock_time_s": _integral(t, locked_any.astype(float)),
         "control_energy_a2s": _integral(t, np.sum(cur ** 2, axis=1)),
         "peak_current_a": float(np.max(np.abs(cur))) if cur.size else 0.0,

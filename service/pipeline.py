@@ -82,8 +82,8 @@ class ReferenceSpeedEstimator:
         self.speed_mps: float | None = None
         self._history: deque[tuple[float, float]] = deque()
 
-    def step(self, accel_mps2: float, dt_s: float,
-             ground_speed_mps: float | None = None, ground_speed_age_s: float = 0.0) -> float | None:
+    def step(self, accel_mps2: float, dt_s: float, ground_speed_mps: float | None = None,
+             ground_speed_age_s: float = 0.0) -> float | None:
         """Advance by ``dt_s``; ``ground_speed_mps`` is a new sample measured ``age`` ago.
         Returns the estimate [m/s], or None until the first sample."""
         self.t_s += dt_s

@@ -1,0 +1,162 @@
+"""``uavbrake``: the one command-line entry point. ``main(argv)`` only parses and wires."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from service import controllers
+from service.controllers.base import ConfigError, SlipReference
+
+EPILOG_SIM = """\
+examples:
+  uavbrake sim --scenario dry                      readable summary, default controller
+  uavbrake sim --scenario paper --controller pid --json
+  uavbrake sim --scenario wet --slip-reference fixed:0.12 --set ki_n_per_m=8000
+  uavbrake sim --scenario configs/scenarios/my-runway.toml --seed 3
+
+Scenarios live in configs/scenarios/*.toml (a name, or a path to your own file that
+`extends = "_common.toml"`). Gains live in configs/controllers.toml, one table per controller.
+The stop is v <= 0.5 m/s measured from the brake onset; efficiency = ideal / actual distance,
+where the ideal applies the peak available friction at every instant with the same aircraft."""
+
+
+def _parse_set(items: Sequence[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"--set {item!r}: expected NAME=VALUE, e.g. --set ki_n_per_m=8000")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ConfigError(f"--set {item!r}: VALUE must be a number") from None
+    return out
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return "n/a" if math.isnan(value) else f"{value:.4g}"
+    return str(value)
+
+
+def _print_summary(m: dict[str, Any]) -> None:
+    plant = m["plant"]
+    lines = [
+        f"scenario {m['scenario']}  controller {m['controller']}  slip reference "
+        f"{m['slip_reference']}  seed {m['seed']}",
+        f"  aircraft {plant['mass_kg']:.0f} kg at {plant['v0_mps']:.1f} m/s, "
+        f"{plant['braked_wheels']} braked wheels, {plant['load_per_braked_wheel_n']:.0f} N each "
+        f"(static)",
+    ]
+    if m["stopped"]:
+        lines.append(f"  stopped in {m['stopping_distance_m']:.1f} m and "
+                     f"{m['stopping_time_s']:.2f} s from the brake onset")
+    else:
+        lines.append(f"  DID NOT STOP within the scenario's time limit "
+                     f"({m['stopping_distance_m']:.1f} m covered)")
+    lines += [
+        f"  ideal stop {m['ideal_stopping_distance_m']:.1f} m  ->  braking efficiency "
+        f"{m['braking_efficiency']:.3f}",
+        f"  slip: RMS tracking error {m['slip_rms_error']:.4f}, max {m['max_slip']:.3f}, "
+        f"wheel locked {m['wheel_lock_time_s']:.3f} s",
+        f"  current: peak {m['peak_current_a']:.1f} A, energy {m['control_energy_a2s']:.0f} A^2 s,"
+        f" performance index {m['performance_index']:.4g}",
+        f"  {m['controller_steps']} controller steps in {m['wall_time_s']:.2f} s wall "
+        f"({m['realtime_factor']:.1f}x real time)",
+    ]
+    print("\n".join(lines))
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from plant_emulator.scenario import load_scenario
+    from plant_emulator.sim import simulate
+
+    scenario = load_scenario(args.scenario)
+    ref = SlipReference.parse(args.slip_reference) if args.slip_reference else None
+
+    def progress(t_s: float, speed_mps: float) -> None:
+        print(f"\r  t = {t_s:5.1f} s  v = {speed_mps:5.1f} m/s", end="", file=sys.stderr,
+              flush=True)
+
+    show = not args.quiet and sys.stderr.isatty()
+    result = simulate(scenario, args.controller, ref, args.seed, _parse_set(args.set),
+                      progress=progress if show else None)
+    if show:
+        print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result.metrics, indent=2, allow_nan=True))
+    else:
+        _print_summary(result.metrics)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from service.bench import run_benchmarks
+
+    results = run_benchmarks(quick=args.quick, only=args.only,
+                             progress=None if args.json else print)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="uavbrake",
+        description="Anti-skid brake controller for fixed-wing UAV landing gear: the lockstep "
+                    "simulator, benchmarks and (later) the service, emulator and analysis.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run `uavbrake COMMAND --help` for each command's options and examples.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sim = sub.add_parser(
+        "sim", help="run one landing in the lockstep simulator",
+        description="Run a registered controller against the plant model, through the sensor "
+                    "models, at the scenario's control rate; print a summary or JSON.",
+        epilog=EPILOG_SIM, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sim.add_argument("--scenario", default="dry",
+                     help="scenario name in configs/scenarios/ or a path to a .toml (default: "
+                          "dry)")
+    sim.add_argument("--controller", default="pid", choices=controllers.names(),
+                     help="registered controller (default: pid)")
+    sim.add_argument("--slip-reference", metavar="fixed:VALUE|auto",
+                     help="override the scenario's slip reference")
+    sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: 0)")
+    sim.add_argument("--set", action="append", default=[], metavar="GAIN=VALUE",
+                     help="override one controller gain from configs/controllers.toml; repeat")
+    sim.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+    sim.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    sim.set_defaults(func=_cmd_sim)
+
+    bench = sub.add_parser(
+        "bench", help="run the benchmarks (speed, latency, efficiency figures)",
+        description="Every benchmark of the project. Figures live here, never in timed tests.")
+    bench.add_argument("--quick", action="store_true", help="short runs (seconds, for CI)")
+    bench.add_argument("--json", action="store_true",
+                       help="print one JSON object keyed by benchmark name")
+    bench.add_argument("--only", action="append", metavar="NAME",
+                       help="run only this benchmark; repeat")
+    bench.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as e:
+        print(f"uavbrake {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"uavbrake {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

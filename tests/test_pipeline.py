@@ -1,0 +1,70 @@
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sim import DEFAULT_SERVICE_CONFIG, simulate
+from service.controllers.base import SlipReference
+from service.pipeline import (
+    BRAKING,
+    LOW_SPEED,
+    SPIN_UP,
+    STANDBY,
+    PipelineConfig,
+    ReferenceSpeedEstimator,
+)
+
+
+def test_reference_speed_survives_slow_late_ground_speed() -> None:
+    """Constant 8 m/s^2 deceleration; ground speed at 5 Hz, 300 ms late, noisy."""
+    rng = random.Random(2)
+    est = ReferenceSpeedEstimator(gain=0.3, history_s=1.0)
+    dt, decel, v0 = 0.002, 8.0, 60.0
+    pending = []
+    worst = 0.0
+    for k in range(1, 3000):  # 6 s
+        t = k * dt
+        truth = v0 - decel * t
+        if k % 100 == 0:
+            pending.append((t, truth + rng.gauss(0, 0.1)))
+        sample = None
+        if pending and t - pending[0][0] >= 0.3 - 1e-9:
+            measured_at, value = pending.pop(0)
+            sample = (value, t - measured_at)
+        v = est.step(-decel + rng.gauss(0, 0.05), dt, *(sample or (None, 0.0)))
+        if t > 1.0:
+            worst = max(worst, abs(v - truth))
+    assert worst < 0.5
+
+
+def test_touchdown_protection_waits_for_spin_up() -> None:
+    r = simulate(load_scenario("touchdown"), "pid", SlipReference("fixed", 0.1))
+    modes = [m[0] for m in r.trace["mode"]]
+    first_brake = modes.index(BRAKING)
+    assert SPIN_UP in modes[:first_brake]
+    assert max(r.trace["clamp_force_n"][:first_brake, 0]) == 0.0
+    assert r.metrics["wheel_lock_time_s"] == 0.0
+
+
+def test_modes_run_standby_to_low_speed() -> None:
+    r = simulate(load_scenario("dry"), "pid", SlipReference("fixed", 0.1))
+    seen = []
+    for m in r.trace["mode"][:, 0]:
+        if not seen or seen[-1] != m:
+            seen.append(m)
+    assert seen in ([STANDBY, SPIN_UP, BRAKING, LOW_SPEED], [STANDBY, BRAKING, LOW_SPEED])
+    cfg = PipelineConfig.load(DEFAULT_SERVICE_CONFIG)
+    low = r.trace["mode"][:, 0] == LOW_SPEED
+    assert r.trace["v_ref_mps"][low].max() < cfg.cutoff_speed_mps
+
+
+@pytest.mark.parametrize("scenario", ["paper", "dry", "wet", "snow", "ice", "wet-to-dry",
+                                      "dry-ice-patch", "touchdown", "heavy", "light",
+                                      "wet-speed", "mu-split"])
+@pytest.mark.parametrize("controller", ["pid", "open-loop"])
+def test_efficiency_never_exceeds_one(scenario: str, controller: str) -> None:
+    m = simulate(load_scenario(scenario), controller, SlipReference("fixed", 0.1)).metrics
+    assert m["stopped"]
+    assert 0.0 < m["braking_efficiency"] <= 1.0
