@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 import platform
 import statistics
+import time
 from collections.abc import Callable
 
 from service.controllers.base import ConfigError, SlipReference
@@ -31,7 +32,24 @@ def plant_realtime(quick: bool) -> dict[str, object]:
         out[name] = {"realtime_factor_median": statistics.median(factors),
                      "realtime_factor_min": min(factors), "runs": repeats,
                      "simulated_s": m["stopping_time_s"]}
+    out["plant_step_us"] = _plant_step_us(load_scenario("dry"), 2000 if quick else 20000)
     return out
+
+
+def _plant_step_us(scenario: object, steps: int) -> dict[str, float]:
+    """Median cost of one plant step (two wheels) over blocks of 1000 steps [us]."""
+    from plant_emulator.plant import Plant
+
+    plant = Plant(scenario.plant)  # type: ignore[attr-defined]
+    dt = 1.0 / plant.params.plant_rate_hz
+    currents = [10.0] * plant.n_wheels
+    blocks = []
+    for _ in range(steps // 1000):
+        t0 = time.perf_counter()
+        for _ in range(1000):
+            plant.step(currents, dt)
+        blocks.append((time.perf_counter() - t0) * 1e3)
+    return {"median_us": statistics.median(blocks), "min_us": min(blocks)}
 
 
 def run_benchmarks(quick: bool, only: list[str] | None = None,

@@ -1,0 +1,55 @@
+"""The command line: JSON keys, readable errors with a non-zero exit, and help that teaches."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from service.cli import main
+
+REQUIRED_KEYS = {"scenario", "controller", "stopping_distance_m", "stopping_time_s",
+                 "ideal_stopping_distance_m", "braking_efficiency", "slip_rms_error",
+                 "max_slip", "wheel_lock_time_s", "control_energy_a2s", "peak_current_a",
+                 "controller_steps", "wall_time_s", "realtime_factor", "plant"}
+
+
+def test_sim_json_has_every_key(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--scenario", "paper", "--controller", "pid", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert set(m) >= REQUIRED_KEYS
+    plant = m["plant"]
+    assert {"mass_kg", "braked_wheels", "v0_mps", "load_per_braked_wheel_n", "runway"} <= set(
+        plant)
+    assert plant["runway"][0][0]["coefficients"][:3] == [1.2801, 23.99, 0.52]
+    assert m["ideal_stopping_distance_m"] <= m["stopping_distance_m"]
+
+
+def test_sim_summary_is_readable(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--scenario", "light", "--slip-reference", "fixed:0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "braking efficiency" in out and "stopped in" in out
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["sim", "--scenario", "moon"], "unknown scenario 'moon'"),
+    (["sim", "--slip-reference", "fixed:abc"], "VALUE must be a number"),
+    (["sim", "--slip-reference", "auto", "--controller", "pid"], "pid has no friction"),
+    (["sim", "--set", "kq=1"], "has no gain(s) kq"),
+    (["sim", "--set", "ki_n_per_m"], "expected NAME=VALUE"),
+    (["bench", "--only", "warp"], "unknown benchmark"),
+])
+def test_errors_are_one_clear_line_and_exit_2(argv: list[str], message: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert "Traceback" not in err
+
+
+def test_console_script_help_teaches() -> None:
+    out = subprocess.run([sys.executable, "-m", "service.cli", "sim", "--help"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "examples:" in out and "--slip-reference" in out and "efficiency" in out
