@@ -39,9 +39,9 @@ def nominal_model(params: PlantParams) -> NominalModel:
         wheel_inertia_kgm2=w.inertia_kgm2, axle_friction_nmps=w.axle_friction_nmps,
         torque_per_force_m=e.torque_per_force_m, torque_constant_nmpa=e.torque_constant_nmpa,
         rotor_inertia_kgm2=e.rotor_inertia_kgm2, viscous_damping_nmps=e.viscous_damping_nmps,
-        screw_travel_per_motor_rad_m=e.screw_travel_per_motor_rad_m,
+        screw_lead_m=e.screw_lead_m, gear_ratio=e.gear_ratio,
         gear_efficiency=e.gear_efficiency, disc_stiffness_npm=e.disc_stiffness_npm,
-        current_limit_a=e.current_limit_a, stall_clamp_force_n=e.stall_clamp_force_n)
+        current_limit_a=e.current_limit_a)
 
 
 def plant_summary(params: PlantParams) -> dict[str, Any]:

@@ -33,12 +33,24 @@ class NominalModel:
     torque_constant_nmpa: float
     rotor_inertia_kgm2: float
     viscous_damping_nmps: float
-    screw_travel_per_motor_rad_m: float
-    """L0/(2*pi*N_g) [m/rad]."""
+    screw_lead_m: float
+    """L0 [m per screw turn]."""
+    gear_ratio: float
+    """N_g, motor turns per screw turn [-]."""
     gear_efficiency: float
     disc_stiffness_npm: float
     current_limit_a: float
-    stall_clamp_force_n: float
+
+    @property
+    def screw_travel_per_motor_rad_m(self) -> float:
+        """L0/(2*pi*N_g) [m/rad]."""
+        return self.screw_lead_m / (2.0 * math.pi * self.gear_ratio)
+
+    @property
+    def stall_clamp_force_n(self) -> float:
+        """Clamp force at which the motor at its current limit stalls [N]."""
+        return (self.torque_constant_nmpa * self.current_limit_a * self.gear_efficiency
+                / self.screw_travel_per_motor_rad_m)
 
     # The paper's eq. (4) constants. K1 depends on speed, so it is a method.
     def k1(self, speed_mps: float) -> float:

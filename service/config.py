@@ -1,0 +1,182 @@
+"""The service's typed configuration, loaded from ``configs/service.toml``.
+
+Precedence (python-can's ``util.load_config`` order): command-line arguments, then the
+environment (``UAVBRAKE_CONFIG`` names the file), then the file. Every field is set in the file;
+the dataclasses have no defaults, so ``configs/service.toml`` is the one place the values live.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from service.controllers.base import ConfigError, NominalModel, SlipReference
+from service.pipeline import PipelineConfig
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "service.toml"
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    rate_hz: float
+    """Control-loop rate [Hz]; 500 by default, 1000 supported."""
+    sched_fifo_priority: int
+    """SCHED_FIFO priority 1..99 for the control thread; 0 keeps SCHED_OTHER."""
+    mlockall: bool
+    """Lock all pages in RAM (no page faults mid-landing); needs CAP_IPC_LOCK or root."""
+    gc_freeze: bool
+    """Freeze the objects alive at start and disable the cyclic GC's automatic runs; a
+    collection is then run only while the aircraft is in STANDBY."""
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    name: str
+    """Registered controller name."""
+    slip_reference: str
+    """``fixed:VALUE`` or ``auto``."""
+    gains_file: str
+    """Gains TOML, relative to the repository root if not absolute."""
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkConfig:
+    connection: str
+    """pymavlink connection string to the autopilot/router: ``udpin:127.0.0.1:14550``,
+    ``/dev/ttyS1,921600``, ``tcp:host:5760``."""
+    gcs_connection: str
+    """Optional second endpoint for a ground station (empty: none)."""
+    system_id: int
+    """Our MAVLink system id (the aircraft's)."""
+    component_id: int
+    """Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)."""
+    brake_status_rate_hz: float
+    """BRAKE_STATUS rate [Hz]."""
+    signing_key_file: str
+    """File holding the 32-byte signing key (raw or 64 hex chars); empty: no signing. It must
+    be readable by the service user only (mode 0600 or stricter)."""
+    max_ground_speed_age_s: float
+    """Ground speed older than this is stale [s]; the reference speed then coasts on the
+    accelerometer until ``ground_speed_coast_s``."""
+    ground_speed_coast_s: float
+    """After this long without ground speed the service releases the brakes (FAULT) [s]."""
+    max_wheel_speed_age_s: float
+    """Wheel speed older than this is stale [s]; that wheel is released."""
+    max_accel_age_s: float
+    """Acceleration older than this is stale [s]; it is then taken as 0."""
+
+
+@dataclass(frozen=True, slots=True)
+class CanConfig:
+    interface: str
+    """python-can interface: socketcan, udp_multicast, virtual."""
+    channel: str
+    """python-can channel: vcan0, can0, a udp_multicast group, a virtual bus name."""
+    nodes: tuple[int, ...]
+    """EMA node id per braked wheel, in wheel order."""
+    max_status_age_loops: float
+    """EMA status older than this many loop periods is stale; that wheel is released."""
+
+
+@dataclass(frozen=True, slots=True)
+class LogConfig:
+    directory: str
+    """Where the per-run MCAP files go (created if missing)."""
+    max_file_bytes: int
+    """A run's file is closed and a new one started past this size [bytes]."""
+    chunk_age_s: float
+    """Chunks are closed once this old [s]: bounds what a crash loses."""
+    fsync_period_s: float
+    """fsync period [s]: bounds what a power cut loses."""
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceConfig:
+    loop: LoopConfig
+    controller: ControllerConfig
+    mavlink: MavlinkConfig
+    can: CanConfig
+    log: LogConfig
+    pipeline: PipelineConfig
+    model: NominalModel
+    path: Path
+
+    def slip_reference(self) -> SlipReference:
+        return SlipReference.parse(self.controller.slip_reference)
+
+    def gains_path(self) -> Path:
+        p = Path(self.controller.gains_file)
+        return p if p.is_absolute() else DEFAULT_CONFIG.parents[1] / p
+
+
+def _section(cls: type, data: dict[str, Any], name: str, path: Path) -> Any:
+    table = data.get(name)
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: missing table [{name}]")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(table) - set(fields))
+    missing = sorted(set(fields) - set(table) - {"path"})
+    if unknown or missing:
+        raise ConfigError(f"{path} [{name}]: unknown key(s) {unknown or 'none'}; "
+                          f"missing key(s) {missing or 'none'}")
+    values = {}
+    for key, value in table.items():
+        kind = str(fields[key].type)
+        try:
+            if kind == "float":
+                if isinstance(value, bool):
+                    raise TypeError
+                values[key] = float(value)
+            elif kind == "int":
+                if isinstance(value, bool) or not float(value).is_integer():
+                    raise TypeError
+                values[key] = int(value)
+            elif kind == "bool":
+                if not isinstance(value, bool):
+                    raise TypeError
+                values[key] = value
+            elif kind.startswith("tuple"):
+                values[key] = tuple(int(v) for v in value)
+            else:
+                if not isinstance(value, str):
+                    raise TypeError
+                values[key] = value
+        except (TypeError, ValueError):
+            raise ConfigError(f"{path} [{name}] {key} = {value!r}: expected {kind}") from None
+    return cls(**values)
+
+
+def load_service_config(path: str | Path | None = None) -> ServiceConfig:
+    """Load and check the service configuration (argument, then $UAVBRAKE_CONFIG, then the
+    repository's ``configs/service.toml``)."""
+    p = Path(path or os.environ.get("UAVBRAKE_CONFIG") or DEFAULT_CONFIG)
+    try:
+        with p.open("rb") as f:
+            data = tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"cannot read config {p}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config {p}: {e}") from None
+    cfg = ServiceConfig(
+        loop=_section(LoopConfig, data, "loop", p),
+        controller=_section(ControllerConfig, data, "controller", p),
+        mavlink=_section(MavlinkConfig, data, "mavlink", p),
+        can=_section(CanConfig, data, "can", p),
+        log=_section(LogConfig, data, "log", p),
+        pipeline=PipelineConfig.load(p),
+        model=_section(NominalModel, data, "model", p),
+        path=p,
+    )
+    if not 50.0 <= cfg.loop.rate_hz <= 2000.0:
+        raise ConfigError(f"{p} [loop] rate_hz = {cfg.loop.rate_hz:g}: must lie in 50..2000")
+    if not 0 <= cfg.loop.sched_fifo_priority <= 99:
+        raise ConfigError(f"{p} [loop] sched_fifo_priority must lie in 0..99")
+    if len(cfg.can.nodes) != cfg.model.braked_wheels:
+        raise ConfigError(f"{p} [can] nodes {list(cfg.can.nodes)}: need one node per braked "
+                          f"wheel ({cfg.model.braked_wheels})")
+    cfg.slip_reference()  # parse now: a bad value is a config error at start
+    return cfg
