@@ -1,0 +1,492 @@
+"""The EMA's CAN frames (``protocols/ema.dbc``): pure encoders, decoders and a receiver validator.
+
+Standard 11-bit ids; the wheel's node id 0..3 is the low bits of the frame id:
+
+=============  ===============  ===  =========================  ==========================
+frame          id               DLC  sender -> receiver          rate
+=============  ===============  ===  =========================  ==========================
+EMA_COMMAND    0x100 + node     4    controller -> EMA           every control loop
+EMA_STATUS     0x110 + node     8    EMA -> controller           every control loop
+EMA_HEARTBEAT  0x700 + node     4    EMA -> controller           10 Hz
+=============  ===============  ===  =========================  ==========================
+
+COMMAND and STATUS are safety frames: byte 0 is an AUTOSAR CRC8H2F over the frame id (2 bytes,
+little-endian, the "data id") and the rest of the payload, and a 4-bit alive counter follows it.
+The heartbeat is not a safety frame: its content never reaches the controller, its absence is
+caught by a timeout. ``docs/protocols.md`` gives the scaling, the bus load and the reasons.
+
+Everything here is a pure function of its arguments; time is passed in, never read.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import can
+import cantools
+from cantools.database.can import Database, Message
+
+from protocols.errors import ProtocolError
+
+NODE_COUNT = 4
+"""Node ids 0..NODE_COUNT-1 address one EMA (one braked wheel) each."""
+COMMAND_BASE_ID = 0x100
+STATUS_BASE_ID = 0x110
+HEARTBEAT_BASE_ID = 0x700
+COUNTER_MODULO = 16
+"""The alive counter is 4 bits and wraps 15 -> 0."""
+
+
+class FrameKind(enum.Enum):
+    """Which of the three EMA frames; the value is the frame id of node 0."""
+
+    COMMAND = COMMAND_BASE_ID
+    STATUS = STATUS_BASE_ID
+    HEARTBEAT = HEARTBEAT_BASE_ID
+
+
+SAFETY_FRAMES = frozenset({FrameKind.COMMAND, FrameKind.STATUS})
+"""Frames carrying an alive counter and a CRC."""
+
+
+class EmaMode(enum.IntEnum):
+    """EMA_COMMAND Mode."""
+
+    DISABLED = 0
+    """No motor torque."""
+    CURRENT = 1
+    """Track the current setpoint."""
+    RELEASE = 2
+    """Drive the pads to full clearance (the EMA's own position loop)."""
+
+
+class EmaState(enum.IntEnum):
+    """EMA_HEARTBEAT State."""
+
+    BOOT = 0
+    OPERATIONAL = 1
+    SAFE = 2
+    """Released because no valid command arrived in time."""
+    FAULT = 3
+
+
+class EmaFault(enum.IntFlag):
+    """Fault bits: STATUS carries bits 0-3, the heartbeat's FaultWord all of them."""
+
+    OVERCURRENT = 0x01
+    OVERTEMPERATURE = 0x02
+    FORCE_SENSOR = 0x04
+    POSITION_SENSOR = 0x08
+    UNDERVOLTAGE = 0x10
+    COMMAND_TIMEOUT = 0x20
+    MOTOR_STALL = 0x40
+    INTERNAL = 0x80
+
+
+NO_FAULT = EmaFault(0)
+
+
+@dataclass(frozen=True, slots=True)
+class EmaStatus:
+    """One EMA_STATUS reading."""
+
+    motor_current_a: float
+    """Motor current [A], resolution 0.0125 A, valid -50..50."""
+    clamp_force_n: float
+    """Clamp force [N], resolution 4 N, valid -1000..60000 (negative: sensor offset near 0)."""
+    motor_speed_radps: float
+    """Motor shaft speed [rad/s], resolution 0.5, valid -1000..1000."""
+    temperature_degc: float
+    """Motor winding temperature [degC], resolution 1, valid -40..200."""
+    faults: EmaFault = NO_FAULT
+    """Bits 0-3 of ``EmaFault``."""
+
+
+@dataclass(frozen=True, slots=True)
+class EmaCommand:
+    """One EMA_COMMAND."""
+
+    current_setpoint_a: float
+    """Motor current setpoint [A], resolution 0.002 A, valid -40..40."""
+    mode: EmaMode
+
+
+@dataclass(frozen=True, slots=True)
+class EmaHeartbeat:
+    """One EMA_HEARTBEAT."""
+
+    state: EmaState
+    faults: EmaFault
+    """All of ``EmaFault`` (16 bits on the wire)."""
+    sequence: int
+    """Wraps 255 -> 0; for humans reading a log, not checked."""
+
+
+@dataclass(frozen=True, slots=True)
+class DecodedFrame:
+    """A decoded EMA frame."""
+
+    kind: FrameKind
+    node: int
+    counter: int | None
+    """Alive counter 0..15, None for the heartbeat."""
+    value: EmaStatus | EmaCommand | EmaHeartbeat
+
+
+class RejectCause(enum.Enum):
+    """Why a received frame was rejected; ``FrameValidator`` counts each."""
+
+    UNKNOWN_ID = "unknown_id"
+    """Not an EMA frame id (or an extended id), or a kind this receiver does not take."""
+    UNEXPECTED_NODE = "unexpected_node"
+    """An EMA frame id of a node this receiver does not expect."""
+    WRONG_DLC = "wrong_dlc"
+    BAD_CRC = "bad_crc"
+    OUT_OF_RANGE = "out_of_range"
+    """A decoded value outside the DBC's valid range (or an undefined enum value)."""
+    REPEATED_COUNTER = "repeated_counter"
+    COUNTER_JUMP = "counter_jump"
+    """Alive counter went backwards or skipped more than the tolerated jump."""
+    STALE = "stale"
+    """Frame older than the receiver's bound (or timestamped in the future)."""
+
+
+class FrameError(ProtocolError):
+    """A frame failed to decode; ``cause`` says why."""
+
+    def __init__(self, cause: RejectCause, message: str) -> None:
+        super().__init__(message)
+        self.cause = cause
+
+
+def _load_database() -> Database:
+    text = resources.files("protocols").joinpath("ema.dbc").read_text(encoding="utf-8")
+    return cantools.database.load_string(text, database_format="dbc")
+
+
+DATABASE: Database = _load_database()
+"""The parsed ``ema.dbc``; for tools (``python3 -m cantools decode protocols/ema.dbc``)."""
+
+_STATUS_SIGNALS = {
+    "motor_current_a": "MotorCurrent",
+    "clamp_force_n": "ClampForce",
+    "motor_speed_radps": "MotorSpeed",
+    "temperature_degc": "Temperature",
+}
+
+
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+# AUTOSAR CRC8H2F: polynomial 0x2F, initial value and final XOR 0xFF, not reflected.
+# Chosen over SAE J1850 (0x1D) because it keeps Hamming distance 4 at our 80-bit code word
+# (16-bit data id + 56-bit payload + CRC) where J1850 has 3; docs/protocols.md, tests check it.
+CRC8H2F_POLY = 0x2F
+_CRC_TABLE = _crc8_table(CRC8H2F_POLY)
+
+
+def crc8_h2f(data: bytes | bytearray) -> int:
+    """AUTOSAR CRC8H2F of ``data`` (check value of b"123456789" is 0xDF)."""
+    crc = 0xFF
+    for byte in data:
+        crc = _CRC_TABLE[crc ^ byte]
+    return crc ^ 0xFF
+
+
+def frame_crc(arbitration_id: int, payload_after_crc: bytes | bytearray) -> int:
+    """The E2E CRC of a safety frame: CRC8H2F over the frame id (data id) and bytes 1..DLC-1.
+
+    Covering the id means a frame that arrives under another id (another node's, or another
+    kind's) fails the CRC instead of being taken for that id's data.
+    """
+    return crc8_h2f(arbitration_id.to_bytes(2, "little") + bytes(payload_after_crc))
+
+
+def frame_id(kind: FrameKind, node: int) -> int:
+    """The 11-bit frame id of ``kind`` for wheel ``node`` (0..3)."""
+    if not 0 <= node < NODE_COUNT:
+        raise ProtocolError(f"node {node} outside 0..{NODE_COUNT - 1}")
+    return kind.value + node
+
+
+def parse_frame_id(arbitration_id: int) -> tuple[FrameKind, int]:
+    """(kind, node) of an EMA frame id; FrameError(UNKNOWN_ID) for any other id."""
+    for kind in FrameKind:
+        node = arbitration_id - kind.value
+        if 0 <= node < NODE_COUNT:
+            return kind, node
+    raise FrameError(RejectCause.UNKNOWN_ID, f"frame id 0x{arbitration_id:X} is not an EMA frame")
+
+
+@dataclass(frozen=True, slots=True)
+class _SignalLimits:
+    name: str
+    minimum: float
+    maximum: float
+    raw_low: int
+    raw_high: int
+    scale: float
+    offset: float
+
+
+def _limits(message: Message) -> tuple[_SignalLimits, ...]:
+    out = []
+    for signal in message.signals:
+        half = 1 << (signal.length - 1)
+        raw_low, raw_high = (-half, half - 1) if signal.is_signed else (0, 2 * half - 1)
+        out.append(_SignalLimits(signal.name, float(signal.minimum), float(signal.maximum),
+                                 raw_low, raw_high, float(signal.scale), float(signal.offset)))
+    return tuple(out)
+
+
+# Looked up once: cantools' signal properties are too slow for a 1 kHz loop.
+_MESSAGES: dict[tuple[FrameKind, int], tuple[Message, tuple[_SignalLimits, ...]]] = {}
+for _kind in FrameKind:
+    for _node in range(NODE_COUNT):
+        _msg = DATABASE.get_message_by_frame_id(_kind.value + _node)
+        _MESSAGES[(_kind, _node)] = (_msg, _limits(_msg))
+
+
+def _check_physical(name: str, limits: tuple[_SignalLimits, ...], values: Mapping[str, float],
+                    check_range: bool) -> None:
+    """Refuse NaN/inf, values the wire cannot hold, and (if check_range) values outside the DBC."""
+    for signal in limits:
+        value = values[signal.name]
+        if not math.isfinite(value):
+            raise ProtocolError(f"{name}.{signal.name} = {value} is not finite")
+        raw = round((value - signal.offset) / signal.scale)
+        if not signal.raw_low <= raw <= signal.raw_high:
+            raise ProtocolError(f"{name}.{signal.name} = {value} does not fit the frame")
+        if check_range and not signal.minimum <= value <= signal.maximum:
+            raise ProtocolError(f"{name}.{signal.name} = {value} outside "
+                                f"{signal.minimum}..{signal.maximum}")
+
+
+def _encode_safety(kind: FrameKind, node: int, values: dict[str, float], counter: int,
+                   check_range: bool) -> tuple[int, bytes]:
+    if not 0 <= counter < COUNTER_MODULO:
+        raise ProtocolError(f"alive counter {counter} outside 0..{COUNTER_MODULO - 1}")
+    arbitration_id = frame_id(kind, node)
+    message, limits = _MESSAGES[(kind, node)]
+    values = {"Crc": 0, "AliveCounter": counter, **values}
+    _check_physical(message.name, limits, values, check_range)
+    data = bytearray(message.encode(values, scaling=True, strict=False))
+    data[0] = frame_crc(arbitration_id, data[1:])
+    return arbitration_id, bytes(data)
+
+
+def encode_status(node: int, status: EmaStatus, counter: int, *,
+                  check_range: bool = True) -> tuple[int, bytes]:
+    """(frame id, 8 bytes) of EMA_STATUS for wheel ``node`` with alive counter ``counter``.
+
+    ProtocolError on NaN/inf or an unrepresentable value; also on a value outside the DBC's
+    valid range unless ``check_range`` is False (the emulator injects implausible values so).
+    """
+    values = {signal: getattr(status, field) for field, signal in _STATUS_SIGNALS.items()}
+    values["Faults"] = int(status.faults)
+    return _encode_safety(FrameKind.STATUS, node, values, counter, check_range)
+
+
+def encode_command(node: int, command: EmaCommand, counter: int, *,
+                   check_range: bool = True) -> tuple[int, bytes]:
+    """(frame id, 4 bytes) of EMA_COMMAND; errors as ``encode_status``."""
+    values = {"CurrentSetpoint": command.current_setpoint_a, "Mode": int(command.mode)}
+    return _encode_safety(FrameKind.COMMAND, node, values, counter, check_range)
+
+
+def encode_heartbeat(node: int, heartbeat: EmaHeartbeat) -> tuple[int, bytes]:
+    """(frame id, 4 bytes) of EMA_HEARTBEAT; ProtocolError on a value the frame cannot hold."""
+    arbitration_id = frame_id(FrameKind.HEARTBEAT, node)
+    message, limits = _MESSAGES[(FrameKind.HEARTBEAT, node)]
+    values = {"State": int(heartbeat.state), "FaultWord": int(heartbeat.faults),
+              "Sequence": heartbeat.sequence}
+    _check_physical(message.name, limits, values, check_range=True)
+    return arbitration_id, bytes(message.encode(values, strict=False))
+
+
+def decode_frame(arbitration_id: int, data: bytes | bytearray, *,
+                 is_extended_id: bool = False) -> DecodedFrame:
+    """Decode one received EMA frame, checking id, DLC, CRC and value ranges (not the counter).
+
+    Raises FrameError (a ProtocolError) with the cause; never anything else, whatever the bytes.
+    """
+    if is_extended_id:
+        raise FrameError(RejectCause.UNKNOWN_ID, "EMA frames use 11-bit ids, got an extended id")
+    kind, node = parse_frame_id(arbitration_id)
+    message, limits = _MESSAGES[(kind, node)]
+    if len(data) != message.length:
+        raise FrameError(RejectCause.WRONG_DLC,
+                         f"{message.name} needs DLC {message.length}, got {len(data)}")
+    data = bytes(data)
+    if kind in SAFETY_FRAMES and data[0] != frame_crc(arbitration_id, data[1:]):
+        raise FrameError(RejectCause.BAD_CRC, f"{message.name}: CRC mismatch")
+    raw = message.decode(data, decode_choices=False, scaling=True)
+    for signal in limits:
+        if not signal.minimum <= raw[signal.name] <= signal.maximum:
+            raise FrameError(RejectCause.OUT_OF_RANGE,
+                             f"{message.name}.{signal.name} = {raw[signal.name]} outside "
+                             f"{signal.minimum}..{signal.maximum}")
+    value: EmaStatus | EmaCommand | EmaHeartbeat
+    if kind is FrameKind.STATUS:
+        value = EmaStatus(**{field: float(raw[signal]) for field, signal in
+                             _STATUS_SIGNALS.items()}, faults=EmaFault(int(raw["Faults"])))
+    elif kind is FrameKind.COMMAND:
+        value = EmaCommand(current_setpoint_a=float(raw["CurrentSetpoint"]),
+                           mode=EmaMode(int(raw["Mode"])))
+    else:
+        value = EmaHeartbeat(state=EmaState(int(raw["State"])),
+                             faults=EmaFault(int(raw["FaultWord"])),
+                             sequence=int(raw["Sequence"]))
+    counter = int(raw["AliveCounter"]) if kind in SAFETY_FRAMES else None
+    return DecodedFrame(kind=kind, node=node, counter=counter, value=value)
+
+
+class FrameValidator:
+    """The receiver's gate: only frames that pass every check reach the caller. Pure state machine.
+
+    ``accept`` returns the decoded frame, or None for a rejected one; ``rejected`` counts
+    rejections by cause. Counter rules for safety frames, per (kind, node):
+
+    - the first frame after construction is accepted and sets the reference;
+    - a delta (mod 16) of 1..``max_counter_jump`` is accepted; delta-1 frames count as lost;
+    - delta 0 is REPEATED_COUNTER; any other delta (backwards, or too large) is COUNTER_JUMP,
+      and the rejected frame becomes the new reference, so after a genuine discontinuity
+      (an EMA reboot) the next frame is accepted and a replayed frame costs at most one good one;
+    - frames rejected for any other cause leave the reference untouched.
+
+    Stale: a frame whose age ``now_s - rx_time_s`` exceeds ``max_age_s`` (or is negative) is
+    rejected; ``rx_time_s`` and ``now_s`` must come from the same clock.
+    """
+
+    def __init__(self, expected_nodes: Iterable[int], kinds: Iterable[FrameKind], *,
+                 max_age_s: float, max_counter_jump: int = 3) -> None:
+        """``kinds``: the frames this receiver takes (the controller: STATUS and HEARTBEAT;
+        an EMA: COMMAND). ``max_age_s`` [s]. ``max_counter_jump``: largest accepted counter step,
+        1..15 (3 tolerates two lost frames in a row)."""
+        self.expected_nodes = frozenset(expected_nodes)
+        self.kinds = frozenset(kinds)
+        if not 1 <= max_counter_jump < COUNTER_MODULO:
+            raise ProtocolError(f"max_counter_jump {max_counter_jump} outside 1..15")
+        if not max_age_s > 0:
+            raise ProtocolError(f"max_age_s {max_age_s} must be positive")
+        self.max_age_s = max_age_s
+        self.max_counter_jump = max_counter_jump
+        self.rejected: Counter[RejectCause] = Counter()
+        self.accepted = 0
+        self.lost_frames = 0
+        """Frames missing between accepted ones, from counter steps above 1."""
+        self._last_counter: dict[tuple[FrameKind, int], int] = {}
+        self._last_accept_s: dict[tuple[FrameKind, int], float] = {}
+
+    def accept(self, arbitration_id: int, data: bytes | bytearray, rx_time_s: float,
+               now_s: float, *, is_extended_id: bool = False) -> DecodedFrame | None:
+        """The decoded frame if it passes every check, else None (and the cause is counted)."""
+        try:
+            frame = self._check(arbitration_id, data, rx_time_s, now_s, is_extended_id)
+        except FrameError as error:
+            self.rejected[error.cause] += 1
+            return None
+        self.accepted += 1
+        self._last_accept_s[(frame.kind, frame.node)] = rx_time_s
+        return frame
+
+    def _check(self, arbitration_id: int, data: bytes | bytearray, rx_time_s: float,
+               now_s: float, is_extended_id: bool) -> DecodedFrame:
+        if not is_extended_id:
+            kind, node = parse_frame_id(arbitration_id)
+            if kind not in self.kinds:
+                raise FrameError(RejectCause.UNKNOWN_ID, f"{kind.name} not taken here")
+            if node not in self.expected_nodes:
+                raise FrameError(RejectCause.UNEXPECTED_NODE, f"node {node} not expected")
+        frame = decode_frame(arbitration_id, data, is_extended_id=is_extended_id)
+        age_s = now_s - rx_time_s
+        if not 0.0 <= age_s <= self.max_age_s:  # also catches NaN times
+            raise FrameError(RejectCause.STALE, f"frame age {age_s} s outside 0..{self.max_age_s}")
+        if frame.counter is not None:
+            key = (frame.kind, frame.node)
+            last = self._last_counter.get(key)
+            self._last_counter[key] = frame.counter
+            if last is not None:
+                delta = (frame.counter - last) % COUNTER_MODULO
+                if delta == 0:
+                    raise FrameError(RejectCause.REPEATED_COUNTER, f"counter {frame.counter} again")
+                if delta > self.max_counter_jump:
+                    raise FrameError(RejectCause.COUNTER_JUMP,
+                                     f"counter {last} -> {frame.counter}")
+                self.lost_frames += delta - 1
+        return frame
+
+    def last_accept_s(self, kind: FrameKind, node: int) -> float | None:
+        """Receive time [s] of the last accepted ``kind`` frame of ``node``; None if none yet.
+
+        The daemon's timeout: ``now_s - last_accept_s(...)`` against its bound."""
+        return self._last_accept_s.get((kind, node))
+
+    def counts(self) -> dict[str, int]:
+        """accepted, lost_frames and every reject cause (zeros included), for logs and tests."""
+        out = {"accepted": self.accepted, "lost_frames": self.lost_frames}
+        out.update({cause.value: self.rejected[cause] for cause in RejectCause})
+        return out
+
+
+def frame_bits_worst_case(dlc: int) -> int:
+    """Bits on the wire of a classic CAN data frame with an 11-bit id, worst-case bit stuffing.
+
+    47 fixed bits + 8 per data byte; the 34 + 8*dlc bits from SOF to the end of the CRC are
+    stuffed, at worst one stuff bit per 4 after the first: floor((34 + 8*dlc - 1) / 4).
+    8 bytes -> 135 bits.
+    """
+    if not 0 <= dlc <= 8:
+        raise ProtocolError(f"classic CAN DLC {dlc} outside 0..8")
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+def bus_load(control_rate_hz: float, wheels: int, bitrate_bps: float,
+             heartbeat_rate_hz: float = 10.0) -> float:
+    """Worst-case bus load fraction: one COMMAND and one STATUS per wheel per loop + heartbeats."""
+    bits_per_s = wheels * (control_rate_hz * (frame_bits_worst_case(4) + frame_bits_worst_case(8))
+                           + heartbeat_rate_hz * frame_bits_worst_case(4))
+    return bits_per_s / bitrate_bps
+
+
+@dataclass(frozen=True, slots=True)
+class RawFrame:
+    """One CAN frame as seen on the bus, for logs."""
+
+    timestamp_s: float
+    """Receive or send time [s] (candump prints it as given; use Unix time for can-utils)."""
+    arbitration_id: int
+    data: bytes
+    is_rx: bool = True
+    is_extended_id: bool = False
+
+
+def write_candump_log(path: str | Path, frames: Iterable[RawFrame], channel: str = "can0") -> int:
+    """Write ``frames`` to ``path`` in ``candump -L`` format with python-can; returns the count.
+
+    The file replays with ``canplayer -I FILE`` and reads back with ``can.LogReader``.
+    """
+    if Path(path).suffix != ".log":
+        raise ProtocolError(f"{path}: a candump -L log needs the .log suffix")
+    count = 0
+    with can.Logger(str(path)) as writer:
+        for frame in frames:
+            writer.on_message_received(can.Message(
+                timestamp=frame.timestamp_s, arbitration_id=frame.arbitration_id,
+                data=frame.data, is_extended_id=frame.is_extended_id, is_rx=frame.is_rx,
+                channel=channel))
+            count += 1
+    return count
