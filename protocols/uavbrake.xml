@@ -1,0 +1,77 @@
+<?xml version="1.0"?>
+<mavlink>
+  <!-- uavbrake: anti-skid brake controller on the companion computer.                     -->
+  <!-- Message ids 42650-42659: free in common.xml and in every dialect pymavlink 2.4.50   -->
+  <!-- ships (icarous uses 42000-42099, cubepilot 50001-50005, csAirLink 52000-52001).      -->
+  <!-- Regenerate protocols/generated/uavbrake.py with: python -m protocols.regenerate      -->
+  <include>common.xml</include>
+  <version>1</version>
+  <dialect>0</dialect>
+  <enums>
+    <enum name="UAVBRAKE_MODE">
+      <description>Mode of the aircraft's or one wheel's brake state machine.</description>
+      <entry value="0" name="UAVBRAKE_MODE_STANDBY">
+        <description>In the air: no clamp force.</description>
+      </entry>
+      <entry value="1" name="UAVBRAKE_MODE_ARMED">
+        <description>On the ground, wheels spun up, waiting for a brake demand.</description>
+      </entry>
+      <entry value="2" name="UAVBRAKE_MODE_BRAKING">
+        <description>Anti-skid slip control active.</description>
+      </entry>
+      <entry value="3" name="UAVBRAKE_MODE_LOW_SPEED">
+        <description>Below the slip cut-off speed: non-skid force mode down to a stop.</description>
+      </entry>
+      <entry value="4" name="UAVBRAKE_MODE_FAULT">
+        <description>Degraded: brake released or in the safe fallback, see faults.</description>
+      </entry>
+    </enum>
+    <enum name="UAVBRAKE_FAULT" bitmask="true">
+      <description>Aircraft-level fault flags of BRAKE_STATUS.</description>
+      <entry value="1" name="UAVBRAKE_FAULT_GROUND_SPEED_STALE"/>
+      <entry value="2" name="UAVBRAKE_FAULT_WHEEL_SPEED_STALE"/>
+      <entry value="4" name="UAVBRAKE_FAULT_EMA_STATUS_STALE"/>
+      <entry value="8" name="UAVBRAKE_FAULT_EMA_FAULT"/>
+      <entry value="16" name="UAVBRAKE_FAULT_CAN_REJECTS"/>
+      <entry value="32" name="UAVBRAKE_FAULT_BRAKE_COMMAND_STALE"/>
+      <entry value="64" name="UAVBRAKE_FAULT_IMPLAUSIBLE_INPUT"/>
+      <entry value="128" name="UAVBRAKE_FAULT_LOG_DEGRADED"/>
+      <entry value="256" name="UAVBRAKE_FAULT_DEADLINE_MISS"/>
+    </enum>
+    <enum name="UAVBRAKE_ARM">
+      <description>BRAKE_COMMAND arm field.</description>
+      <entry value="0" name="UAVBRAKE_ARM_DISARM">
+        <description>Release and ignore the demand.</description>
+      </entry>
+      <entry value="1" name="UAVBRAKE_ARM_ARM">
+        <description>Apply the demand once the protections allow.</description>
+      </entry>
+    </enum>
+  </enums>
+  <messages>
+    <message id="42650" name="BRAKE_STATUS">
+      <description>Brake controller telemetry to the ground station, per braked wheel (up to 4; entries beyond wheel_count are 0).</description>
+      <field type="uint64_t" name="time_usec" units="us">Time since the service started.</field>
+      <field type="float" name="reference_speed" units="m/s">Aircraft reference ground speed estimate.</field>
+      <field type="float[4]" name="slip">Longitudinal slip per wheel, 0 free rolling, 1 locked.</field>
+      <field type="float[4]" name="slip_reference">Slip reference per wheel.</field>
+      <field type="float[4]" name="current" units="A">Measured EMA motor current per wheel.</field>
+      <field type="float[4]" name="clamp_force" units="N">Measured clamp force per wheel.</field>
+      <field type="float[4]" name="peak_friction">Estimated peak tyre-runway friction coefficient per wheel.</field>
+      <field type="float[4]" name="optimal_slip">Estimated slip at peak friction per wheel.</field>
+      <field type="uint32_t" name="faults" enum="UAVBRAKE_FAULT" display="bitmask">Aircraft-level fault flags.</field>
+      <field type="uint8_t" name="mode" enum="UAVBRAKE_MODE">Aircraft brake mode.</field>
+      <field type="uint8_t[4]" name="wheel_mode" enum="UAVBRAKE_MODE">Mode per wheel.</field>
+      <field type="uint8_t[4]" name="wheel_faults">EMA fault bits per wheel (EMA_HEARTBEAT FaultWord, low byte).</field>
+      <field type="uint8_t" name="wheel_count">Number of valid wheel entries, 0..4.</field>
+    </message>
+    <message id="42651" name="BRAKE_COMMAND">
+      <description>Brake demand from the autopilot or the pilot, streamed at 10 Hz or more; the brake controller releases when it stops arriving.</description>
+      <field type="uint8_t" name="target_system">System ID.</field>
+      <field type="uint8_t" name="target_component">Component ID of the brake controller.</field>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Sender's time since boot.</field>
+      <field type="float" name="demand">Brake demand, 0 none .. 1 maximum.</field>
+      <field type="uint8_t" name="arm" enum="UAVBRAKE_ARM">Arm or disarm the brake controller.</field>
+    </message>
+  </messages>
+</mavlink>
