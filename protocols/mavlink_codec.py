@@ -431,7 +431,7 @@ class _MAVLink(dialect.MAVLink):
     forgeries from touching the replay state.
     """
 
-    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803 (pymavlink's names)
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         assert self.signing.secret_key is not None
         digest = hashlib.sha256(self.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
         if digest != bytes(msgbuf[-6:]):
@@ -504,7 +504,7 @@ class MavlinkEndpoint:
         while True:
             try:
                 msg = self._mav.parse_char(chunk)
-            except Exception:  # noqa: BLE001 (pymavlink must never take the daemon down)
+            except Exception:  # pymavlink must never take the daemon down
                 self.counters.parser_errors += 1
                 self._mav.buf = bytearray()
                 self._mav.buf_index = 0
