@@ -1,0 +1,255 @@
+"""EMA CAN frames: CRC, round trips, encoder refusals, validator rejections, bus load, logs."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import can
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from protocols import ProtocolError
+from protocols.can_codec import (
+    CRC8H2F_POLY,
+    DATABASE,
+    EmaCommand,
+    EmaFault,
+    EmaHeartbeat,
+    EmaMode,
+    EmaState,
+    EmaStatus,
+    FrameKind,
+    FrameValidator,
+    RawFrame,
+    RejectCause,
+    bus_load,
+    crc8_h2f,
+    decode_frame,
+    encode_command,
+    encode_heartbeat,
+    encode_status,
+    frame_bits_worst_case,
+    frame_id,
+    write_candump_log,
+)
+
+nodes = st.integers(0, 3)
+counters = st.integers(0, 15)
+statuses = st.builds(
+    EmaStatus,
+    motor_current_a=st.floats(-50, 50),
+    clamp_force_n=st.floats(-1000, 60000),
+    motor_speed_radps=st.floats(-1000, 1000),
+    temperature_degc=st.integers(-40, 200).map(float),
+    faults=st.integers(0, 15).map(EmaFault),
+)
+commands = st.builds(EmaCommand, current_setpoint_a=st.floats(-40, 40),
+                     mode=st.sampled_from(EmaMode))
+heartbeats = st.builds(EmaHeartbeat, state=st.sampled_from(EmaState),
+                       faults=st.integers(0, 0xFFFF).map(EmaFault),
+                       sequence=st.integers(0, 255))
+
+
+def test_crc8h2f_check_value() -> None:
+    # AUTOSAR SWS_CRCLibrary: CRC8H2F("123456789") = 0xDF
+    assert crc8_h2f(b"123456789") == 0xDF
+    assert crc8_h2f(bytes([0x00, 0x00, 0x00, 0x00])) == 0x12
+
+
+def _hamming_distance(poly: int, codeword_bits: int) -> int:
+    """Minimum weight of an undetected error pattern of an 8-bit CRC over codeword_bits."""
+    syndromes = []
+    for pos in range(codeword_bits):
+        rem = 1
+        for _ in range(pos):
+            rem <<= 1
+            if rem & 0x100:
+                rem ^= 0x100 | poly
+        syndromes.append(rem)
+    if len(set(syndromes)) < codeword_bits:
+        return 2
+    single = set(syndromes)
+    if any(a ^ b in single for a, b in itertools.combinations(syndromes, 2)):
+        return 3
+    pairs: dict[int, list[tuple[int, int]]] = {}
+    for i, j in itertools.combinations(range(codeword_bits), 2):
+        key = syndromes[i] ^ syndromes[j]
+        if any(len({i, j, a, b}) == 4 for a, b in pairs.get(key, [])):
+            return 4
+        pairs.setdefault(key, []).append((i, j))
+    return 5
+
+
+def test_crc_choice_keeps_hamming_distance_4_on_the_status_frame() -> None:
+    # 16-bit data id + 7 payload bytes + 8-bit CRC = 80-bit code word
+    assert _hamming_distance(CRC8H2F_POLY, 80) == 4
+    assert _hamming_distance(0x1D, 80) == 3  # SAE J1850, the alternative we did not take
+
+
+@given(nodes, statuses, counters)
+def test_status_round_trip(node: int, status: EmaStatus, counter: int) -> None:
+    arbitration_id, data = encode_status(node, status, counter)
+    assert arbitration_id == 0x110 + node and len(data) == 8
+    frame = decode_frame(arbitration_id, data)
+    assert (frame.kind, frame.node, frame.counter) == (FrameKind.STATUS, node, counter)
+    got = frame.value
+    assert isinstance(got, EmaStatus)
+    assert got.motor_current_a == pytest.approx(status.motor_current_a, abs=0.0125 / 2 + 1e-9)
+    assert got.clamp_force_n == pytest.approx(status.clamp_force_n, abs=2 + 1e-9)
+    assert got.motor_speed_radps == pytest.approx(status.motor_speed_radps, abs=0.25 + 1e-9)
+    assert got.temperature_degc == status.temperature_degc
+    assert got.faults == status.faults
+    # the frame is the same after a second trip: quantisation is idempotent
+    assert encode_status(node, got, counter) == (arbitration_id, data)
+    # cantools' own decoder (what `python3 -m cantools decode` uses) agrees
+    assert DATABASE.decode_message(arbitration_id, data)["ClampForce"] == got.clamp_force_n
+
+
+@given(nodes, commands, counters)
+def test_command_round_trip(node: int, command: EmaCommand, counter: int) -> None:
+    arbitration_id, data = encode_command(node, command, counter)
+    assert arbitration_id == 0x100 + node and len(data) == 4
+    frame = decode_frame(arbitration_id, data)
+    assert (frame.kind, frame.node, frame.counter) == (FrameKind.COMMAND, node, counter)
+    assert isinstance(frame.value, EmaCommand)
+    assert frame.value.mode == command.mode
+    assert frame.value.current_setpoint_a == pytest.approx(command.current_setpoint_a,
+                                                           abs=0.001 + 1e-9)
+
+
+@given(nodes, heartbeats)
+def test_heartbeat_round_trip(node: int, heartbeat: EmaHeartbeat) -> None:
+    arbitration_id, data = encode_heartbeat(node, heartbeat)
+    assert arbitration_id == 0x700 + node and len(data) == 4
+    frame = decode_frame(arbitration_id, data)
+    assert frame.value == heartbeat and frame.counter is None
+
+
+@pytest.mark.parametrize("bad", [
+    EmaStatus(math.nan, 0, 0, 20), EmaStatus(0, math.inf, 0, 20),
+    EmaStatus(51.0, 0, 0, 20), EmaStatus(0, 60001, 0, 20), EmaStatus(0, 0, -1001, 20),
+    EmaStatus(0, 0, 0, 201), EmaStatus(0, 0, 0, 20, EmaFault.UNDERVOLTAGE),
+])
+def test_encode_status_refuses(bad: EmaStatus) -> None:
+    with pytest.raises(ProtocolError):
+        encode_status(0, bad, 0)
+
+
+def test_encode_refuses_bad_counter_node_and_setpoint() -> None:
+    with pytest.raises(ProtocolError):
+        encode_command(0, EmaCommand(1.0, EmaMode.CURRENT), 16)
+    with pytest.raises(ProtocolError):
+        encode_command(4, EmaCommand(1.0, EmaMode.CURRENT), 0)
+    with pytest.raises(ProtocolError):
+        encode_command(0, EmaCommand(40.1, EmaMode.CURRENT), 0)
+
+
+def test_unchecked_encoding_lets_the_emulator_send_implausible_values() -> None:
+    arbitration_id, data = encode_status(1, EmaStatus(0, 65000, 0, 20), 0, check_range=False)
+    with pytest.raises(ProtocolError) as info:
+        decode_frame(arbitration_id, data)
+    assert info.value.cause is RejectCause.OUT_OF_RANGE  # type: ignore[attr-defined]
+    with pytest.raises(ProtocolError):  # beyond what 15 bits hold: refused even unchecked
+        encode_status(1, EmaStatus(0, 70000, 0, 20), 0, check_range=False)
+
+
+def test_crc_covers_the_frame_id() -> None:
+    arbitration_id, data = encode_status(0, EmaStatus(1.0, 100.0, 0.0, 20.0), 3)
+    decode_frame(arbitration_id, data)
+    with pytest.raises(ProtocolError) as info:  # the same bytes under node 1's id
+        decode_frame(frame_id(FrameKind.STATUS, 1), data)
+    assert info.value.cause is RejectCause.BAD_CRC  # type: ignore[attr-defined]
+
+
+STATUS = EmaStatus(5.0, 12000.0, 10.0, 40.0)
+
+
+def _status(node: int, counter: int) -> tuple[int, bytes]:
+    return encode_status(node, STATUS, counter)
+
+
+def _validator() -> FrameValidator:
+    return FrameValidator([0, 1], [FrameKind.STATUS, FrameKind.HEARTBEAT], max_age_s=0.01)
+
+
+def test_validator_accepts_a_good_stream_and_tolerates_lost_frames() -> None:
+    validator = _validator()
+    for counter in [14, 15, 0, 1, 3, 6]:  # wraps, then steps of 2 and 3
+        assert validator.accept(*_status(0, counter), rx_time_s=1.0, now_s=1.001) is not None
+    assert validator.accepted == 6 and validator.lost_frames == 3
+    assert sum(validator.rejected.values()) == 0
+    assert validator.last_accept_s(FrameKind.STATUS, 0) == 1.0
+    assert validator.last_accept_s(FrameKind.STATUS, 1) is None
+
+
+def test_validator_rejects_and_counts_every_cause() -> None:
+    validator = _validator()
+    t = 1.0
+
+    def feed(arbitration_id: int, data: bytes, rx: float = t, **kw: bool) -> bool:
+        return validator.accept(arbitration_id, data, rx_time_s=rx, now_s=t, **kw) is not None
+
+    assert feed(*_status(0, 0))
+    arbitration_id, data = _status(0, 1)
+    corrupt = bytes([data[0], data[1], data[2] ^ 0x10, *data[3:]])
+    assert not feed(arbitration_id, corrupt)                       # bad CRC
+    assert not feed(arbitration_id, data[:7])                      # wrong DLC
+    assert not feed(arbitration_id, data, rx=t - 0.02)             # stale
+    assert not feed(arbitration_id, data, rx=t + 0.5)              # from the future
+    assert not feed(0x123, bytes(8))                               # unknown id
+    assert not feed(arbitration_id, data, is_extended_id=True)     # extended id
+    assert not feed(*encode_command(0, EmaCommand(1, EmaMode.CURRENT), 0))  # not taken here
+    assert not feed(*_status(2, 0))                                # unexpected node
+    assert not feed(*encode_status(0, EmaStatus(0, 64000, 0, 20), 1, check_range=False))
+    # none of the above moved the counter reference (still 0): 1 is accepted
+    assert feed(arbitration_id, data)
+    assert not feed(arbitration_id, data)                          # repeated
+    assert not feed(*_status(0, 0))                                # backwards: jump, resync to 0
+    assert feed(*_status(0, 1))                                    # continues from the resync
+    assert not feed(*_status(0, 6))                                # skipped 4: jump
+    assert validator.counts() == {
+        "accepted": 3, "lost_frames": 0, "unknown_id": 3, "unexpected_node": 1, "wrong_dlc": 1,
+        "bad_crc": 1, "out_of_range": 1, "repeated_counter": 1, "counter_jump": 2, "stale": 2,
+    }
+
+
+def test_validator_counters_are_per_node_and_kind() -> None:
+    validator = _validator()
+    assert validator.accept(*_status(0, 5), rx_time_s=0.0, now_s=0.0)
+    assert validator.accept(*_status(1, 5), rx_time_s=0.0, now_s=0.0)  # node 1's own stream
+    heartbeat = encode_heartbeat(0, EmaHeartbeat(EmaState.OPERATIONAL, EmaFault(0), 7))
+    assert validator.accept(*heartbeat, rx_time_s=0.0, now_s=0.0)
+    assert validator.accept(*heartbeat, rx_time_s=0.0, now_s=0.0)  # no counter on a heartbeat
+
+
+def test_validator_refuses_bad_settings() -> None:
+    with pytest.raises(ProtocolError):
+        FrameValidator([0], [FrameKind.STATUS], max_age_s=0.0)
+    with pytest.raises(ProtocolError):
+        FrameValidator([0], [FrameKind.STATUS], max_age_s=1.0, max_counter_jump=16)
+
+
+def test_worst_case_frame_bits_and_bus_load() -> None:
+    # textbook: an 8-byte standard frame is at most 135 bits with stuffing, 111 without
+    assert frame_bits_worst_case(8) == 135
+    assert frame_bits_worst_case(0) == 55
+    # 2 wheels at 500 Hz on 500 kbit/s: 2*500*(95+135) + 2*10*95 = 231,900 bit/s
+    assert bus_load(500, 2, 500e3) == pytest.approx(231_900 / 500e3)
+    assert bus_load(1000, 4, 1e6) > 0.9  # the configuration docs/protocols.md warns about
+
+
+def test_candump_log_reads_back_with_python_can(tmp_path) -> None:
+    frames = [RawFrame(1700000000.0 + i * 0.002, *_status(i % 2, i % 16), is_rx=bool(i % 3))
+              for i in range(20)]
+    path = tmp_path / "ema.log"
+    assert write_candump_log(path, frames, channel="vcan0") == 20
+    first_line = path.read_text().splitlines()[0]
+    assert first_line.startswith("(1700000000.000000) vcan0 110#")
+    back = list(can.LogReader(str(path)))
+    assert [(m.arbitration_id, bytes(m.data)) for m in back] == [
+        (f.arbitration_id, f.data) for f in frames]
+    assert [m.timestamp for m in back] == pytest.approx([f.timestamp_s for f in frames])
+    with pytest.raises(ProtocolError):
+        write_candump_log(tmp_path / "ema.asc", frames)
