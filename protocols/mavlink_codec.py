@@ -268,11 +268,14 @@ STATUSTEXT_MAX_CHARS = 50
 
 
 def build_statustext(severity: int, text: str) -> MAVLinkMessage:
-    """STATUSTEXT; ``severity`` is MAV_SEVERITY (0 emergency .. 7 debug); text cut to 50 chars."""
+    """STATUSTEXT; ``severity`` is MAV_SEVERITY (0 emergency .. 7 debug).
+
+    The field is ASCII: other characters (and control characters) become "?", and the text is
+    cut to 50 characters."""
     if not 0 <= severity <= dialect.MAV_SEVERITY_DEBUG:
         raise ProtocolError(f"MAV_SEVERITY {severity} outside 0..7")
-    return _BUILD.statustext_encode(
-        severity, text.encode("utf-8")[:STATUSTEXT_MAX_CHARS].decode("utf-8", "ignore").encode())
+    ascii_text = "".join(c if " " <= c <= "~" else "?" for c in text[:STATUSTEXT_MAX_CHARS])
+    return _BUILD.statustext_encode(severity, ascii_text.encode("ascii"))
 
 
 def parse_wheel_distance(msg: MAVLinkMessage) -> WheelDistance:

@@ -1,0 +1,261 @@
+"""MAVLink: dialect, round trips of every message used, plausibility, parser counters, signing."""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import all as all_dialects
+
+from protocols import ProtocolError
+from protocols import mavlink_codec as mc
+from protocols.generated import uavbrake as dialect
+from protocols.regenerate import DIALECT_XML, GENERATED_MODULE, generate
+
+KEY = bytes(range(32))
+T0 = mc.signing_timestamp(1_760_000_000.0)
+
+
+def _trip(msg: mc.MAVLinkMessage) -> mc.MAVLinkMessage:
+    """Pack on one endpoint, parse on another: exactly one message comes out."""
+    out = mc.MavlinkEndpoint(1, 191).feed(mc.MavlinkEndpoint(1, 1).pack(msg))
+    assert len(out) == 1
+    return out[0]
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def test_generated_dialect_is_up_to_date(tmp_path) -> None:
+    fresh = tmp_path / "uavbrake.py"
+    generate(fresh, DIALECT_XML)
+    assert fresh.read_bytes() == GENERATED_MODULE.read_bytes(), (
+        "protocols/generated/uavbrake.py is stale: run python -m protocols.regenerate")
+
+
+def test_dialect_ids_are_free_in_every_shipped_dialect() -> None:
+    ours = {dialect.MAVLINK_MSG_ID_BRAKE_STATUS, dialect.MAVLINK_MSG_ID_BRAKE_COMMAND}
+    assert ours == {42650, 42651}
+    assert not ours & set(all_dialects.mavlink_map)
+
+
+@given(st.integers(0, 2**64 - 1),
+       st.lists(st.floats(-1e9, 1e9), min_size=1, max_size=16))
+def test_wheel_distance_round_trip(time_usec: int, distances: list[float]) -> None:
+    got = mc.parse_message(_trip(mc.build_wheel_distance(time_usec, distances)))
+    assert got == mc.WheelDistance(time_usec, tuple(distances))  # float64 on the wire
+
+
+@given(st.integers(0, 2**32 - 1), st.floats(-100, 100), st.floats(-100, 100))
+def test_global_position_int_round_trip(time_boot_ms: int, vx: float, vy: float) -> None:
+    msg = mc.build_global_position_int(time_boot_ms, vx, vy)
+    got = mc.parse_message(_trip(msg))
+    expected = math.hypot(round(vx * 100), round(vy * 100)) / 100
+    assert got == mc.GroundSpeed(time_boot_ms, pytest.approx(expected), "GLOBAL_POSITION_INT")
+    assert abs(got.speed_mps - math.hypot(vx, vy)) <= 0.01  # cm/s quantisation
+
+
+@given(st.floats(0, 150))
+def test_vfr_hud_round_trip(groundspeed: float) -> None:
+    got = mc.parse_message(_trip(mc.build_vfr_hud(groundspeed)))
+    assert got == mc.GroundSpeed(None, _f32(groundspeed), "VFR_HUD")
+
+
+@given(st.integers(0, 2**32 - 1), st.floats(-150, 150))
+def test_scaled_imu_round_trip(time_boot_ms: int, xacc: float) -> None:
+    got = mc.parse_message(_trip(mc.build_scaled_imu(time_boot_ms, xacc)))
+    assert isinstance(got, mc.BodyAccel) and got.source == "SCALED_IMU"
+    assert got.time_usec == time_boot_ms * 1000
+    assert got.accel_x_mps2 == pytest.approx(xacc, abs=mc.STANDARD_GRAVITY_MPS2 * 5e-4 + 1e-9)
+
+
+@given(st.integers(0, 2**64 - 1), st.floats(-150, 150))
+def test_highres_imu_round_trip(time_usec: int, xacc: float) -> None:
+    got = mc.parse_message(_trip(mc.build_highres_imu(time_usec, xacc)))
+    assert got == mc.BodyAccel(time_usec, _f32(xacc), "HIGHRES_IMU")
+
+
+@given(st.sampled_from(mc.LandedState))
+def test_extended_sys_state_round_trip(state: mc.LandedState) -> None:
+    got = mc.parse_message(_trip(mc.build_extended_sys_state(state)))
+    assert got == mc.LandedStateReport(state)
+    assert got.on_ground == (state is mc.LandedState.ON_GROUND)
+
+
+brake_commands = st.builds(mc.BrakeCommand, st.integers(0, 255), st.integers(0, 255),
+                           st.integers(0, 2**32 - 1), st.floats(0, 1), st.booleans())
+
+
+@given(brake_commands)
+def test_brake_command_round_trip(command: mc.BrakeCommand) -> None:
+    got = mc.parse_message(_trip(mc.build_brake_command(command)))
+    assert got == mc.BrakeCommand(command.target_system, command.target_component,
+                                  command.time_boot_ms, _f32(command.demand), command.armed)
+
+
+f32s = st.floats(-1e6, 1e6, width=32)
+wheel_telemetry = st.builds(mc.WheelTelemetry, f32s, f32s, f32s, f32s, f32s, f32s,
+                            st.sampled_from(mc.BrakeMode), st.integers(0, 255))
+
+
+@given(st.builds(mc.BrakeStatus, st.integers(0, 2**64 - 1), f32s, st.sampled_from(mc.BrakeMode),
+                 st.integers(0, 511).map(mc.BrakeFault),
+                 st.lists(wheel_telemetry, max_size=4).map(tuple)))
+def test_brake_status_round_trip(status: mc.BrakeStatus) -> None:
+    assert mc.parse_message(_trip(mc.build_brake_status(status))) == status
+
+
+@given(st.integers(0, 7), st.text(max_size=80))
+def test_statustext_and_heartbeat_round_trip(severity: int, text: str) -> None:
+    got = _trip(mc.build_statustext(severity, text))
+    assert got.severity == severity
+    assert got.text == "".join(c if " " <= c <= "~" else "?" for c in text)[:50]
+    heartbeat = _trip(mc.build_heartbeat())
+    assert heartbeat.type == dialect.MAV_TYPE_ONBOARD_CONTROLLER
+    assert heartbeat.autopilot == dialect.MAV_AUTOPILOT_INVALID
+    assert mc.parse_message(heartbeat) is None  # produced, not consumed
+
+
+def test_parsers_reject_implausible_values() -> None:
+    bad = [
+        dialect.MAVLink_brake_command_message(1, 191, 0, math.nan, 1),
+        dialect.MAVLink_brake_command_message(1, 191, 0, 1.5, 1),
+        dialect.MAVLink_brake_command_message(1, 191, 0, 0.5, 7),
+        dialect.MAVLink_vfr_hud_message(0, -1.0, 0, 0, 0, 0),
+        dialect.MAVLink_vfr_hud_message(0, math.inf, 0, 0, 0, 0),
+        dialect.MAVLink_highres_imu_message(0, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1),
+        dialect.MAVLink_highres_imu_message(0, 1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+        dialect.MAVLink_extended_sys_state_message(0, 9),
+        dialect.MAVLink_wheel_distance_message(0, 0, [0.0] * 16),
+        dialect.MAVLink_wheel_distance_message(0, 1, [math.nan] + [0.0] * 15),
+        dialect.MAVLink_brake_status_message(0, 0, *[[0.0] * 4] * 6, 0, 9, [0] * 4, [0] * 4, 1),
+    ]
+    for msg in bad:
+        with pytest.raises(ProtocolError):
+            mc.parse_message(_trip(msg))
+
+
+def test_builders_refuse_what_the_wire_cannot_carry() -> None:
+    with pytest.raises(ProtocolError):
+        mc.build_global_position_int(0, 400.0, 0.0)
+    with pytest.raises(ProtocolError):
+        mc.build_scaled_imu(0, math.nan)
+    with pytest.raises(ProtocolError):
+        mc.build_wheel_distance(0, [])
+    with pytest.raises(ProtocolError):
+        mc.build_brake_command(mc.BrakeCommand(1, 1, 0, 1.01, True))
+    with pytest.raises(ProtocolError):
+        mc.build_statustext(8, "x")
+
+
+def test_wheel_speeds_from_distances() -> None:
+    a = mc.WheelDistance(1_000_000, (10.0, 20.0))
+    b = mc.WheelDistance(1_100_000, (12.0, 21.0))
+    assert mc.wheel_speeds_mps(a, b) == pytest.approx((20.0, 10.0))
+    with pytest.raises(ProtocolError):
+        mc.wheel_speeds_mps(b, a)
+    with pytest.raises(ProtocolError):
+        mc.wheel_speeds_mps(a, mc.WheelDistance(2_000_000, (1.0,)))
+
+
+def test_brake_command_addressing() -> None:
+    command = mc.BrakeCommand(1, 191, 0, 0.3, True)
+    assert command.is_for(1, 191)
+    assert not command.is_for(1, 192)
+    assert mc.BrakeCommand(0, 0, 0, 0.3, True).is_for(5, 5)
+
+
+def test_parser_counts_garbage_bad_crc_and_unknown_and_splits_across_feeds() -> None:
+    tx = mc.MavlinkEndpoint(1, 1)
+    rx = mc.MavlinkEndpoint(1, 191)
+    good = tx.pack(mc.build_vfr_hud(12.0))
+    corrupt = bytearray(tx.pack(mc.build_vfr_hud(13.0)))
+    corrupt[12] ^= 0xFF
+    unknown = bytearray(tx.pack(mc.build_vfr_hud(14.0)))
+    unknown[7:10] = (0xFFFFFF).to_bytes(3, "little")  # an id no dialect has; CRC then unknowable
+    stream = b"\x00garbage" + good + bytes(corrupt) + good
+    out = []
+    for i in range(0, len(stream), 5):  # arbitrary split points
+        out += rx.feed(stream[i:i + 5])
+    assert [m.groundspeed for m in out] == [12.0, 12.0]
+    assert rx.counters.garbage_bytes == 8
+    assert rx.counters.bad_crc == 1
+    assert rx.feed(bytes(unknown)) == [] and rx.counters.unknown_id == 1
+    assert rx.counters.accepted == 2 and rx.counters.parser_errors == 0
+
+
+def _signed(key: bytes, timestamp: int = T0, system: int = 1, component: int = 1) -> bytes:
+    tx = mc.MavlinkEndpoint(system, component, mc.SigningConfig(key, timestamp))
+    return tx.pack(mc.build_brake_command(mc.BrakeCommand(1, 191, 0, 0.4, True)))
+
+
+def _receiver() -> mc.MavlinkEndpoint:
+    return mc.MavlinkEndpoint(1, 191, mc.SigningConfig(KEY, T0))
+
+
+def test_signing_accepts_the_right_key_and_rejects_unsigned_and_wrong_keys() -> None:
+    rx = _receiver()
+    assert len(rx.feed(_signed(KEY))) == 1
+    unsigned = mc.MavlinkEndpoint(1, 1).pack(mc.build_brake_command(
+        mc.BrakeCommand(1, 191, 0, 0.9, True)))
+    assert rx.feed(unsigned) == []
+    assert rx.feed(_signed(os.urandom(32), T0 + 10)) == []
+    mavlink1 = mc.build_heartbeat().pack(dialect.MAVLink(None, 1, 1), force_mavlink1=True)
+    assert mavlink1[0] == dialect.PROTOCOL_MARKER_V1
+    assert rx.feed(mavlink1) == []  # a MAVLink 1 frame cannot be signed at all
+    c = rx.counters
+    assert (c.accepted, c.unsigned_rejected, c.bad_signature) == (1, 2, 1)
+
+
+def test_signing_rejects_a_replay() -> None:
+    rx = _receiver()
+    frame = _signed(KEY, T0 + 5)
+    assert len(rx.feed(frame)) == 1
+    assert rx.feed(frame) == []
+    assert rx.counters.bad_signature == 1
+
+
+def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream() -> None:
+    forged = _signed(os.urandom(32), T0 + 10**12)
+    genuine = _signed(KEY, T0 + 1)
+    rx = _receiver()
+    assert rx.feed(forged) == [] and len(rx.feed(genuine)) == 1
+    # plain pymavlink 2.4.50 records the forged timestamp first and then drops the genuine one;
+    # if this starts failing, upstream fixed it and mavlink_codec._MAVLink can go
+    plain = dialect.MAVLink(None)
+    plain.robust_parsing = True
+    plain.signing.secret_key = KEY
+    plain.signing.timestamp = T0
+    plain.parse_buffer(forged)
+    assert isinstance(plain.parse_buffer(genuine)[0], dialect.MAVLink_bad_data)
+
+
+def test_allow_unsigned_ids_lets_only_those_through() -> None:
+    rx = mc.MavlinkEndpoint(1, 191, mc.SigningConfig(
+        KEY, T0, allow_unsigned_msgids=frozenset({dialect.MAVLINK_MSG_ID_HEARTBEAT})))
+    tx = mc.MavlinkEndpoint(1, 1)
+    assert len(rx.feed(tx.pack(mc.build_heartbeat()))) == 1
+    assert rx.feed(tx.pack(mc.build_brake_command(mc.BrakeCommand(1, 191, 0, 1.0, True)))) == []
+
+
+def test_outgoing_messages_are_signed_with_increasing_timestamps() -> None:
+    tx = mc.MavlinkEndpoint(1, 191, mc.SigningConfig(KEY, T0))
+    frames = [tx.pack(mc.build_heartbeat()) for _ in range(3)]
+    stamps = [int.from_bytes(f[-12:-6], "little") for f in frames]
+    assert stamps == [T0, T0 + 1, T0 + 2] and tx.signing_timestamp == T0 + 3
+    assert [f[4] for f in frames] == [0, 1, 2]  # sequence numbers advance
+
+
+def test_signing_helpers() -> None:
+    assert mc.signing_timestamp(1420070400.0 + 1.5) == 150_000
+    assert mc.signing_timestamp(0.0) == 0
+    key = mc.key_from_passphrase("hello")
+    assert len(key) == 32
+    assert "secret_key" not in repr(mc.SigningConfig(key, 0))
+    with pytest.raises(ProtocolError):
+        mc.SigningConfig(b"short", 0)
