@@ -143,7 +143,8 @@ class LogHealth:
     """Records that were not JSON-serialisable."""
     bytes_written: int
     """Bytes that reached the file (or stream)."""
-    chunks_closed: int
+    flushes: int
+    """Chunks closed on age, or at close (closes on size happen inside the mcap writer)."""
     fsyncs: int
     queue_depth: int
 
@@ -189,7 +190,7 @@ class LogWriter:
         self._written = 0
         self._lost = 0
         self._unencodable = 0
-        self._chunks = 0
+        self._flushes = 0
         self._fsyncs = 0
         self._error: str | None = None
         self._closed = False
@@ -248,7 +249,7 @@ class LogWriter:
             records_written=self._written, records_dropped=self._dropped,
             records_lost=self._lost, records_unencodable=self._unencodable,
             bytes_written=self._sink.bytes_written if self._sink else 0,
-            chunks_closed=self._chunks, fsyncs=self._fsyncs, queue_depth=self._queue.qsize())
+            flushes=self._flushes, fsyncs=self._fsyncs, queue_depth=self._queue.qsize())
 
     def close(self, timeout_s: float = 10.0) -> LogHealth:
         """Drain the queue, finish the file (summary, footer), close it if we opened it.
@@ -301,7 +302,7 @@ class LogWriter:
             try:
                 if chunk_opened_s is not None and now_s - chunk_opened_s >= self.config.chunk_age_s:
                     writer.flush()
-                    self._chunks += 1
+                    self._flushes += 1
                     chunk_opened_s = None
                     unsynced = True
                 if unsynced and now_s - last_fsync_s >= self.config.fsync_period_s:
@@ -349,6 +350,7 @@ class LogWriter:
                                publish_time=log_time_ns, sequence=self._written)
             self._written += 1
         except Exception as error:  # the writer may close a full chunk here
+            self._lost += 1
             self._degrade(error)
 
     def _fsync(self) -> None:
@@ -371,7 +373,7 @@ class LogWriter:
         if writer is not None and self._error is None:
             try:
                 writer.finish()
-                self._chunks += 1
+                self._flushes += 1
                 self._fsync()
             except Exception as error:
                 self._degrade(error)
