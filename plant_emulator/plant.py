@@ -27,6 +27,8 @@ from plant_emulator.params import GRAVITY_MPS2, FrictionPatch, PlantParams
 
 SLIP_SPEED_FLOOR_MPS = 0.5
 """Below this ground speed the slip denominator is held, so the model stays finite to a stop."""
+RETRACT_HOLD_CURRENT_A = -1.0
+"""Current the EMA's RELEASE mode applies once the screw is on its retract stop [A]."""
 
 
 @dataclass(slots=True)
@@ -116,6 +118,13 @@ class Plant:
         ke = 0.5 * self.params.aircraft.mass_kg * self.speed_mps ** 2
         return ke + sum(0.5 * self.params.wheel.inertia_kgm2 * w * w
                         for w in self.wheel_speed_radps)
+
+    def release_current_a(self, wheel: int) -> float:
+        """What the EMA's own RELEASE mode drives: full reverse current while the pads press,
+        then a small current holding the screw on its retract stop [A]."""
+        if self.clamp_force_n[wheel] > 0.0 or self.motor_angle_rad[wheel] > 0.0:
+            return -self.current_limit_a
+        return RETRACT_HOLD_CURRENT_A
 
     def friction_law(self, wheel: int) -> FrictionLaw:
         """The law under ``wheel`` at the aircraft's current position."""

@@ -126,7 +126,9 @@ def simulate(scenario: Scenario, controller: str = "pid",
             frame.accel_mps2, dt_ctrl, allowed,
             None if gs is None else gs.speed_mps,
             0.0 if gs is None else plant.t_s - gs.measured_at_s)
-        currents = [o.command.current_a for o in outputs]
+        # A negative command is the EMA's RELEASE mode, as the daemon sends it on CAN.
+        currents = [plant.release_current_a(w) if o.command.current_a < 0.0
+                    else o.command.current_a for w, o in enumerate(outputs)]
         v_ref = pipeline.reference.speed_mps
         rec["t_s"].append(plant.t_s)
         rec["speed_mps"].append(plant.speed_mps)
@@ -135,7 +137,7 @@ def simulate(scenario: Scenario, controller: str = "pid",
         rec["slip"].append(list(plant.slip))
         rec["slip_measured"].append([o.slip for o in outputs])
         rec["slip_reference"].append([o.command.slip_reference for o in outputs])
-        rec["current_cmd_a"].append(currents)
+        rec["current_cmd_a"].append([o.command.current_a for o in outputs])
         rec["motor_current_a"].append(list(plant.motor_current_a))
         rec["clamp_force_n"].append(list(plant.clamp_force_n))
         rec["mu"].append(list(plant.mu))

@@ -105,6 +105,50 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_service(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from service.config import load_service_config
+    from service.runner import override, run_service
+
+    cfg = load_service_config(args.config)
+    cfg = override(cfg, loop={"rate_hz": args.rate_hz} if args.rate_hz else {},
+                   controller={"name": args.controller} if args.controller else {})
+    return run_service(cfg, Path(args.log_dir or cfg.log.directory))
+
+
+def _cmd_emulator(args: argparse.Namespace) -> int:
+    from plant_emulator.scenario import load_scenario
+    from service.runner import emulator_node
+
+    scenario = load_scenario(args.scenario)
+    nodes = tuple(range(scenario.plant.aircraft.braked_wheels))
+    node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
+                                args.rate_hz, nodes, args.seed)
+    try:
+        result = node.run()
+    finally:
+        close()
+    text = json.dumps(result.as_dict(), indent=2)
+    if args.result:
+        with open(args.result, "w") as f:
+            f.write(text + "\n")
+    print(text)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from service.runner import run_demo
+
+    demo = run_demo(args.scenario, args.controller, args.seed, Path(args.out), args.config,
+                    progress=print)
+    print((demo.out_dir / "report.md").read_text())
+    print(f"report: {demo.out_dir / 'report.md'}")
+    return 0 if demo.emulator.stopped else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavbrake",
@@ -142,6 +186,60 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--only", action="append", metavar="NAME",
                        help="run only this benchmark; repeat")
     bench.set_defaults(func=_cmd_bench)
+
+    svc = sub.add_parser(
+        "service", help="run the brake controller daemon (what systemd starts)",
+        description="The real-time daemon: MAVLink in (wheel distance, ground speed, IMU, landed "
+                    "state, BRAKE_COMMAND) and out (HEARTBEAT, BRAKE_STATUS, STATUSTEXT, "
+                    "parameters), EMA status in and current commands out on CAN, one MCAP log "
+                    "per run. SIGTERM releases the brakes and closes the log.",
+        epilog="example:\n  uavbrake service --config configs/service.toml --log-dir /tmp/logs\n"
+               "The config file can also be named by $UAVBRAKE_CONFIG; arguments win.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    svc.add_argument("--config", help="service TOML (default: $UAVBRAKE_CONFIG, then "
+                                      "configs/service.toml)")
+    svc.add_argument("--log-dir", help="override [log] directory")
+    svc.add_argument("--rate-hz", type=float, help="override [loop] rate_hz")
+    svc.add_argument("--controller", choices=controllers.names(),
+                     help="override [controller] name")
+    svc.set_defaults(func=_cmd_service)
+
+    emu = sub.add_parser(
+        "emulator", help="run the plant emulator node on real buses",
+        description="The landing gear in software, in real time: plays the autopilot on MAVLink "
+                    "and the EMAs on CAN, lands once, prints the outcome as JSON.",
+        epilog="example (two shells, or two network namespaces):\n"
+               "  uavbrake emulator --scenario dry --mavlink udpout:127.0.0.1:14550 \\\n"
+               "      --can-interface udp_multicast --can-channel 239.74.163.2\n"
+               "  uavbrake service --config my-udp-multicast.toml",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    emu.add_argument("--scenario", default="dry", help="scenario name or path (default: dry)")
+    emu.add_argument("--mavlink", default="udpout:127.0.0.1:14550",
+                     help="pymavlink connection string towards the service")
+    emu.add_argument("--can-interface", default="socketcan",
+                     help="python-can interface (socketcan, udp_multicast, virtual)")
+    emu.add_argument("--can-channel", default="vcan0", help="python-can channel")
+    emu.add_argument("--rate-hz", type=float, default=500.0,
+                     help="tick rate: CAN status and wheel distance per tick (default 500)")
+    emu.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    emu.add_argument("--result", help="also write the JSON result to this file")
+    emu.set_defaults(func=_cmd_emulator)
+
+    demo = sub.add_parser(
+        "demo", help="an emulator-in-the-loop landing with a log and a report (the main job)",
+        description="Runs the emulator and the service together (threads in this process, a "
+                    "python-can virtual bus, MAVLink on UDP loopback), lands once, compares with "
+                    "the lockstep simulator, and writes result.json, report.md and the MCAP log.",
+        epilog="example:\n  uavbrake demo --scenario wet --out out/\n"
+               "While it runs, the printed MAVProxy command reaches the service.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    demo.add_argument("--scenario", default="dry", help="scenario name or path (default: dry)")
+    demo.add_argument("--controller", choices=controllers.names(),
+                      help="override the service config's controller")
+    demo.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    demo.add_argument("--out", default="out", help="output folder (default: out/)")
+    demo.add_argument("--config", help="service TOML (default: configs/service.toml)")
+    demo.set_defaults(func=_cmd_demo)
     return parser
 
 

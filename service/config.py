@@ -68,6 +68,8 @@ class MavlinkConfig:
     """Wheel speed older than this is stale [s]; that wheel is released."""
     max_accel_age_s: float
     """Acceleration older than this is stale [s]; it is then taken as 0."""
+    max_brake_command_age_s: float
+    """No BRAKE_COMMAND for this long: the demand is taken as 0 and the brakes release [s]."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,6 +11,11 @@ Modes per wheel (SAE AIR1739 features in brackets):
 - ``BRAKING``: the slip controller is in command.
 - ``LOW_SPEED``: below ``cutoff_speed_mps`` slip is ill-conditioned (it divides by v), so the
   clamp force at hand-over is held by a force loop down to the stop [low-speed hand-over].
+- ``FAULT``: this wheel's inputs are missing or implausible; its brake is released. It
+  re-enters through ``SPIN_UP`` once the inputs are good again [fault detection].
+
+In ``BRAKING``, a wheel whose slip exceeds ``lock_protection_slip`` is released for that loop, whatever
+the controller asks, and the controller is not stepped [locked-wheel protection].
 """
 
 from __future__ import annotations
@@ -30,7 +35,8 @@ from service.controllers.base import (
     slip,
 )
 
-STANDBY, SPIN_UP, BRAKING, LOW_SPEED = "STANDBY", "SPIN_UP", "BRAKING", "LOW_SPEED"
+STANDBY, SPIN_UP, BRAKING, LOW_SPEED, FAULT = (
+    "STANDBY", "SPIN_UP", "BRAKING", "LOW_SPEED", "FAULT")
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,13 +48,16 @@ class PipelineConfig:
     spin_up_ratio: float
     """Touchdown protection: braking starts once R*omega >= ratio * v_ref [-]."""
     release_current_a: float
-    """Current that retracts the pads in STANDBY and SPIN_UP [A] (negative: release)."""
+    """Command meaning RELEASE (any negative current): the daemon sends EMA mode RELEASE, the
+    simulator applies the EMA's release behaviour [A]."""
     force_hold_gain_apn: float
     """Proportional gain of the low-speed clamp-force hold [A/N]."""
     ground_speed_gain: float
     """Share of each ground-speed residual applied to the reference speed [-], in (0, 1]."""
     ground_speed_history_s: float
     """How far back the reference-speed history reaches to meet late samples [s]."""
+    lock_protection_slip: float
+    """Locked-wheel protection releases a braking wheel above this slip [-]."""
 
     @classmethod
     def load(cls, path: Path) -> PipelineConfig:
@@ -150,11 +159,20 @@ class BrakePipeline:
         self.reference = ReferenceSpeedEstimator(config.ground_speed_gain,
                                                  config.ground_speed_history_s)
         self.modes = [STANDBY] * n_wheels
+        self.lock_releases = [0] * n_wheels
+        """Loops in which locked-wheel protection overrode the controller, per wheel."""
         self._hold_force_n = [0.0] * n_wheels
+
+    def set_gains(self, gains: object) -> None:
+        """Give every wheel's controller new gains (of its own ``Gains`` type), keeping its state."""
+        for c in self.controllers:
+            c.gains = gains  # type: ignore[attr-defined]
 
     def step(self, wheels: Sequence[WheelSensors], accel_mps2: float, dt_s: float,
              brake_allowed: bool, ground_speed_mps: float | None = None,
-             ground_speed_age_s: float = 0.0) -> list[WheelOutput]:
+             ground_speed_age_s: float = 0.0,
+             wheel_ok: Sequence[bool] | None = None) -> list[WheelOutput]:
+        """One loop. ``wheel_ok[w]`` False: wheel w's inputs failed validation (FAULT)."""
         cfg, model = self.config, self.model
         v_ref = self.reference.step(accel_mps2, dt_s, ground_speed_mps, ground_speed_age_s)
         release = WheelCommand(cfg.release_current_a, float("nan"))
@@ -164,9 +182,11 @@ class BrakePipeline:
             lam = float("nan")
             if v_ref is not None and v_ref > 0.0:
                 lam = slip(v_ref, sensors.wheel_speed_radps, model.wheel_radius_m)
-            if not brake_allowed or v_ref is None:
+            if wheel_ok is not None and not wheel_ok[w]:
+                mode = FAULT
+            elif not brake_allowed or v_ref is None:
                 mode = STANDBY
-            elif mode == STANDBY:
+            elif mode in (STANDBY, FAULT):
                 mode = SPIN_UP
             if mode == SPIN_UP and (model.wheel_radius_m * sensors.wheel_speed_radps
                                     >= cfg.spin_up_ratio * v_ref):
@@ -174,7 +194,10 @@ class BrakePipeline:
             if mode == BRAKING and v_ref < cfg.cutoff_speed_mps:
                 mode = LOW_SPEED
                 self._hold_force_n[w] = max(sensors.clamp_force_n, 0.0)
-            if mode == BRAKING:
+            if mode == BRAKING and lam > cfg.lock_protection_slip:
+                self.lock_releases[w] += 1
+                cmd = release
+            elif mode == BRAKING:
                 cmd = self.controllers[w].step(WheelInput(
                     aircraft_speed_mps=v_ref, aircraft_accel_mps2=accel_mps2,
                     wheel_speed_radps=sensors.wheel_speed_radps,

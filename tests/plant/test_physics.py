@@ -46,14 +46,17 @@ def test_rise_time_to_90_percent_of_dry_stop_force(name: str) -> None:
 
 
 def test_full_brake_on_dry_locks_a_wheel_quickly() -> None:
-    r = simulate(load_scenario("dry"), "open-loop", SlipReference("fixed", 0.1))
-    slip = r.trace["slip"][:, 0]
-    t = r.trace["t_s"]
-    onset = load_scenario("dry").plant.initial.brake_onset_s
-    locked = t[(slip > 0.9) & (t >= onset)]
-    assert locked.size > 0
-    assert locked[0] - onset < 0.5
-    assert r.metrics["wheel_lock_time_s"] > 1.0
+    """The plant alone, full current from rest: the wheel must lock within half a second."""
+    p = load_scenario("dry").plant
+    plant = Plant(p)
+    dt = 1.0 / p.plant_rate_hz
+    full = [p.ema.current_limit_a] * plant.n_wheels
+    while plant.wheel_speed_radps[0] > 0.0:
+        plant.step(full, dt)
+        assert plant.t_s < 0.5, "full brake on dry did not lock the wheel within 0.5 s"
+    for _ in range(round(1.0 / dt)):  # and it stays locked while the brake holds it
+        plant.step(full, dt)
+    assert plant.slip[0] == 1.0 and plant.wheel_speed_radps[0] == 0.0
 
 
 def test_no_brake_decelerates_only_by_drag_and_rolling() -> None:

@@ -1,0 +1,246 @@
+"""The emulator node: the plant in real time, speaking the aircraft's MAVLink and CAN.
+
+It plays the autopilot on MAVLink (wheel distance, ground speed with its real latency, IMU
+acceleration, landed state, the brake demand) and the EMAs on CAN (status every loop, heartbeat
+at 10 Hz; motor-current commands in). Like a real EMA it releases on its own when no valid
+command has arrived for ``command_timeout_s``.
+
+Timeline: ``pre_roll_s`` in the air (IN_AIR, ground speed sent, plant frozen), touchdown at
+plant time 0, brake demand from the scenario's brake onset, stop at v <= 0.5 m/s, then
+``post_stop_s`` more before it reports.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+
+from plant_emulator.oracle import STOP_SPEED_MPS, ideal_stop
+from plant_emulator.plant import Plant
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import Sensors
+from protocols import can_codec as cc
+from protocols import mavlink_codec as mc
+from service.metrics import LOCK_SLIP
+from service.transports import MavlinkLink
+
+AUTOPILOT_COMPONENT_ID = 1
+
+
+@dataclass(frozen=True, slots=True)
+class EmulatorSettings:
+    rate_hz: float
+    """Emulator tick rate [Hz]: CAN status and wheel distance per tick (the service's rate)."""
+    nodes: tuple[int, ...]
+    """EMA node id per braked wheel."""
+    pre_roll_s: float = 1.0
+    """Time in the air before touchdown [s]."""
+    post_stop_s: float = 0.5
+    """Time after the stop before the result is reported [s]."""
+    command_timeout_s: float = 0.05
+    """The EMA releases when no valid command arrived for this long [s]."""
+    cutoff_speed_mps: float = 5.0
+    """Wheel lock only counts above this speed [s] (the service's cut-off)."""
+
+
+@dataclass
+class EmulatorResult:
+    stopped: bool
+    stopping_distance_m: float
+    stopping_time_s: float
+    ideal_stopping_distance_m: float
+    braking_efficiency: float
+    max_slip_after_spin_up: float
+    wheel_lock_time_s: float
+    commands_accepted: int
+    command_rejects: dict[str, int]
+    late_ticks: int
+    ticks: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+class EmulatorNode:
+    def __init__(self, scenario: Scenario, mavlink: MavlinkLink, bus: can.BusABC,
+                 settings: EmulatorSettings, seed: int = 0,
+                 clock_s: Callable[[], float] = time.monotonic) -> None:
+        self.scenario = scenario
+        self.mav = mavlink
+        self.bus = bus
+        self.settings = settings
+        self.clock_s = clock_s
+        self.plant = Plant(scenario.plant)
+        self.sensors = Sensors(scenario.plant.sensors, self.plant, seed)
+        n_sub = scenario.plant.plant_rate_hz / settings.rate_hz
+        if abs(n_sub - round(n_sub)) > 1e-9 or n_sub < 1:
+            raise ValueError(f"emulator rate {settings.rate_hz} Hz must divide the plant rate")
+        self.n_sub = round(n_sub)
+        self.validator = cc.FrameValidator(settings.nodes, kinds={cc.FrameKind.COMMAND},
+                                           max_age_s=1.0)
+        self.commands = [0.0] * self.plant.n_wheels
+        self.command_rx_s = [-math.inf] * self.plant.n_wheels
+        self.counters = [0] * self.plant.n_wheels
+        self.heartbeat_seq = 0
+
+    # --- bus I/O -------------------------------------------------------------------------
+    def _drain_commands(self, now_s: float) -> None:
+        while True:
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                return
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            kind_node = None
+            try:
+                kind_node = cc.parse_frame_id(msg.arbitration_id)
+            except cc.ProtocolError:
+                pass
+            if kind_node is not None and kind_node[0] is not cc.FrameKind.COMMAND:
+                continue  # our own status frames looped back (udp_multicast)
+            frame = self.validator.accept(msg.arbitration_id, msg.data, now_s, now_s,
+                                          is_extended_id=msg.is_extended_id)
+            if frame is None or frame.node not in self.settings.nodes:
+                continue
+            w = self.settings.nodes.index(frame.node)
+            cmd = frame.value
+            assert isinstance(cmd, cc.EmaCommand)
+            self.commands[w] = (cmd.current_setpoint_a if cmd.mode is cc.EmaMode.CURRENT
+                                else -1.0 if cmd.mode is cc.EmaMode.RELEASE else 0.0)
+            self.command_rx_s[w] = now_s
+
+    def _send_can(self, arbitration_id: int, data: bytes) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data,
+                                      is_extended_id=False), timeout=0.001)
+        except can.CanError:
+            pass  # a full TX queue drops a status frame; the service's timeout sees it
+
+    # --- the loop ------------------------------------------------------------------------
+    def run(self, should_stop: Callable[[], bool] = lambda: False,
+            progress: Callable[[float, float], None] | None = None) -> EmulatorResult:
+        s, p = self.settings, self.scenario.plant
+        period = 1.0 / s.rate_hz
+        dt_plant = 1.0 / p.plant_rate_hz
+        start = self.clock_s()
+        due = start
+        tick = late = 0
+        onset_state: tuple[float, float, float] | None = None
+        stop_at: tuple[float, float] | None = None
+        spun_up = [p.initial.wheel_slip is not None] * self.plant.n_wheels
+        max_slip = 0.0
+        lock_s = 0.0
+        next_progress = 1.0
+        while not should_stop():
+            now = self.clock_s()
+            mission_s = now - start - s.pre_roll_s  # < 0: still in the air
+            self._drain_commands(now)
+            airborne = mission_s < 0.0
+            if not airborne:
+                # No valid command in time: the EMA releases on its own (EmaState.SAFE).
+                currents = [self.plant.release_current_a(w)
+                            if now - rx > s.command_timeout_s or c < 0.0 else c
+                            for w, (c, rx) in enumerate(zip(self.commands, self.command_rx_s,
+                                                            strict=True))]
+                for _ in range(self.n_sub):
+                    self.plant.step(currents, dt_plant)
+            self._publish(tick, airborne)
+            pl = self.plant
+            braking = pl.t_s >= p.initial.brake_onset_s and not airborne
+            if braking and onset_state is None:
+                onset_state = (pl.t_s, pl.position_m, pl.speed_mps)
+            for w in range(pl.n_wheels):
+                if pl.slip[w] < 0.2:
+                    spun_up[w] = True
+                if spun_up[w] and braking and pl.speed_mps > s.cutoff_speed_mps:
+                    max_slip = max(max_slip, pl.slip[w])
+            if braking and pl.speed_mps > s.cutoff_speed_mps and any(
+                    spun_up[w] and pl.slip[w] > LOCK_SLIP for w in range(pl.n_wheels)):
+                lock_s += period
+            if onset_state is not None and stop_at is None and pl.speed_mps <= STOP_SPEED_MPS:
+                stop_at = (pl.t_s, pl.position_m)
+            if stop_at is not None and pl.t_s - stop_at[0] >= s.post_stop_s:
+                break
+            if pl.t_s >= self.scenario.max_time_s:
+                break
+            if progress is not None and pl.t_s >= next_progress:
+                progress(pl.t_s, pl.speed_mps)
+                next_progress += 1.0
+            tick += 1
+            due += period
+            delay = due - self.clock_s()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:
+                late += 1
+                due = self.clock_s()  # do not try to catch up a burst of ticks
+        return self._result(onset_state, stop_at, max_slip, lock_s, late, tick)
+
+    def _publish(self, tick: int, airborne: bool) -> None:
+        pl, s = self.plant, self.settings
+        frame = self.sensors.sample(pl)
+        # The sender clock counts ticks, in the air and on the ground alike, so every timestamp
+        # (wheel distance, IMU, ground-speed measurement time) is on one clock.
+        t_us = round(tick * 1e6 / s.rate_hz)
+        for w, node in enumerate(s.nodes):
+            status = cc.EmaStatus(
+                motor_current_a=frame.motor_current_a[w], clamp_force_n=frame.clamp_force_n[w],
+                motor_speed_radps=frame.motor_speed_radps[w], temperature_degc=40.0)
+            try:
+                self._send_can(*cc.encode_status(node, status, self.counters[w]))
+            except cc.ProtocolError:
+                continue  # an unrepresentable reading is not sent: the service times out
+            self.counters[w] = (self.counters[w] + 1) % cc.COUNTER_MODULO
+        if tick % max(1, round(self.settings.rate_hz / 10)) == 0:
+            for node in s.nodes:
+                self._send_can(*cc.encode_heartbeat(node, cc.EmaHeartbeat(
+                    cc.EmaState.OPERATIONAL, cc.EmaFault(0), self.heartbeat_seq)))
+            self.heartbeat_seq = (self.heartbeat_seq + 1) % 256
+            landed = mc.LandedState.IN_AIR if airborne else mc.LandedState.ON_GROUND
+            self.mav.send(mc.build_extended_sys_state(landed))
+            demand = 0.0 if airborne or pl.t_s < self.scenario.plant.initial.brake_onset_s \
+                else 1.0
+            self.mav.send(mc.build_brake_command(mc.BrakeCommand(
+                target_system=0, target_component=0, time_boot_ms=t_us // 1000,
+                demand=demand, armed=True)))
+        self.mav.send(mc.build_wheel_distance(
+            t_us, self._wheel_distances_m(self.scenario.plant.wheel.radius_m)))
+        self.mav.send(mc.build_highres_imu(t_us, frame.accel_mps2))
+        # Ground speed: measured on the plant's schedule, sent when its latency has passed.
+        gs = frame.ground_speed
+        if airborne and tick % max(1, round(self.settings.rate_hz / 10)) == 0:
+            self.mav.send(mc.build_global_position_int(t_us // 1000, pl.speed_mps, 0.0))
+        elif gs is not None:
+            measured_us = round(t_us + (gs.measured_at_s - pl.t_s) * 1e6)
+            self.mav.send(mc.build_global_position_int(measured_us // 1000, gs.speed_mps, 0.0))
+
+    def _wheel_distances_m(self, radius_m: float) -> list[float]:
+        """Encoder-quantised cumulative wheel distance [m] (what WHEEL_DISTANCE carries)."""
+        counts_per_rad = self.scenario.plant.sensors.encoder_counts_per_rev / (2.0 * math.pi)
+        return [math.floor(a * counts_per_rad) / counts_per_rad * radius_m
+                for a in self.plant.wheel_angle_rad]
+
+    def _result(self, onset: tuple[float, float, float] | None,
+                stop_at: tuple[float, float] | None, max_slip: float, lock_s: float,
+                late: int, ticks: int) -> EmulatorResult:
+        p = self.scenario.plant
+        if onset is None:
+            onset = (self.plant.t_s, self.plant.position_m, self.plant.speed_mps)
+        ideal = ideal_stop(p, *onset)
+        stopped = stop_at is not None
+        end_t, end_x = stop_at if stopped else (self.plant.t_s, self.plant.position_m)
+        distance = end_x - onset[1]
+        counts = self.validator.counts()
+        return EmulatorResult(
+            stopped=stopped, stopping_distance_m=distance, stopping_time_s=end_t - onset[0],
+            ideal_stopping_distance_m=ideal.distance_m,
+            braking_efficiency=ideal.distance_m / distance if stopped and distance > 0 else 0.0,
+            max_slip_after_spin_up=float(np.float64(max_slip)), wheel_lock_time_s=lock_s,
+            commands_accepted=counts.pop("accepted"), command_rejects=counts,
+            late_ticks=late, ticks=ticks)

@@ -1,0 +1,663 @@
+"""The brake controller daemon: I/O threads, one fixed-rate control thread, fail-safes.
+
+Threads:
+- ``mavlink-rx`` (one per link): parses MAVLink, updates ``Inputs`` and answers the parameter
+  protocol. ``can-rx``: validates EMA frames (CRC, counter, DLC, range) into ``Inputs``.
+  They hand data over by replacing immutable tuples (atomic under the GIL); the control thread
+  never waits for them.
+- the control thread (``run``): absolute deadlines (``due += period``), validation and
+  staleness checks, ``BrakePipeline.step``, CAN commands, log enqueue, telemetry.
+
+Fail-safes (docs/service.md has the table): a wheel whose wheel speed or EMA status is stale,
+NaN or implausible goes to FAULT and its brake is released; without ground speed the reference
+coasts on the accelerometer for ``ground_speed_coast_s``, then every brake is released; no brake
+demand for ``max_brake_command_age_s`` releases too. Release never locks a wheel.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import dataclasses
+import gc
+import math
+import os
+import queue
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import can
+
+from protocols import can_codec as cc
+from protocols import mavlink_codec as mc
+from protocols.generated import uavbrake as dialect
+from protocols.mcap_log import LogWriter, LogWriterConfig
+from service import controllers
+from service.config import ServiceConfig
+from service.controllers.base import ConfigError
+from service.pipeline import (
+    BRAKING,
+    FAULT,
+    LOW_SPEED,
+    SPIN_UP,
+    STANDBY,
+    BrakePipeline,
+    WheelOutput,
+    WheelSensors,
+)
+from service.transports import MavlinkLink
+
+BRAKE_DEMAND_THRESHOLD = 0.05
+"""A brake demand at or below this is no demand [-]."""
+MAX_WHEEL_SPEED_RADPS = 150.0 / 0.3
+"""Faster than a 150 m/s roll is implausible for these wheels [rad/s] (checked with R)."""
+MAX_CLAMP_FORCE_MARGIN = 1.2
+"""A clamp force above 1.2 x the stall force is implausible [-]."""
+SWITCH_INTERVAL_S = 0.0002
+"""GIL switch interval for the service process [s] (CPython's default is 5 ms)."""
+RELEASE_REPEATS = 5
+"""Release commands sent to every EMA on shutdown (one may be lost on the bus)."""
+
+MODE_TO_MAV = {STANDBY: mc.BrakeMode.STANDBY, SPIN_UP: mc.BrakeMode.ARMED,
+               BRAKING: mc.BrakeMode.BRAKING, LOW_SPEED: mc.BrakeMode.LOW_SPEED,
+               FAULT: mc.BrakeMode.FAULT}
+
+
+# --- systemd ------------------------------------------------------------------------------
+class SdNotify:
+    """``sd_notify`` over ``$NOTIFY_SOCKET`` (a datagram socket); a no-op without one."""
+
+    def __init__(self, path: str | None = None) -> None:
+        self.path = path if path is not None else os.environ.get("NOTIFY_SOCKET", "")
+        self._sock: socket.socket | None = None
+        if self.path:
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        usec = os.environ.get("WATCHDOG_USEC", "")
+        self.watchdog_period_s = int(usec) / 2e6 if usec.isdigit() else 0.0
+        """Half of systemd's WatchdogSec, the usual ping period; 0 without a watchdog."""
+
+    def notify(self, text: str) -> None:
+        if self._sock is None:
+            return
+        address = "\0" + self.path[1:] if self.path.startswith("@") else self.path
+        with contextlib.suppress(OSError):
+            self._sock.sendto(text.encode(), address)
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+
+
+# --- inputs handed from the I/O threads -----------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class Stamped:
+    value: Any
+    rx_s: float
+    """Local monotonic receive time [s]."""
+    seq: int
+    """Increments per sample, so the control thread can tell a new one."""
+
+
+class Inputs:
+    """Latest inputs. Each attribute is replaced whole by one writer thread; readers take it
+    once per loop, so they always see a consistent (value, time) pair."""
+
+    def __init__(self, n_wheels: int) -> None:
+        self.wheel_speed: Stamped | None = None
+        """value: tuple of wheel speeds [rad/s]."""
+        self.ground_speed: Stamped | None = None
+        """value: (speed [m/s], sender time of measurement [s])."""
+        self.accel: Stamped | None = None
+        """value: forward acceleration [m/s^2]."""
+        self.landed: Stamped | None = None
+        """value: True on ground."""
+        self.brake: Stamped | None = None
+        """value: (demand 0..1, armed)."""
+        self.ema: list[Stamped | None] = [None] * n_wheels
+        """value: EmaStatus."""
+        self.sender_offset_s = math.inf
+        """min(local rx time - sender time) over the high-rate wheel stream: converts sender
+        timestamps (ground speed measurement time) to local time."""
+
+
+@dataclass
+class Counters:
+    loops: int = 0
+    overruns: int = 0
+    """Loops that started more than one period late (their ticks were skipped)."""
+    deadline_misses: int = 0
+    """Loops whose work ended after the next deadline."""
+    max_lateness_us: float = 0.0
+    mavlink_implausible: int = 0
+    param_rejects: int = 0
+    transitions: int = 0
+
+
+class ParamTable:
+    """The controller gains as MAVLink parameters (<= 16 characters, upper case).
+
+    A set is accepted when finite and within a factor of 10 of the configured value, with the
+    same sign (zero stays zero): wide enough to tune, too narrow to type a decimal point wrong.
+    """
+
+    def __init__(self, gains: Any) -> None:
+        self.gains = gains
+        self.configured = dataclasses.asdict(gains)
+        self.by_param: dict[str, str] = {}
+        for name, value in self.configured.items():
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                continue
+            pid = name.upper()[:16]
+            if pid in self.by_param:
+                raise ConfigError(f"gains {self.by_param[pid]} and {name} share the MAVLink "
+                                  f"parameter name {pid}")
+            self.by_param[pid] = name
+        self.ids = sorted(self.by_param)
+
+    def value(self, pid: str) -> float:
+        return float(getattr(self.gains, self.by_param[pid]))
+
+    def check(self, pid: str, value: float) -> bool:
+        if pid not in self.by_param or not math.isfinite(value):
+            return False
+        ref = float(self.configured[self.by_param[pid]])
+        if ref == 0.0:
+            return value == 0.0
+        ratio = value / ref
+        return 0.1 <= ratio <= 10.0
+
+    def set(self, pid: str, value: float) -> Any:
+        field = self.by_param[pid]
+        kind = type(self.configured[field])
+        self.gains = dataclasses.replace(self.gains, **{field: kind(value)})
+        return self.gains
+
+
+def _mode_of_aircraft(modes: list[str]) -> str:
+    for m in (FAULT, BRAKING, LOW_SPEED, SPIN_UP):
+        if m in modes:
+            return m
+    return STANDBY
+
+
+class Service:
+    """Everything but process set-up: built by ``run_service`` (or a test) with injected links."""
+
+    def __init__(self, cfg: ServiceConfig, links: list[MavlinkLink], bus: can.BusABC,
+                 log_dir: Path, clock_s: Callable[[], float] = time.monotonic,
+                 notifier: SdNotify | None = None,
+                 status: Callable[[str], None] = print) -> None:
+        self.cfg = cfg
+        self.links = links
+        self.bus = bus
+        self.log_dir = log_dir
+        self.clock_s = clock_s
+        self.notifier = notifier or SdNotify("")
+        self.status = status
+        n = cfg.model.braked_wheels
+        self.n_wheels = n
+        self.inputs = Inputs(n)
+        self.counters = Counters()
+        self.period_s = 1.0 / cfg.loop.rate_hz
+        ref = cfg.slip_reference()
+        gains = controllers.load_gains(cfg.controller.name, None, cfg.gains_path())
+        self.params = ParamTable(gains)
+        cls = controllers.controller_class(cfg.controller.name)
+        self.pipeline = BrakePipeline(cfg.model, cfg.pipeline,
+                                      lambda: cls(cfg.model, ref, self.params.gains), n)
+        self._param_updates: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self.validator = cc.FrameValidator(
+            cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT},
+            max_age_s=cfg.can.max_status_age_loops * self.period_s)
+        self._cmd_counter = [0] * n
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._last_wheel_distance: Any = None
+        self._seq = 0
+        self._ground_seq_used = -1
+        self.log: LogWriter | None = None
+        self.log_paths: list[Path] = []
+        self.started_s = clock_s()
+
+    # --- lifecycle -----------------------------------------------------------------------
+    def stop(self) -> None:
+        self._stop.set()
+
+    def start_io(self) -> None:
+        for link in self.links:
+            t = threading.Thread(target=self._mavlink_rx, args=(link,), daemon=True,
+                                 name=f"mavlink-rx {link.connection}")
+            self._threads.append(t)
+        self._threads.append(threading.Thread(target=self._can_rx, daemon=True, name="can-rx"))
+        for t in self._threads:
+            t.start()
+
+    def _open_log(self) -> None:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+        path = self.log_dir / f"uavbrake-{stamp}-{os.getpid()}.mcap"
+        self.log = LogWriter(path, LogWriterConfig(chunk_age_s=self.cfg.log.chunk_age_s,
+                                                   fsync_period_s=self.cfg.log.fsync_period_s))
+        self.log_paths.append(path)
+
+    def _rotate_log_if_full(self) -> None:
+        if self.log is None or self.log.health().bytes_written < self.cfg.log.max_file_bytes:
+            return
+        old = self.log
+        self._open_log()
+        threading.Thread(target=old.close, daemon=True, name="mcap-close").start()
+
+    def event(self, severity: int, text: str, source: str = "service") -> None:
+        """A mode change or a fault: to the log's event channel, STATUSTEXT, and the status
+        callback (stderr/journal)."""
+        t_s = self.clock_s() - self.started_s
+        if self.log is not None:
+            self.log.write_event(t_s, severity, source, text)
+        msg = mc.build_statustext(severity, text)
+        for link in self.links:
+            link.send(msg)
+        self.status(f"[{t_s:8.3f}] {text}")
+
+    # --- I/O threads -----------------------------------------------------------------------
+    def _mavlink_rx(self, link: MavlinkLink) -> None:
+        while not self._stop.is_set():
+            for msg in link.poll(0.05):
+                now = self.clock_s()
+                try:
+                    self._on_mavlink(link, msg, now)
+                except mc.ProtocolError:
+                    self.counters.mavlink_implausible += 1
+
+    def _on_mavlink(self, link: MavlinkLink, msg: Any, now: float) -> None:
+        kind = msg.get_type()
+        if kind.startswith("PARAM_"):
+            self._on_param(link, msg)
+            return
+        parsed = mc.parse_message(msg)
+        if parsed is None:
+            return
+        self._seq += 1
+        inp = self.inputs
+        if isinstance(parsed, mc.WheelDistance):
+            sender_s = parsed.time_usec * 1e-6
+            # The least (receive - send) time is the clock offset plus the shortest transport
+            # delay; it may creep up by 1 % of elapsed time so it follows a slower sender clock.
+            last = inp.wheel_speed.rx_s if inp.wheel_speed is not None else now
+            inp.sender_offset_s = min(inp.sender_offset_s + 0.01 * (now - last), now - sender_s)
+            prev, self._last_wheel_distance = self._last_wheel_distance, parsed
+            if prev is not None and len(parsed.distances_m) >= self.n_wheels:
+                speeds = mc.wheel_speeds_mps(prev, parsed)
+                r = self.cfg.model.wheel_radius_m
+                inp.wheel_speed = Stamped(tuple(v / r for v in speeds[:self.n_wheels]), now,
+                                          self._seq)
+        elif isinstance(parsed, mc.GroundSpeed):
+            measured = (parsed.time_boot_ms * 1e-3 if parsed.time_boot_ms is not None
+                        else None)
+            inp.ground_speed = Stamped((parsed.speed_mps, measured), now, self._seq)
+        elif isinstance(parsed, mc.BodyAccel):
+            inp.accel = Stamped(parsed.accel_x_mps2, now, self._seq)
+        elif isinstance(parsed, mc.LandedStateReport):
+            inp.landed = Stamped(parsed.on_ground, now, self._seq)
+        elif isinstance(parsed, mc.BrakeCommand):
+            if parsed.is_for(self.cfg.mavlink.system_id, self.cfg.mavlink.component_id):
+                inp.brake = Stamped((parsed.demand, parsed.armed), now, self._seq)
+
+    def _param_value(self, pid: str, index: int) -> Any:
+        return dialect.MAVLink_param_value_message(
+            pid.encode(), self.params.value(pid), dialect.MAV_PARAM_TYPE_REAL32,
+            len(self.params.ids), index)
+
+    def _on_param(self, link: MavlinkLink, msg: Any) -> None:
+        kind = msg.get_type()
+        if getattr(msg, "target_system", 0) not in (0, self.cfg.mavlink.system_id) or \
+                getattr(msg, "target_component", 0) not in (0, self.cfg.mavlink.component_id):
+            return
+        ids = self.params.ids
+        if kind == "PARAM_REQUEST_LIST":
+            for i, pid in enumerate(ids):
+                link.send(self._param_value(pid, i))
+        elif kind == "PARAM_REQUEST_READ":
+            pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            pid = pid.rstrip("\0")
+            if msg.param_index >= 0 and msg.param_index < len(ids):
+                pid = ids[msg.param_index]
+            if pid in ids:
+                link.send(self._param_value(pid, ids.index(pid)))
+        elif kind == "PARAM_SET":
+            pid = (msg.param_id if isinstance(msg.param_id, str)
+                   else msg.param_id.decode()).rstrip("\0")
+            if pid not in ids:
+                return
+            if self.params.check(pid, float(msg.param_value)):
+                gains = self.params.set(pid, float(msg.param_value))
+                self._param_updates.put((pid, float(msg.param_value), gains))
+            else:
+                self.counters.param_rejects += 1
+            reply = self._param_value(pid, ids.index(pid))  # the new value, or the unchanged one
+            for out in self.links:
+                out.send(reply)
+
+    def _can_rx(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=0.05)
+            except can.CanError:
+                continue
+            if msg is None or msg.is_error_frame or msg.is_remote_frame:
+                continue
+            now = self.clock_s()
+            try:
+                kind, node = cc.parse_frame_id(msg.arbitration_id)
+                if kind is cc.FrameKind.COMMAND:
+                    continue  # our own commands looped back (udp_multicast)
+            except cc.ProtocolError:
+                pass  # the validator counts it
+            frame = self.validator.accept(msg.arbitration_id, msg.data, now, now,
+                                          is_extended_id=msg.is_extended_id)
+            if frame is None or frame.kind is not cc.FrameKind.STATUS:
+                continue
+            w = self.cfg.can.nodes.index(frame.node)
+            self._seq += 1
+            self.inputs.ema[w] = Stamped(frame.value, now, self._seq)
+
+    # --- the control loop ------------------------------------------------------------------
+    def _validate(self, now: float) -> tuple[list[WheelSensors], list[bool], float, bool,
+                                                 float | None, float, int]:
+        """This loop's sensors, which wheels are usable, accel, whether braking is allowed,
+        a new ground-speed sample (or None) with its age, and the fault bits."""
+        cfg, inp = self.cfg, self.inputs
+        faults = mc.BrakeFault(0)
+        ws = inp.wheel_speed
+        wheel_speed_ok = ws is not None and now - ws.rx_s <= cfg.mavlink.max_wheel_speed_age_s
+        if not wheel_speed_ok:
+            faults |= mc.BrakeFault.WHEEL_SPEED_STALE
+        sensors: list[WheelSensors] = []
+        ok: list[bool] = []
+        stall = cfg.model.stall_clamp_force_n * MAX_CLAMP_FORCE_MARGIN
+        max_omega = MAX_WHEEL_SPEED_RADPS
+        for w in range(self.n_wheels):
+            ema = inp.ema[w]
+            ema_ok = ema is not None and now - ema.rx_s <= cfg.can.max_status_age_loops * \
+                self.period_s
+            if not ema_ok:
+                faults |= mc.BrakeFault.EMA_STATUS_STALE
+            omega = ws.value[w] if ws is not None else math.nan
+            st = ema.value if ema is not None else None
+            vals = (omega, st.motor_current_a if st else math.nan,
+                    st.clamp_force_n if st else math.nan, st.motor_speed_radps if st else math.nan)
+            plausible = all(math.isfinite(v) for v in vals) and 0.0 <= omega <= max_omega and \
+                vals[2] <= stall
+            if ema_ok and wheel_speed_ok and not plausible:
+                faults |= mc.BrakeFault.IMPLAUSIBLE_INPUT
+            if st is not None and st.faults:
+                faults |= mc.BrakeFault.EMA_FAULT
+            sensors.append(WheelSensors(*(v if math.isfinite(v) else 0.0 for v in vals)))
+            ok.append(bool(ema_ok and wheel_speed_ok and plausible and not (st and st.faults)))
+        acc = inp.accel
+        accel = acc.value if acc is not None and now - acc.rx_s <= cfg.mavlink.max_accel_age_s \
+            else 0.0
+        gs = inp.ground_speed
+        sample, age = None, 0.0
+        gs_age = math.inf
+        if gs is not None:
+            speed, measured = gs.value
+            local_measured = (measured + inp.sender_offset_s
+                              if measured is not None and math.isfinite(inp.sender_offset_s)
+                              else gs.rx_s)
+            gs_age = now - local_measured
+            if gs.seq != self._ground_seq_used and gs_age <= cfg.mavlink.max_ground_speed_age_s:
+                sample, age = speed, max(gs_age, 0.0)
+                self._ground_seq_used = gs.seq
+        if gs_age > cfg.mavlink.max_ground_speed_age_s:
+            faults |= mc.BrakeFault.GROUND_SPEED_STALE
+        coasting_too_long = gs_age > cfg.mavlink.ground_speed_coast_s
+        br = inp.brake
+        demand_ok = br is not None and now - br.rx_s <= cfg.mavlink.max_brake_command_age_s
+        if br is not None and not demand_ok:
+            faults |= mc.BrakeFault.BRAKE_COMMAND_STALE
+        on_ground = inp.landed is not None and bool(inp.landed.value)
+        allowed = bool(on_ground and demand_ok and br is not None and br.value[1]
+                       and br.value[0] > BRAKE_DEMAND_THRESHOLD and not coasting_too_long)
+        if coasting_too_long and on_ground:
+            ok = [False] * self.n_wheels
+        return sensors, ok, accel, allowed, sample, age, int(faults)
+
+    def _send_commands(self, outputs: list[WheelOutput]) -> None:
+        for w, out in enumerate(outputs):
+            node = self.cfg.can.nodes[w]
+            if out.mode in (BRAKING, LOW_SPEED) and out.command.current_a >= 0.0:
+                cmd = cc.EmaCommand(out.command.current_a, cc.EmaMode.CURRENT)
+            else:
+                cmd = cc.EmaCommand(0.0, cc.EmaMode.RELEASE)
+            self._send_frame(node, cmd, w)
+
+    def _send_frame(self, node: int, cmd: cc.EmaCommand, w: int) -> None:
+        arb, data = cc.encode_command(node, cmd, self._cmd_counter[w])
+        self._cmd_counter[w] = (self._cmd_counter[w] + 1) % cc.COUNTER_MODULO
+        try:
+            self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False),
+                          timeout=0.0005)
+        except can.CanError:
+            pass  # the EMA's own command timeout releases if this persists
+
+    def release_all(self) -> None:
+        for _ in range(RELEASE_REPEATS):
+            for w, node in enumerate(self.cfg.can.nodes):
+                self._send_frame(node, cc.EmaCommand(0.0, cc.EmaMode.RELEASE), w)
+
+    def _telemetry(self, outputs: list[WheelOutput], faults: int, t_s: float) -> None:
+        state = [c.state() for c in self.pipeline.controllers]
+        wheels = []
+        for w, out in enumerate(outputs):
+            ema = self.inputs.ema[w]
+            wheels.append(mc.WheelTelemetry(
+                slip=out.slip if math.isfinite(out.slip) else math.nan,
+                slip_reference=out.command.slip_reference,
+                current_a=out.command.current_a,
+                clamp_force_n=ema.value.clamp_force_n if ema else math.nan,
+                peak_friction=state[w].get("peak_friction", math.nan),
+                optimal_slip=state[w].get("optimal_slip", math.nan),
+                mode=MODE_TO_MAV[out.mode], ema_faults=int(ema.value.faults) if ema else 0))
+        v_ref = self.pipeline.reference.speed_mps
+        msg = mc.build_brake_status(mc.BrakeStatus(
+            time_usec=round(t_s * 1e6), reference_speed_mps=v_ref if v_ref is not None
+            else math.nan, mode=MODE_TO_MAV[_mode_of_aircraft([o.mode for o in outputs])],
+            faults=mc.BrakeFault(faults), wheels=tuple(wheels)))
+        for link in self.links:
+            link.send(msg)
+
+    def _record(self, index: int, start_ns: int, compute_us: float, lateness_us: float,
+                t_s: float, now: float, sensors: list[WheelSensors], accel: float,
+                outputs: list[WheelOutput], faults: int) -> dict[str, Any]:
+        inp = self.inputs
+        age = (lambda s: now - s.rx_s if s is not None else math.inf)  # noqa: E731
+        v_ref = self.pipeline.reference.speed_mps
+        return {
+            "t_s": t_s,
+            "loop": {"index": index, "start_ns": start_ns, "compute_us": compute_us,
+                     "lateness_us": lateness_us, "overruns": self.counters.overruns},
+            "aircraft": {"speed_mps": math.nan if v_ref is None else v_ref,
+                         "speed_age_s": age(inp.ground_speed), "accel_mps2": accel,
+                         "accel_age_s": age(inp.accel),
+                         "mode": _mode_of_aircraft([o.mode for o in outputs]),
+                         "faults": faults},
+            "wheels": [{
+                "wheel_speed_radps": s.wheel_speed_radps, "wheel_speed_age_s":
+                    age(inp.wheel_speed), "motor_current_a": s.motor_current_a,
+                "clamp_force_n": s.clamp_force_n, "motor_speed_radps": s.motor_speed_radps,
+                "ema_age_s": age(inp.ema[w]), "slip": o.slip,
+                "slip_reference": o.command.slip_reference, "current_cmd_a": o.command.current_a,
+                "mode": o.mode, "controller": c.state()}
+                for w, (s, o, c) in enumerate(zip(sensors, outputs, self.pipeline.controllers,
+                                                  strict=True))],
+        }
+
+    def run(self, max_loops: int | None = None) -> Counters:
+        """The control loop, until ``stop()`` (or ``max_loops``). Releases the brakes on exit."""
+        cfg = self.cfg
+        self._open_log()
+        assert self.log is not None
+        self.event(dialect.MAV_SEVERITY_INFO,
+                   f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up")
+        self.notifier.notify("READY=1\nSTATUS=control loop running")
+        period = self.period_s
+        clock = self.clock_s
+        due = clock()
+        next_status = due
+        next_heartbeat = due
+        next_watchdog = due
+        misses_since_ping = 0
+        last_modes = [STANDBY] * self.n_wheels
+        index = 0
+        status_period = 1.0 / cfg.mavlink.brake_status_rate_hz
+        try:
+            while not self._stop.is_set() and (max_loops is None or index < max_loops):
+                start = clock()
+                lateness = start - due
+                if lateness > period:  # skip the ticks we cannot make up
+                    skipped = int(lateness / period)
+                    self.counters.overruns += skipped
+                    due += skipped * period
+                while True:
+                    try:
+                        pid, value, gains = self._param_updates.get_nowait()
+                    except queue.Empty:
+                        break
+                    self.pipeline.set_gains(gains)
+                    self.event(dialect.MAV_SEVERITY_NOTICE, f"param {pid} = {value:g}", "param")
+                sensors, ok, accel, allowed, gs, gs_age, faults = self._validate(start)
+                outputs = self.pipeline.step(sensors, accel, period, allowed, gs, gs_age, ok)
+                self._send_commands(outputs)
+                modes = [o.mode for o in outputs]
+                if modes != last_modes:
+                    self.counters.transitions += 1
+                    for w, (old, new) in enumerate(zip(last_modes, modes, strict=True)):
+                        if old != new:
+                            sev = (dialect.MAV_SEVERITY_WARNING if new == FAULT
+                                   else dialect.MAV_SEVERITY_INFO)
+                            self.event(sev, f"wheel {w}: {old} -> {new} faults 0x{faults:x}")
+                    last_modes = modes
+                t_s = start - self.started_s
+                if self.log.health().degraded:
+                    faults |= int(mc.BrakeFault.LOG_DEGRADED)
+                if start >= next_status:
+                    self._telemetry(outputs, faults, t_s)
+                    next_status += status_period
+                if start >= next_heartbeat:
+                    hb = mc.build_heartbeat()
+                    for link in self.links:
+                        link.send(hb)
+                    next_heartbeat += 1.0
+                    self._rotate_log_if_full()
+                end = clock()
+                compute_us = (end - start) * 1e6
+                self.log.write_loop(self._record(
+                    index, time.monotonic_ns(), compute_us, lateness * 1e6, t_s, start, sensors,
+                    accel, outputs, faults))
+                self.counters.loops += 1
+                self.counters.max_lateness_us = max(self.counters.max_lateness_us,
+                                                    lateness * 1e6)
+                due += period
+                if end > due:
+                    self.counters.deadline_misses += 1
+                    misses_since_ping += 1
+                if self.notifier.watchdog_period_s and end >= next_watchdog:
+                    # Only a loop that meets its deadlines keeps systemd's watchdog quiet.
+                    if misses_since_ping == 0:
+                        self.notifier.notify("WATCHDOG=1")
+                    misses_since_ping = 0
+                    next_watchdog = end + self.notifier.watchdog_period_s
+                index += 1
+                if cfg.loop.gc_freeze and index % round(5.0 / period) == 0 and all(
+                        m == STANDBY for m in modes):
+                    gc.collect()  # only while nothing is braking: a collection takes ms
+                delay = due - clock()
+                if delay > 0:
+                    time.sleep(delay)
+        finally:
+            self.release_all()
+            self.notifier.notify("STOPPING=1")
+            self.event(dialect.MAV_SEVERITY_NOTICE, "uavbrake stopping: brakes released")
+            self._stop.set()
+            for t in self._threads:
+                t.join(timeout=1.0)
+            self.log.close()
+        return self.counters
+
+
+# --- process set-up -------------------------------------------------------------------------
+def read_signing_key(path: str) -> bytes:
+    """The 32-byte key from ``path`` (raw or 64 hex characters). Refuses a file that anyone
+    but its owner can read."""
+    p = Path(path)
+    try:
+        st = p.stat()
+        raw = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"signing key file {path}: {e.strerror}") from None
+    if st.st_mode & 0o077:
+        raise ConfigError(f"signing key file {path} is readable by group or others (mode "
+                          f"{st.st_mode & 0o777:o}); chmod 600 it")
+    text = raw.strip()
+    if len(raw) == 32:
+        return raw
+    try:
+        key = bytes.fromhex(text.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise ConfigError(f"signing key file {path}: need 32 raw bytes or 64 hex characters")
+    return key
+
+
+def realtime_setup(cfg: ServiceConfig, warn: Callable[[str], None]) -> None:
+    """SCHED_FIFO, mlockall and GC control where permitted; a warning where not.
+
+    The GIL switch interval drops from 5 ms to 0.2 ms so the control thread, when it wakes,
+    takes the interpreter from an I/O thread within a fraction of a loop period."""
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    if cfg.loop.sched_fifo_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.loop.sched_fifo_priority))
+        except (PermissionError, OSError) as e:
+            warn(f"SCHED_FIFO {cfg.loop.sched_fifo_priority} not permitted ({e}); "
+                 f"running SCHED_OTHER")
+    if cfg.loop.mlockall:
+        libc = ctypes.CDLL(None, use_errno=True)
+        mcl_current, mcl_future = 1, 2
+        if libc.mlockall(mcl_current | mcl_future) != 0:
+            warn(f"mlockall failed ({os.strerror(ctypes.get_errno())}); pages may fault")
+    if cfg.loop.gc_freeze:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+
+
+def make_links(cfg: ServiceConfig) -> list[MavlinkLink]:
+    signing = None
+    if cfg.mavlink.signing_key_file:
+        key = read_signing_key(cfg.mavlink.signing_key_file)
+        signing = mc.SigningConfig(secret_key=key,
+                                   initial_timestamp=mc.signing_timestamp(time.time()))
+    links = [MavlinkLink(cfg.mavlink.connection, mc.MavlinkEndpoint(
+        cfg.mavlink.system_id, cfg.mavlink.component_id, signing))]
+    if cfg.mavlink.gcs_connection:
+        links.append(MavlinkLink(cfg.mavlink.gcs_connection, mc.MavlinkEndpoint(
+            cfg.mavlink.system_id, cfg.mavlink.component_id, signing)))
+    return links
+
+
+def install_signal_handlers(service: Service) -> None:
+    def handler(signum: int, _frame: Any) -> None:
+        service.stop()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
