@@ -12,6 +12,7 @@ plant time 0, brake demand from the scenario's brake onset, stop at v <= 0.5 m/s
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -28,7 +29,7 @@ from plant_emulator.sensors import Sensors
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from service.metrics import LOCK_SLIP
-from service.transports import MavlinkLink
+from service.transports import MavlinkLink, frame_kind
 
 AUTOPILOT_COMPONENT_ID = 1
 
@@ -97,13 +98,8 @@ class EmulatorNode:
                 return
             if msg.is_error_frame or msg.is_remote_frame:
                 continue
-            kind_node = None
-            try:
-                kind_node = cc.parse_frame_id(msg.arbitration_id)
-            except cc.ProtocolError:
-                pass
-            if kind_node is not None and kind_node[0] is not cc.FrameKind.COMMAND:
-                continue  # our own status frames looped back (udp_multicast)
+            if frame_kind(msg.arbitration_id) in (cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT):
+                continue  # our own frames looped back (udp_multicast)
             frame = self.validator.accept(msg.arbitration_id, msg.data, now_s, now_s,
                                           is_extended_id=msg.is_extended_id)
             if frame is None or frame.node not in self.settings.nodes:
@@ -116,11 +112,10 @@ class EmulatorNode:
             self.command_rx_s[w] = now_s
 
     def _send_can(self, arbitration_id: int, data: bytes) -> None:
-        try:
+        # A full TX queue drops a status frame; the service's staleness check sees it.
+        with contextlib.suppress(can.CanError):
             self.bus.send(can.Message(arbitration_id=arbitration_id, data=data,
                                       is_extended_id=False), timeout=0.001)
-        except can.CanError:
-            pass  # a full TX queue drops a status frame; the service's timeout sees it
 
     # --- the loop ------------------------------------------------------------------------
     def run(self, should_stop: Callable[[], bool] = lambda: False,

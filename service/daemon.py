@@ -53,7 +53,7 @@ from service.pipeline import (
     WheelOutput,
     WheelSensors,
 )
-from service.transports import MavlinkLink
+from service.transports import MavlinkLink, frame_kind
 
 BRAKE_DEMAND_THRESHOLD = 0.05
 """A brake demand at or below this is no demand [-]."""
@@ -306,9 +306,9 @@ class Service:
             inp.accel = Stamped(parsed.accel_x_mps2, now, self._seq)
         elif isinstance(parsed, mc.LandedStateReport):
             inp.landed = Stamped(parsed.on_ground, now, self._seq)
-        elif isinstance(parsed, mc.BrakeCommand):
-            if parsed.is_for(self.cfg.mavlink.system_id, self.cfg.mavlink.component_id):
-                inp.brake = Stamped((parsed.demand, parsed.armed), now, self._seq)
+        elif isinstance(parsed, mc.BrakeCommand) and parsed.is_for(
+                self.cfg.mavlink.system_id, self.cfg.mavlink.component_id):
+            inp.brake = Stamped((parsed.demand, parsed.armed), now, self._seq)
 
     def _param_value(self, pid: str, index: int) -> Any:
         return dialect.MAVLink_param_value_message(
@@ -354,12 +354,8 @@ class Service:
             if msg is None or msg.is_error_frame or msg.is_remote_frame:
                 continue
             now = self.clock_s()
-            try:
-                kind, node = cc.parse_frame_id(msg.arbitration_id)
-                if kind is cc.FrameKind.COMMAND:
-                    continue  # our own commands looped back (udp_multicast)
-            except cc.ProtocolError:
-                pass  # the validator counts it
+            if frame_kind(msg.arbitration_id) is cc.FrameKind.COMMAND:
+                continue  # our own commands looped back (udp_multicast)
             frame = self.validator.accept(msg.arbitration_id, msg.data, now, now,
                                           is_extended_id=msg.is_extended_id)
             if frame is None or frame.kind is not cc.FrameKind.STATUS:
@@ -442,11 +438,10 @@ class Service:
     def _send_frame(self, node: int, cmd: cc.EmaCommand, w: int) -> None:
         arb, data = cc.encode_command(node, cmd, self._cmd_counter[w])
         self._cmd_counter[w] = (self._cmd_counter[w] + 1) % cc.COUNTER_MODULO
-        try:
+        # A refused send is not retried: the EMA's own command timeout releases if it persists.
+        with contextlib.suppress(can.CanError):
             self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False),
                           timeout=0.0005)
-        except can.CanError:
-            pass  # the EMA's own command timeout releases if this persists
 
     def release_all(self) -> None:
         for _ in range(RELEASE_REPEATS):

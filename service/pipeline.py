@@ -14,8 +14,8 @@ Modes per wheel (SAE AIR1739 features in brackets):
 - ``FAULT``: this wheel's inputs are missing or implausible; its brake is released. It
   re-enters through ``SPIN_UP`` once the inputs are good again [fault detection].
 
-In ``BRAKING``, a wheel whose slip exceeds ``lock_protection_slip`` is released for that loop, whatever
-the controller asks, and the controller is not stepped [locked-wheel protection].
+In ``BRAKING``, a wheel whose slip exceeds ``lock_protection_slip`` is released for that loop,
+whatever the controller asks, and the controller is not stepped [locked-wheel protection].
 """
 
 from __future__ import annotations
@@ -164,7 +164,7 @@ class BrakePipeline:
         self._hold_force_n = [0.0] * n_wheels
 
     def set_gains(self, gains: object) -> None:
-        """Give every wheel's controller new gains (of its own ``Gains`` type), keeping its state."""
+        """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
         for c in self.controllers:
             c.gains = gains  # type: ignore[attr-defined]
 

@@ -14,6 +14,7 @@ from typing import Any
 import can
 from pymavlink import mavutil
 
+from protocols import can_codec as cc
 from protocols.mavlink_codec import MavlinkEndpoint
 from service.controllers.base import ConfigError
 
@@ -82,3 +83,12 @@ def open_can_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
         return can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as e:
         raise ConfigError(f"cannot open CAN bus {interface}:{channel}: {e}") from None
+
+
+def frame_kind(arbitration_id: int) -> cc.FrameKind | None:
+    """The EMA frame kind of an id, None for a foreign id. udp_multicast delivers a sender's own
+    frames back to it, so each end skips the kind it sends itself before validation."""
+    try:
+        return cc.parse_frame_id(arbitration_id)[0]
+    except cc.ProtocolError:
+        return None
