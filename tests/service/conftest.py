@@ -1,0 +1,27 @@
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from service.config import ServiceConfig, load_service_config
+from service.runner import free_udp_port, override
+from tests.service.support import RunningService
+
+
+@pytest.fixture
+def service_config() -> ServiceConfig:
+    port, gcs = free_udp_port(), free_udp_port()
+    return override(load_service_config(),
+                    mavlink={"connection": f"udpin:127.0.0.1:{port}",
+                             "gcs_connection": f"udpin:127.0.0.1:{gcs}"},
+                    can={"interface": "virtual", "channel": f"test-{port}"})
+
+
+@pytest.fixture
+def running_service(service_config: ServiceConfig, tmp_path: Path
+                    ) -> Iterator[RunningService]:
+    rs = RunningService(service_config, tmp_path).start()
+    yield rs
+    rs.stop()

@@ -1,0 +1,37 @@
+"""Test support: a Service running in a thread on loopback transports."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Any
+
+from service.config import ServiceConfig
+from service.daemon import Service, make_links
+from service.transports import open_can_bus
+
+
+class RunningService:
+    """A Service on a python-can virtual bus and UDP loopback, in a thread."""
+
+    def __init__(self, cfg: ServiceConfig, log_dir: Path, **kwargs: Any) -> None:
+        self.cfg = cfg
+        self.links = make_links(cfg)
+        self.bus = open_can_bus(cfg.can.interface, cfg.can.channel)
+        self.lines: list[str] = []
+        self.service = Service(cfg, self.links, self.bus, log_dir, status=self.lines.append,
+                               **kwargs)
+        self.thread = threading.Thread(target=self.service.run, daemon=True)
+
+    def start(self) -> RunningService:
+        self.service.start_io()
+        self.thread.start()
+        return self
+
+    def stop(self) -> None:
+        self.service.stop()
+        self.thread.join(timeout=5.0)
+        assert not self.thread.is_alive(), "the control loop did not stop"
+        self.bus.shutdown()
+        for link in self.links:
+            link.close()

@@ -1,0 +1,209 @@
+"""The daemon against real transports on loopback: the emulator in the loop, a pymavlink
+ground station, systemd's notify socket, signing keys and SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
+from service.config import ServiceConfig
+from service.controllers.base import ConfigError
+from service.daemon import SdNotify, read_signing_key
+from service.runner import free_udp_port, run_demo
+
+from tests.service.support import RunningService
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> None:
+    demo = run_demo("dry", None, 0, tmp_path, None, progress=lambda _line: None)
+    e, ls = demo.emulator, demo.lockstep
+    assert e.stopped and ls["stopped"]
+    assert abs(e.stopping_distance_m / ls["stopping_distance_m"] - 1.0) < 0.05
+    assert e.wheel_lock_time_s == 0.0
+    assert e.commands_accepted > 1000 and sum(e.command_rejects.values()) == 0
+    msgs, loss = read_log(demo.log_paths[0])
+    assert loss.complete
+    loops = msgs[TOPIC_LOOP]
+    assert len(loops) == demo.service["loops"]
+    modes = {w["mode"] for m in loops for w in m.data["wheels"]}
+    assert {"STANDBY", "BRAKING", "LOW_SPEED"} <= modes
+    assert (demo.out_dir / "report.md").read_text().count("lockstep") >= 1
+
+
+def _gcs(cfg: ServiceConfig) -> mavutil.mavfile:
+    port = cfg.mavlink.gcs_connection.rsplit(":", 1)[1]
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                      source_component=190)
+    return conn
+
+
+def _recv(conn: mavutil.mavfile, kind: str, timeout_s: float = 3.0,
+          condition=lambda m: True):  # noqa: ANN001, ANN202
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = conn.recv_match(type=kind, blocking=True, timeout=0.2)
+        if m is not None and condition(m):
+            return m
+        conn.mav.heartbeat_send(6, 8, 0, 0, 0)  # makes the service learn our address
+    raise AssertionError(f"no {kind} within {timeout_s} s")
+
+
+def test_ground_station_lists_sets_and_reads_back_a_parameter(
+        running_service: RunningService) -> None:
+    cfg = running_service.cfg
+    gcs = _gcs(cfg)
+    _recv(gcs, "HEARTBEAT", condition=lambda m: m.get_srcComponent() == cfg.mavlink.component_id)
+    ids = running_service.service.params.ids
+    gcs.mav.param_request_list_send(cfg.mavlink.system_id, cfg.mavlink.component_id)
+    seen: dict[str, float] = {}
+    deadline = time.monotonic() + 3.0
+    while len(seen) < len(ids) and time.monotonic() < deadline:
+        m = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+        if m is not None:
+            seen[m.param_id] = m.param_value
+            assert m.param_count == len(ids)
+    assert set(seen) == set(ids)
+    pid = ids[0]
+    new = seen[pid] * 1.5
+    gcs.mav.param_set_send(cfg.mavlink.system_id, cfg.mavlink.component_id, pid.encode(), new,
+                           mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    reply = _recv(gcs, "PARAM_VALUE", condition=lambda m: m.param_id == pid)
+    assert reply.param_value == pytest.approx(new, rel=1e-6)
+    gcs.mav.param_request_read_send(cfg.mavlink.system_id, cfg.mavlink.component_id,
+                                    pid.encode(), -1)
+    assert _recv(gcs, "PARAM_VALUE", condition=lambda m: m.param_id == pid
+                 ).param_value == pytest.approx(new, rel=1e-6)
+    # Out of range: answered with the unchanged value.
+    gcs.mav.param_set_send(cfg.mavlink.system_id, cfg.mavlink.component_id, pid.encode(),
+                           new * 1000, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    assert _recv(gcs, "PARAM_VALUE", condition=lambda m: m.param_id == pid
+                 ).param_value == pytest.approx(new, rel=1e-6)
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline and not any(f"param {pid}" in ln
+                                                  for ln in running_service.lines):
+        time.sleep(0.05)
+    gcs.close()
+    running_service.stop()
+    msgs, _ = read_log(running_service.service.log_paths[0])
+    events = [m.data["text"] for m in msgs[TOPIC_EVENT]]
+    assert any(t.startswith(f"param {pid} = ") for t in events)
+    field = running_service.service.params.by_param[pid]
+    assert getattr(running_service.service.pipeline.controllers[0].gains, field) == \
+        pytest.approx(new, rel=1e-6)
+    assert running_service.service.counters.param_rejects == 1
+
+
+def test_sd_notify_ready_then_watchdog_then_silence_when_stalled(
+        service_config: ServiceConfig, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    sock_path = str(tmp_path / "notify")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(sock_path)
+    sock.settimeout(2.0)
+    monkeypatch.setenv("WATCHDOG_USEC", "200000")  # ping every 0.1 s
+    rs = RunningService(service_config, tmp_path / "logs", notifier=SdNotify(sock_path))
+    rs.start()
+    try:
+        assert b"READY=1" in sock.recv(256)
+        pings = []
+        t0 = time.monotonic()
+        while len(pings) < 5:
+            if b"WATCHDOG=1" in sock.recv(256):
+                pings.append(time.monotonic())
+        period = (pings[-1] - pings[0]) / 4
+        assert 0.05 < period < 0.3, f"watchdog period {period} s"
+        assert pings[-1] - t0 < 2.0
+        # Stall the loop: every step now overruns its deadline.
+        step = rs.service.pipeline.step
+
+        def slow_step(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            time.sleep(0.02)
+            return step(*args, **kwargs)
+
+        rs.service.pipeline.step = slow_step  # type: ignore[method-assign]
+        time.sleep(0.3)
+        while True:  # drain what was sent before the stall took hold
+            sock.settimeout(0.01)
+            try:
+                sock.recv(256)
+            except TimeoutError:
+                break
+        sock.settimeout(0.6)
+        with pytest.raises(TimeoutError):
+            while True:
+                if b"WATCHDOG=1" in sock.recv(256):
+                    break
+    finally:
+        rs.stop()
+        sock.close()
+    assert rs.service.counters.deadline_misses > 5
+
+
+def test_signing_key_file_must_be_private(tmp_path: Path) -> None:
+    key = tmp_path / "key"
+    key.write_text("ab" * 32)
+    key.chmod(0o644)
+    with pytest.raises(ConfigError, match="readable by group or others"):
+        read_signing_key(str(key))
+    key.chmod(0o600)
+    assert read_signing_key(str(key)) == bytes.fromhex("ab" * 32)
+    key.write_text("short")
+    with pytest.raises(ConfigError, match="32 raw bytes or 64 hex"):
+        read_signing_key(str(key))
+
+
+def test_config_errors_are_clear_and_exit_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    text = (ROOT / "configs/service.toml").read_text().replace("rate_hz = 500.0", "rate_hz = 5.0")
+    bad.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "service.cli", "service", "--config", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "rate_hz = 5: must lie in 50..2000" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "service.cli", "service", "--config",
+                        str(tmp_path / "missing.toml")], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "cannot read config" in r.stderr
+
+
+def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
+    cfg_path = tmp_path / "service.toml"
+    port = free_udp_port()
+    text = (ROOT / "configs/service.toml").read_text().replace(
+        'connection = "udpin:127.0.0.1:14550"', f'connection = "udpin:127.0.0.1:{port}"')
+    cfg_path.write_text(text)
+    sock_path = str(tmp_path / "notify")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(sock_path)
+    sock.settimeout(30.0)
+    env = {**os.environ, "NOTIFY_SOCKET": sock_path}
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "service", "--config",
+                             str(cfg_path), "--log-dir", str(tmp_path / "logs")],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        assert b"READY=1" in sock.recv(256)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    assert proc.returncode == 0, err
+    assert "brakes released" in err
+    (log,) = list((tmp_path / "logs").glob("*.mcap"))
+    msgs, loss = read_log(log)
+    assert loss.complete
+    assert msgs[TOPIC_EVENT][-1].data["text"].startswith("uavbrake stopping: brakes released")
+    assert len(msgs[TOPIC_LOOP]) > 50
