@@ -135,8 +135,12 @@ def _loop_record(calls: int) -> dict[str, float]:
 
 
 def _log_volume(seconds: float) -> dict[str, float]:
-    """Write ``seconds`` of 500 Hz loops (and, separately, their raw CAN) and scale to 1 min."""
+    """Write ``seconds`` of 500 Hz loops (and, separately, their raw CAN) and scale to 1 min.
+
+    Records cycle through a pool of 1000 (longer than a 0.5 s chunk), so the producer costs
+    nothing and the wall time until ``close()`` returns is the writer thread's work."""
     loops = int(seconds * CONTROL_RATE_HZ)
+    pool = [sample_loop_record(i) for i in range(1000)]
     out: dict[str, float] = {}
     status_frame = encode_status(0, EmaStatus(12.5, 21000.0, -3.0, 60.0), 0)[1]
     for label, with_can in (("loop_only", False), ("loop_and_can_raw", True)):
@@ -145,18 +149,18 @@ def _log_volume(seconds: float) -> dict[str, float]:
         start_ns = time.perf_counter_ns()
         for i in range(loops):
             log_time_ns = i * 2_000_000
-            writer.write_loop(sample_loop_record(i), log_time_ns=log_time_ns)
+            writer.write_loop(pool[i % len(pool)], log_time_ns=log_time_ns)
             if with_can:
                 for w in range(WHEELS):
                     writer.write_can_raw(i / 500, 0x110 + w, status_frame, "rx",
                                          log_time_ns=log_time_ns)
                     writer.write_can_raw(i / 500, 0x100 + w, status_frame[:4], "tx",
                                          log_time_ns=log_time_ns)
-        health = writer.close()
+        health = writer.close(timeout_s=120.0)
         elapsed_s = (time.perf_counter_ns() - start_ns) * 1e-9
         out[f"{label}_bytes_per_min"] = len(buf.getvalue()) * 60.0 / seconds
-        out[f"{label}_wall_us_per_record_until_closed"] = (
-            elapsed_s * 1e6 / max(1, health.records_written))
+        out[f"{label}_records_per_loop"] = health.records_written / loops
+        out[f"{label}_writer_us_per_loop"] = elapsed_s * 1e6 / loops
     return out
 
 
