@@ -165,8 +165,8 @@ def _log_volume(seconds: float) -> dict[str, float]:
 
 
 def run(quick: bool) -> dict[str, Any]:
-    """All figures; ``quick`` (under 5 s) uses fewer calls and 4 s of log instead of 60 s."""
-    calls = 2_000 if quick else 20_000
+    """All figures; ``quick`` (under 5 s) uses fewer calls and 2 s of log instead of 60 s."""
+    calls = 1_000 if quick else 20_000
     return {
         "quick": quick,
         "cpu_count": os.cpu_count(),
@@ -177,5 +177,5 @@ def run(quick: bool) -> dict[str, Any]:
             for rate in (500, 1000) for wheels in (2, 4) for bitrate in (500_000, 1_000_000)},
         "mavlink": _mavlink(calls),
         "loop_record": _loop_record(calls),
-        "log_500hz_2wheels_zstd": _log_volume(4.0 if quick else 60.0),
+        "log_500hz_2wheels_zstd": _log_volume(2.0 if quick else 60.0),
     }

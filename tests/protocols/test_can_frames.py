@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import can
 import pytest
@@ -35,6 +38,7 @@ from protocols.can_codec import (
     write_candump_log,
 )
 
+DBC_PATH = Path(__file__).resolve().parents[2] / "protocols" / "ema.dbc"
 nodes = st.integers(0, 3)
 counters = st.integers(0, 15)
 statuses = st.builds(
@@ -253,3 +257,12 @@ def test_candump_log_reads_back_with_python_can(tmp_path) -> None:
     assert [m.timestamp for m in back] == pytest.approx([f.timestamp_s for f in frames])
     with pytest.raises(ProtocolError):
         write_candump_log(tmp_path / "ema.asc", frames)
+
+
+def test_cantools_command_line_decodes_the_candump_log(tmp_path) -> None:
+    path = tmp_path / "ema.log"
+    write_candump_log(path, [RawFrame(1.0, *_status(1, 4))])
+    result = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
+        input=path.read_text(), capture_output=True, text=True, timeout=60, check=True)
+    assert "EMA1_STATUS(" in result.stdout and "ClampForce: 12000 N" in result.stdout
