@@ -254,7 +254,9 @@ class LogWriter:
     def close(self, timeout_s: float = 10.0) -> LogHealth:
         """Drain the queue, finish the file (summary, footer), close it if we opened it.
 
-        Blocks up to ``timeout_s`` [s]: call it at shutdown, not from the control loop."""
+        Blocks up to ``timeout_s`` [s]: call it at shutdown, not from the control loop. If the
+        writer thread is stuck in a write that long (a hung disk), it returns anyway and the
+        file stays unfinished (``read_log`` still recovers its complete chunks)."""
         if not self._closed:
             self._closed = True
             with contextlib.suppress(queue.Full):
