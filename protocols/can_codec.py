@@ -224,11 +224,11 @@ def frame_id(kind: FrameKind, node: int) -> int:
 
 def parse_frame_id(arbitration_id: int) -> tuple[FrameKind, int]:
     """(kind, node) of an EMA frame id; FrameError(UNKNOWN_ID) for any other id."""
-    for kind in FrameKind:
-        node = arbitration_id - kind.value
-        if 0 <= node < NODE_COUNT:
-            return kind, node
-    raise FrameError(RejectCause.UNKNOWN_ID, f"frame id 0x{arbitration_id:X} is not an EMA frame")
+    entry = _BY_ID.get(arbitration_id)
+    if entry is None:
+        raise FrameError(RejectCause.UNKNOWN_ID,
+                         f"frame id 0x{arbitration_id:X} is not an EMA frame")
+    return entry.kind, entry.node
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,12 +252,23 @@ def _limits(message: Message) -> tuple[_SignalLimits, ...]:
     return tuple(out)
 
 
-# Looked up once: cantools' signal properties are too slow for a 1 kHz loop.
-_MESSAGES: dict[tuple[FrameKind, int], tuple[Message, tuple[_SignalLimits, ...]]] = {}
+@dataclass(frozen=True, slots=True)
+class _FrameSpec:
+    kind: FrameKind
+    node: int
+    safety: bool
+    message: Message
+    limits: tuple[_SignalLimits, ...]
+
+
+# Looked up once by frame id: enum hashing and cantools' signal properties cost microseconds
+# each, and the loop decodes up to 4 frames per millisecond.
+_BY_ID: dict[int, _FrameSpec] = {}
 for _kind in FrameKind:
     for _node in range(NODE_COUNT):
         _msg = DATABASE.get_message_by_frame_id(_kind.value + _node)
-        _MESSAGES[(_kind, _node)] = (_msg, _limits(_msg))
+        _BY_ID[_kind.value + _node] = _FrameSpec(_kind, _node, _kind in SAFETY_FRAMES, _msg,
+                                                 _limits(_msg))
 
 
 def _check_physical(name: str, limits: tuple[_SignalLimits, ...], values: Mapping[str, float],
@@ -280,7 +291,8 @@ def _encode_safety(kind: FrameKind, node: int, values: dict[str, float], counter
     if not 0 <= counter < COUNTER_MODULO:
         raise ProtocolError(f"alive counter {counter} outside 0..{COUNTER_MODULO - 1}")
     arbitration_id = frame_id(kind, node)
-    message, limits = _MESSAGES[(kind, node)]
+    spec = _BY_ID[arbitration_id]
+    message, limits = spec.message, spec.limits
     values = {"Crc": 0, "AliveCounter": counter, **values}
     _check_physical(message.name, limits, values, check_range)
     data = bytearray(message.encode(values, scaling=True, strict=False))
@@ -310,7 +322,8 @@ def encode_command(node: int, command: EmaCommand, counter: int, *,
 def encode_heartbeat(node: int, heartbeat: EmaHeartbeat) -> tuple[int, bytes]:
     """(frame id, 4 bytes) of EMA_HEARTBEAT; ProtocolError on a value the frame cannot hold."""
     arbitration_id = frame_id(FrameKind.HEARTBEAT, node)
-    message, limits = _MESSAGES[(FrameKind.HEARTBEAT, node)]
+    spec = _BY_ID[arbitration_id]
+    message, limits = spec.message, spec.limits
     values = {"State": int(heartbeat.state), "FaultWord": int(heartbeat.faults),
               "Sequence": heartbeat.sequence}
     _check_physical(message.name, limits, values, check_range=True)
@@ -325,13 +338,16 @@ def decode_frame(arbitration_id: int, data: bytes | bytearray, *,
     """
     if is_extended_id:
         raise FrameError(RejectCause.UNKNOWN_ID, "EMA frames use 11-bit ids, got an extended id")
-    kind, node = parse_frame_id(arbitration_id)
-    message, limits = _MESSAGES[(kind, node)]
+    spec = _BY_ID.get(arbitration_id)
+    if spec is None:
+        raise FrameError(RejectCause.UNKNOWN_ID,
+                         f"frame id 0x{arbitration_id:X} is not an EMA frame")
+    kind, node, message, limits = spec.kind, spec.node, spec.message, spec.limits
     if len(data) != message.length:
         raise FrameError(RejectCause.WRONG_DLC,
                          f"{message.name} needs DLC {message.length}, got {len(data)}")
     data = bytes(data)
-    if kind in SAFETY_FRAMES and data[0] != frame_crc(arbitration_id, data[1:]):
+    if spec.safety and data[0] != frame_crc(arbitration_id, data[1:]):
         raise FrameError(RejectCause.BAD_CRC, f"{message.name}: CRC mismatch")
     raw = message.decode(data, decode_choices=False, scaling=True)
     for signal in limits:
@@ -350,7 +366,7 @@ def decode_frame(arbitration_id: int, data: bytes | bytearray, *,
         value = EmaHeartbeat(state=EmaState(int(raw["State"])),
                              faults=EmaFault(int(raw["FaultWord"])),
                              sequence=int(raw["Sequence"]))
-    counter = int(raw["AliveCounter"]) if kind in SAFETY_FRAMES else None
+    counter = int(raw["AliveCounter"]) if spec.safety else None
     return DecodedFrame(kind=kind, node=node, counter=counter, value=value)
 
 

@@ -467,7 +467,8 @@ class MavlinkEndpoint:
 
     Wraps one pymavlink ``MAVLink`` object in robust-parsing mode. With a SigningConfig,
     outgoing messages are signed, and incoming unsigned or wrongly signed ones are dropped and
-    counted. Not thread-safe: one endpoint per link, used from one thread.
+    counted. Not thread-safe: where one thread reads a link and another writes it, give each its
+    own endpoint (same ids and key); the receiving one only checks, the sending one only signs.
     """
 
     def __init__(self, source_system: int, source_component: int,
