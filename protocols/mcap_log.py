@@ -516,7 +516,8 @@ def read_log(source: str | os.PathLike[str] | bytes | BinaryIO
     """Every message of every complete chunk, by topic in file order, and what was lost.
 
     Works on truncated and damaged files; raises ProtocolError only if ``source`` is not MCAP
-    at all (or cannot be read). A file cut inside its magic reads as empty and truncated."""
+    at all (or cannot be read). A file cut inside its magic reads as empty and truncated.
+    The whole file is read into memory: logs are bounded per run (issue 5)."""
     if isinstance(source, bytes | bytearray):
         data = bytes(source)
     elif hasattr(source, "read"):
