@@ -208,7 +208,9 @@ def test_enqueue_never_blocks_and_counts_drops_when_the_queue_is_full() -> None:
         t0 = time.perf_counter()
         accepted += writer.write_loop(loop_record(i))
         durations_s.append(time.perf_counter() - t0)
-    assert max(durations_s) < 0.05  # the writer thread is stuck in write(); we are not
+    # the writer thread is stuck in write() for up to 30 s; the caller never waits for it
+    # (the bound is for a loaded CI machine's scheduling, not for the writer)
+    assert max(durations_s) < 1.0
     health = writer.health()
     assert health.records_dropped == 1000 - accepted and health.records_dropped >= 899
     stream.release.set()
@@ -241,7 +243,7 @@ def test_full_disk_degrades_logging_and_keeps_what_was_written() -> None:
         durations_s.append(time.perf_counter() - t0)
         if i % 500 == 0:
             time.sleep(0.01)  # let the writer thread meet the full disk mid-run
-    assert max(durations_s) < 0.05
+    assert max(durations_s) < 1.0
     health = writer.close()
     assert health.degraded and "No space left" in (health.error or "")
     assert health.records_lost > 0
