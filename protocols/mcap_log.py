@@ -254,7 +254,9 @@ class LogWriter:
     def close(self, timeout_s: float = 10.0) -> LogHealth:
         """Drain the queue, finish the file (summary, footer), close it if we opened it.
 
-        Blocks up to ``timeout_s`` [s]: call it at shutdown, not from the control loop."""
+        Blocks up to ``timeout_s`` [s]: call it at shutdown, not from the control loop. If the
+        writer thread is stuck in a write that long (a hung disk), it returns anyway and the
+        file stays unfinished (``read_log`` still recovers its complete chunks)."""
         if not self._closed:
             self._closed = True
             with contextlib.suppress(queue.Full):
@@ -514,7 +516,8 @@ def read_log(source: str | os.PathLike[str] | bytes | BinaryIO
     """Every message of every complete chunk, by topic in file order, and what was lost.
 
     Works on truncated and damaged files; raises ProtocolError only if ``source`` is not MCAP
-    at all (or cannot be read). A file cut inside its magic reads as empty and truncated."""
+    at all (or cannot be read). A file cut inside its magic reads as empty and truncated.
+    The whole file is read into memory: logs are bounded per run (issue 5)."""
     if isinstance(source, bytes | bytearray):
         data = bytes(source)
     elif hasattr(source, "read"):
