@@ -9,6 +9,7 @@ topic                   schema file                 content
 /uavbrake/event         event_schema.json           mode transitions, faults
 /uavbrake/can_raw       can_raw_schema.json         every CAN frame sent or received
 /uavbrake/mavlink_raw   mavlink_raw_schema.json     every MAVLink frame sent or received
+/uavbrake/run           run_schema.json             once at the start: what produced the log
 ======================  ==========================  =====================================
 
 ``LogWriter``: the ``write_*`` methods only put a tuple on a bounded queue (never waiting;
@@ -50,7 +51,9 @@ TOPIC_LOOP = "/uavbrake/loop"
 TOPIC_EVENT = "/uavbrake/event"
 TOPIC_CAN_RAW = "/uavbrake/can_raw"
 TOPIC_MAVLINK_RAW = "/uavbrake/mavlink_raw"
+TOPIC_RUN = "/uavbrake/run"
 SCHEMA_FILES = {
+    TOPIC_RUN: ("uavbrake.Run", "run_schema.json"),
     TOPIC_LOOP: ("uavbrake.Loop", "log_schema.json"),
     TOPIC_EVENT: ("uavbrake.Event", "event_schema.json"),
     TOPIC_CAN_RAW: ("uavbrake.CanRaw", "can_raw_schema.json"),
@@ -117,6 +120,9 @@ class LogWriterConfig:
     """A chunk is also closed at this uncompressed size [bytes]."""
     compression: str = "zstd"
     """zstd, lz4 or none; Foxglove and PlotJuggler read all three."""
+    drop_when_full: bool = True
+    """True (real time): a full queue drops the record. False (the lockstep simulator, which
+    runs faster than the disk): the producer waits for room instead."""
 
     def __post_init__(self) -> None:
         if self.compression not in _COMPRESSION:
@@ -207,6 +213,9 @@ class LogWriter:
     # --- producer side: never blocks -------------------------------------------------------
 
     def _put(self, item: tuple[Any, ...]) -> bool:
+        if not self.config.drop_when_full and self._error is None:
+            self._queue.put(item)
+            return True
         try:
             self._queue.put_nowait(item)
         except queue.Full:
@@ -222,6 +231,11 @@ class LogWriter:
         The record is encoded later on the writer thread: do not mutate it after the call."""
         return self._put((TOPIC_LOOP, time.time_ns() if log_time_ns is None else log_time_ns,
                           record))
+
+    def write_run(self, info: dict[str, Any], *, log_time_ns: int | None = None) -> bool:
+        """Enqueue the run description (run_schema.json); write it first, once."""
+        return self._put((TOPIC_RUN, time.time_ns() if log_time_ns is None else log_time_ns,
+                          info))
 
     def write_event(self, t_s: float, severity: int, source: str, text: str, *,
                     log_time_ns: int | None = None) -> bool:

@@ -84,8 +84,26 @@ def _cmd_sim(args: argparse.Namespace) -> int:
               flush=True)
 
     show = not args.quiet and sys.stderr.isatty()
-    result = simulate(scenario, args.controller, ref, args.seed, _parse_set(args.set),
-                      progress=progress if show else None)
+    gains = _parse_set(args.set)
+    writer = None
+    sink = None
+    if args.log:
+        from protocols.mcap_log import LogWriter, LogWriterConfig
+        from service.sim_log import run_info, sim_loop_sink
+
+        writer = LogWriter(args.log, LogWriterConfig(drop_when_full=False))
+        writer.write_run(run_info(scenario, args.controller, ref or scenario.slip_reference,
+                                  args.seed, gains), log_time_ns=0)
+        sink = sim_loop_sink(writer)
+    try:
+        result = simulate(scenario, args.controller, ref, args.seed, gains, loop_sink=sink,
+                          progress=progress if show else None)
+    finally:
+        if writer is not None:
+            health = writer.close()
+            if health.degraded:
+                print(f"uavbrake sim: warning: log {args.log} incomplete: {health.error}",
+                      file=sys.stderr)
     if show:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
     if args.json:
@@ -173,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: 0)")
     sim.add_argument("--set", action="append", default=[], metavar="GAIN=VALUE",
                      help="override one controller gain from configs/controllers.toml; repeat")
+    sim.add_argument("--log", metavar="FILE.mcap",
+                     help="write every loop to an MCAP log (the daemon's schema, with the "
+                          "plant's truth)")
     sim.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     sim.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     sim.set_defaults(func=_cmd_sim)

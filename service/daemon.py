@@ -247,6 +247,12 @@ class Service:
         self.log = LogWriter(path, LogWriterConfig(chunk_age_s=self.cfg.log.chunk_age_s,
                                                    fsync_period_s=self.cfg.log.fsync_period_s))
         self.log_paths.append(path)
+        cfg = self.cfg
+        self.log.write_run({
+            "source": "service", "scenario": None, "controller": cfg.controller.name,
+            "slip_reference": cfg.controller.slip_reference,
+            "gains": dataclasses.asdict(self.params.gains), "rate_hz": cfg.loop.rate_hz,
+            "seed": None, "cutoff_speed_mps": cfg.pipeline.cutoff_speed_mps, "plant": None})
 
     def _rotate_log_if_full(self) -> None:
         if self.log is None or self.log.health().bytes_written < self.cfg.log.max_file_bytes:
