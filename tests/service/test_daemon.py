@@ -19,7 +19,6 @@ from service.config import ServiceConfig
 from service.controllers.base import ConfigError
 from service.daemon import SdNotify, read_signing_key
 from service.runner import free_udp_port, run_demo
-
 from tests.service.support import RunningService
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -49,7 +48,7 @@ def _gcs(cfg: ServiceConfig) -> mavutil.mavfile:
 
 
 def _recv(conn: mavutil.mavfile, kind: str, timeout_s: float = 3.0,
-          condition=lambda m: True):  # noqa: ANN001, ANN202
+          condition=lambda m: True):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         m = conn.recv_match(type=kind, blocking=True, timeout=0.2)
@@ -127,7 +126,7 @@ def test_sd_notify_ready_then_watchdog_then_silence_when_stalled(
         # Stall the loop: every step now overruns its deadline.
         step = rs.service.pipeline.step
 
-        def slow_step(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        def slow_step(*args, **kwargs):
             time.sleep(0.02)
             return step(*args, **kwargs)
 
@@ -168,12 +167,12 @@ def test_config_errors_are_clear_and_exit_2(tmp_path: Path) -> None:
     text = (ROOT / "configs/service.toml").read_text().replace("rate_hz = 500.0", "rate_hz = 5.0")
     bad.write_text(text)
     r = subprocess.run([sys.executable, "-m", "service.cli", "service", "--config", str(bad)],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 2
     assert "rate_hz = 5: must lie in 50..2000" in r.stderr and "Traceback" not in r.stderr
     r = subprocess.run([sys.executable, "-m", "service.cli", "service", "--config",
                         str(tmp_path / "missing.toml")], capture_output=True, text=True,
-                       timeout=60)
+                       timeout=60, check=False)
     assert r.returncode == 2 and "cannot read config" in r.stderr
 
 
