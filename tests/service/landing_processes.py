@@ -1,0 +1,73 @@
+"""One emulator-in-the-loop landing across processes: the emulator and the service as two
+``uavbrake`` processes on real buses. Run it inside a private network namespace (udp_multicast)
+or the vcan VM (socketcan); it prints one JSON object: the emulator's result and the service's
+exit status and log.
+
+    python tests/service/landing_processes.py OUT_DIR SCENARIO CAN_INTERFACE CAN_CHANNEL RATE_HZ
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def main() -> int:
+    out_dir, scenario, interface, channel, rate = sys.argv[1:6]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = (ROOT / "configs/service.toml").read_text()
+    cfg = cfg.replace('connection = "udpin:127.0.0.1:14550"',
+                      f'connection = "udpin:127.0.0.1:{port}"')
+    cfg = cfg.replace('interface = "virtual"', f'interface = "{interface}"')
+    cfg = cfg.replace('channel = "uavbrake"', f'channel = "{channel}"')
+    cfg = cfg.replace("rate_hz = 500.0", f"rate_hz = {float(rate)}")
+    cfg_path = out / "service.toml"
+    cfg_path.write_text(cfg)
+    notify = out / "notify"
+    ready = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ready.bind(str(notify))
+    ready.settimeout(120.0)
+    exe = [sys.executable, "-m", "service.cli"]
+    service = subprocess.Popen(
+        [*exe, "service", "--config", str(cfg_path), "--log-dir", str(out / "logs")],
+        env={**os.environ, "NOTIFY_SOCKET": str(notify)}, stderr=open(out / "service.err", "w"),
+        cwd=ROOT)
+    try:
+        while b"READY=1" not in ready.recv(256):
+            pass
+        emulator = subprocess.run(
+            [*exe, "emulator", "--scenario", scenario, "--mavlink", f"udpout:127.0.0.1:{port}",
+             "--can-interface", interface, "--can-channel", channel, "--rate-hz", rate,
+             "--result", str(out / "emulator.json")],
+            capture_output=True, text=True, timeout=600, cwd=ROOT, check=False)
+    finally:
+        service.send_signal(signal.SIGTERM)
+        try:
+            service_rc = service.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            service.kill()
+            service_rc = -9
+        ready.close()
+    result = {"emulator_rc": emulator.returncode, "emulator_stderr": emulator.stderr[-2000:],
+              "service_rc": service_rc,
+              "service_stderr": (out / "service.err").read_text()[-4000:],
+              "logs": [str(p) for p in sorted((out / "logs").glob("*.mcap"))]}
+    if emulator.returncode == 0:
+        result["emulator"] = json.loads((out / "emulator.json").read_text())
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
