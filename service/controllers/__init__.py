@@ -16,6 +16,8 @@ from typing import Any
 from service.controllers.base import ConfigError, NominalModel, SlipReference, WheelController
 
 CONTROLLERS: dict[str, tuple[str, str]] = {
+    "adaptive-optimal": ("service.controllers.adaptive_optimal", "AdaptiveOptimalController"),
+    "gradient-adaptive": ("service.controllers.adaptive_optimal", "GradientAdaptiveController"),
     "open-loop": ("service.controllers.open_loop", "OpenLoopController"),
     "pid": ("service.controllers.pid", "PidController"),
 }

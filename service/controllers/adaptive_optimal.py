@@ -1,0 +1,396 @@
+"""The paper's adaptive optimal slip controller (Lv et al. 2023, sections 3-4), and the
+``gradient-adaptive`` baseline: the same loop with a gradient estimator and no ``H`` term.
+
+Per step, with the states of eq. (4), x1 = slip, x2 = clamp force P_A [N], x3 = motor speed
+[rad/s], u = motor current [A]:
+
+1. friction estimate, eqs. (6)-(12), (22)-(24), in :mod:`service.controllers.estimator`;
+2. slip reference: ``fixed:VALUE``, or ``auto`` from the estimated optimum of the best surface
+   candidate with a probing dither (section "auto" of ``docs/derivation.md``);
+3. backstepping with RISE, eqs. (13)-(30): e1, e2, virtual motor speed alpha2, e3, mu1, mu2;
+4. the single-critic ADP term u_o, eqs. (31)-(43), in :mod:`service.controllers.critic`;
+5. the current command of eq. (28), clipped to the EMA limit, with conditional-integration
+   anti-windup on both RISE integrals and the critic frozen while saturated.
+
+``docs/derivation.md`` restores the signs and lists every choice made here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from service.controllers.base import (
+    ConfigError,
+    NominalModel,
+    SlipReference,
+    WheelCommand,
+    WheelInput,
+)
+from service.controllers.critic import SingleCritic
+from service.controllers.estimator import EstimatorGains, SurfaceBank
+
+_GRAVITY_MPS2 = 9.80665
+
+
+def _parse_floats(text: str, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(x) for x in text.replace(",", " ").split())
+    except ValueError:
+        raise ConfigError(f"{what} {text!r}: expected numbers separated by spaces") from None
+    if not values:
+        raise ConfigError(f"{what}: empty list")
+    return values
+
+
+@dataclass(frozen=True, slots=True)
+class LoopGains:
+    """Gains shared by ``adaptive-optimal`` and ``gradient-adaptive``; units in the names."""
+
+    k1_per_s: float
+    """k1 of eq. (13): slip-error bandwidth [1/s] (paper 3)."""
+    k2_per_s: float
+    """k2 of eq. (14): e2 bandwidth [1/s] (paper 25)."""
+    ks1_per_s: float
+    """ks1 of eq. (19): RISE gain on e2 [1/s] (paper 0.7)."""
+    beta1_per_s3: float
+    """beta1 of eq. (19): RISE sign gain [1/s^3] (paper 4.5)."""
+    k3_per_s: float
+    """k3 of eq. (25) [1/s] (paper: not given)."""
+    ks2_per_s: float
+    """ks2 of eq. (29) [1/s] (paper 10)."""
+    beta2_radps3: float
+    """beta2 of eq. (29) [rad/s^3] (paper 8)."""
+    alpha_filter_s: float
+    """Time constant of the filter that gives alpha2_dot (dynamic-surface filter) [s]."""
+    gamma_tracking: float
+    """Gamma of eq. (22): tracking-error part of the update [N^2 s kg m ...]; see the doc."""
+    critic_q: float
+    """Q of eq. (33): weight on e3^2."""
+    critic_r: float
+    """R of eq. (33): weight on u_o^2."""
+    critic_powers: str
+    """Even powers of the critic basis phi_k = e_s^2 (e3/e_s)^p_k, e.g. '2 4'."""
+    critic_scale_radps: float
+    """e_s, the basis scale [rad/s]."""
+    critic_learning_rate: float
+    """Upsilon of eq. (44) [1/s]."""
+    critic_forgetting_per_s: float
+    """l of eq. (41) [1/s]."""
+    filter_time_constant_s: float
+    """kappa of eq. (7) [s]."""
+    forgetting_per_s: float
+    """l of eq. (9) [1/s]."""
+    bank_c1: str
+    """Candidate surfaces' c1 (only to turn Theta1 into a load and mu for the state)."""
+    bank_c2: str
+    """Candidate surfaces' c2 [-], one 2-parameter estimator each."""
+    slip_min: float
+    """Lower bound of the auto slip reference [-]."""
+    slip_max: float
+    """Upper bound of the auto slip reference [-]."""
+    slip_initial: float
+    """Auto reference before the estimate is trusted, and after a runway change [-]."""
+    slip_reference_bandwidth_per_s: float
+    """Bandwidth of the critically damped filter that shapes the auto reference [1/s]."""
+    dither_amplitude: float
+    """Probing dither on the auto reference, amplitude [-]."""
+    dither_hz: float
+    """Probing dither frequency [Hz]."""
+    excitation_min: float
+    """lambda_min(G) above which the auto reference follows the estimate [G unit]."""
+    change_threshold: float
+    """Runway change: |filtered prediction error| / estimated peak friction accel [-]."""
+    change_hold_s: float
+    """Runway change: the threshold must be exceeded this long [s]."""
+    force_floor_n: float
+    """Below this clamp force the motor is not driven further open [N]."""
+
+
+class AdaptiveOptimalController:
+    """``adaptive-optimal``: auxiliary-filter estimation, backstepping + RISE, single critic."""
+
+    @dataclass(frozen=True, slots=True)
+    class Gains(LoopGains):
+        sigma_h_per_s: float
+        """sigma of eq. (23), exponential part [1/(s G unit)]."""
+        sigma_ft_nps: float
+        """sigma of eq. (23), finite-time part [N/(s G unit)]."""
+
+    _USE_H = True
+
+    def __init__(self, model: NominalModel, slip_reference: SlipReference,
+                 gains: LoopGains) -> None:
+        self._m = model
+        self._ref = slip_reference
+        self._g = gains
+        c1 = _parse_floats(gains.bank_c1, "bank_c1")
+        c2 = _parse_floats(gains.bank_c2, "bank_c2")
+        if len(c1) != len(c2):
+            raise ConfigError("bank_c1 and bank_c2 must have the same length")
+        powers = tuple(int(p) for p in _parse_floats(gains.critic_powers, "critic_powers"))
+        est = EstimatorGains(
+            filter_time_constant_s=gains.filter_time_constant_s,
+            forgetting_per_s=gains.forgetting_per_s,
+            sigma_h_per_s=getattr(gains, "sigma_h_per_s", 0.0),
+            sigma_ft_nps=getattr(gains, "sigma_ft_nps", 0.0),
+            gamma_gradient=getattr(gains, "gamma_gradient", 0.0))
+        # Nominal load for Theta_hat(0) only: half the weight on the braked wheels.
+        load0 = 0.5 * model.mass_kg * _GRAVITY_MPS2 / model.braked_wheels
+        self._bank = SurfaceBank(c1, c2, est, model.wheel_radius_m, model.wheel_inertia_kgm2,
+                                 load0, use_h=self._USE_H)
+        try:
+            self._critic = SingleCritic(
+                model.k5, gains.critic_q, gains.critic_r, powers, gains.critic_scale_radps,
+                gains.critic_learning_rate, gains.critic_forgetting_per_s,
+                tuple(0.0 for _ in powers))
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+        self._auto = slip_reference.mode == "auto"
+        fixed = gains.slip_initial if self._auto else slip_reference.value
+        self._k2_model = model.k2
+        self._k3_model = model.k3
+        self._k4_model = model.k4
+        self._k5_model = model.k5
+        self._t_s = 0.0
+        self._started = False
+        self._selected = 0
+        # Reference state: target, shaped value and its two derivatives.
+        self._target = fixed
+        self._lam_d = fixed
+        self._lam_d_dot = 0.0
+        self._lam_d_ddot = 0.0
+        self._lam_out = fixed
+        self._trusted = False
+        self._change_timer_s = 0.0
+        self._changes = 0
+        # Backstepping / RISE state.
+        self._e1 = self._e2 = self._e3 = 0.0
+        self._e2_0 = self._e3_0 = 0.0
+        self._i1 = 0.0                      # integral part of mu1, eq. (19)
+        self._i2 = 0.0                      # integral part of mu2, eq. (29)
+        self._mu1 = self._mu2 = 0.0
+        self._alpha2 = 0.0
+        self._alpha2_f = 0.0
+        self._u_o = 0.0
+        self._u = 0.0
+        self._saturated = 0.0
+        self._psi_d_e2 = (0.0, 0.0)         # Gamma-term state of eq. (24)
+        self._psi_d_prev = (0.0, 0.0)
+        self._tracking_started = False
+
+    # ------------------------------------------------------------------ reference
+    def _update_reference(self, dt_s: float) -> tuple[float, float, float]:
+        """The slip reference and its first two derivatives for this step."""
+        if not self._auto:
+            return self._lam_d, 0.0, 0.0
+        g = self._g
+        bank = self._bank
+        j = self._selected
+        peak_accel = abs(bank.theta1[j]) * self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
+        err = bank.y - (bank.theta1[j] * bank.psi_f1[j] + bank.theta2[j] * bank.psi_f2[j])
+        if peak_accel > 0.0 and abs(err) > g.change_threshold * peak_accel:
+            self._change_timer_s += dt_s
+        else:
+            self._change_timer_s = 0.0
+        if self._change_timer_s >= g.change_hold_s:
+            # Runway change: forget the old surface, fall back to the safe reference and
+            # re-identify. The slip loop itself releases at once on the slip error.
+            bank.reset()
+            self._trusted = False
+            self._change_timer_s = 0.0
+            self._changes += 1
+            self._lam_d = min(self._lam_d, g.slip_initial)
+            self._lam_d_dot = 0.0
+        if bank.excitation(j) >= g.excitation_min:
+            self._trusted = True
+        if self._trusted:
+            self._target = min(g.slip_max, max(g.slip_min, bank.optimal_slip(j, g.slip_max)))
+        else:
+            self._target = g.slip_initial
+        wn = g.slip_reference_bandwidth_per_s
+        acc = wn * wn * (self._target - self._lam_d) - 2.0 * wn * self._lam_d_dot
+        self._lam_d_dot += dt_s * acc
+        self._lam_d += dt_s * self._lam_d_dot
+        w = 2.0 * math.pi * g.dither_hz
+        amp = g.dither_amplitude
+        s, c = math.sin(w * self._t_s), math.cos(w * self._t_s)
+        return (self._lam_d + amp * s, self._lam_d_dot + amp * w * c,
+                acc - amp * w * w * s)
+
+    def _select(self) -> int:
+        """Best-fitting candidate with 10 % hysteresis against needless switching."""
+        bank = self._bank
+        best, cur = bank.best, self._selected
+        if best != cur and bank.residual[best] < 0.9 * bank.residual[cur]:
+            self._selected = best
+        return self._selected
+
+    # ------------------------------------------------------------------ control
+    def step(self, inp: WheelInput, dt_s: float) -> WheelCommand:
+        """One control period: returns the motor current [A] and the slip being tracked."""
+        m, g = self._m, self._g
+        v = inp.aircraft_speed_mps
+        acc = inp.aircraft_accel_mps2
+        omega = inp.wheel_speed_radps
+        x2 = inp.clamp_force_n
+        x3 = inp.motor_speed_radps
+        r, jw = m.wheel_radius_m, m.wheel_inertia_kgm2
+        x1 = (v - r * omega) / v                                       # slip, eq. (2)
+        known = -(m.torque_per_force_m * x2 + m.axle_friction_nmps * omega) / jw  # F, eq. (6)
+        bank = self._bank
+        bank.update(x1, omega, known, dt_s)                            # eqs. (7)-(12), (23)
+        j = self._select()
+        lam_d, lam_d_dot, lam_d_ddot = self._update_reference(dt_s)
+
+        t1, t2 = bank.theta1[j], bank.theta2[j]
+        # omega_dot: measured at low frequency (filtered derivative), model at high frequency;
+        # the error is only Theta_tilde^T (Psi - Psi_f), the high-pass part of the regressor.
+        omega_dot = (bank.y + bank.f_now + t1 * (bank.psi1[j] - bank.psi_f1[j])
+                     + t2 * (bank.psi2[j] - bank.psi_f2[j]))
+        x1_dot = -(r / v) * omega_dot + (1.0 - x1) * acc / v           # eq. (1)
+        e1 = x1 - lam_d                                                # eq. (5)
+        e1_dot = x1_dot - lam_d_dot
+        e2 = e1_dot + g.k1_per_s * e1                                  # eq. (13)
+        if not self._started:
+            self._e2_0 = e2
+        k1m = r * m.torque_per_force_m / (v * jw)                      # K1, eq. (4)
+        k1k2 = k1m * self._k2_model
+        # mu1 = -ks1 (e2 - e2(0)) - int(ks1 k2 e2 + beta1 sgn e2), eq. (19)
+        di1 = dt_s * (g.ks1_per_s * g.k2_per_s * e2 + g.beta1_per_s3 * _sgn(e2))
+        mu1 = -g.ks1_per_s * (e2 - self._e2_0) - self._i1
+        # Friction term of the slip equation at the desired trajectory, and its derivative:
+        # f_d = -(R^2/(v J_w)) Theta_hat^T phi(lam_d), eq. (17) with x1 -> x1d.
+        c2 = bank.c2(j)
+        ex = math.exp(-c2 * lam_d)
+        kf = r * r / (v * jw)
+        phi1, phi2 = 1.0 - ex, -lam_d
+        fric_d = t1 * phi1 + t2 * phi2
+        fric_d_dot = (t1 * c2 * ex - t2) * lam_d_dot
+        f_d_dot = -kf * (fric_d_dot - fric_d * acc / v)
+        k1_dot_x2 = -k1m * acc / v * x2                                # dK1/dt * x2
+        # Virtual control alpha2 (desired motor speed), eq. (18).
+        alpha2 = (lam_d_ddot - g.k1_per_s * e1_dot - g.k2_per_s * e2 + mu1
+                  - f_d_dot - k1_dot_x2) / k1k2
+        opening_clamped = x2 <= g.force_floor_n and alpha2 < 0.0
+        if opening_clamped:
+            alpha2 = 0.0          # pads are off the disc: do not run the screw further open
+        # Dynamic-surface filter: alpha2_f is the reference for x3, alpha2_dot its derivative.
+        tau = g.alpha_filter_s
+        if not self._started:
+            self._alpha2_f = alpha2
+        alpha2_dot = (alpha2 - self._alpha2_f) / tau
+        self._alpha2_f += (1.0 - math.exp(-dt_s / tau)) * (alpha2 - self._alpha2_f)
+        a2f = self._alpha2_f
+        e3 = x3 - a2f                                                  # eq. (16)
+        if not self._started:
+            self._e3_0 = e3
+            self._started = True
+        di2 = dt_s * (g.ks2_per_s * g.k3_per_s * e3 + g.beta2_radps3 * _sgn(e3))
+        mu2 = -g.ks2_per_s * (e3 - self._e3_0) - self._i2              # eq. (29)
+        u_o = self._critic.control(e3)                                 # eq. (38)
+        u_raw = (self._k4_model * x2 + self._k5_model * a2f + alpha2_dot + mu2
+                 + u_o) / self._k3_model                               # eq. (28)
+        limit = m.current_limit_a
+        u = min(limit, max(-limit, u_raw))
+        # Conditional integration: a RISE integral grows only if that does not push the
+        # command further into saturation (both integrals raise u when they decrease).
+        high, low = u_raw > limit, u_raw < -limit
+        if not ((high and di1 < 0.0) or (low and di1 > 0.0)
+                or (opening_clamped and di1 > 0.0)):
+            self._i1 += di1
+        if not ((high and di2 < 0.0) or (low and di2 > 0.0)):
+            self._i2 += di2
+        if not (high or low):
+            self._critic.learn(e3, u_o, dt_s)                          # eqs. (40)-(44)
+        self._tracking_update(j, lam_d, v, e2, dt_s)                   # Gamma term, eq. (24)
+        self._t_s += dt_s
+        self._e1, self._e2, self._e3 = e1, e2, e3
+        self._mu1, self._mu2 = mu1, mu2
+        self._alpha2, self._u_o, self._u = alpha2, u_o, u
+        self._saturated = 1.0 if (high or low) else 0.0
+        self._lam_out = lam_d
+        return WheelCommand(current_a=u, slip_reference=lam_d)
+
+    def _tracking_update(self, j: int, lam_d: float, v: float, e2: float,
+                         dt_s: float) -> None:
+        """Gamma*Psi_d*r1 of eq. (22) in the integrated form (24), without r1 itself:
+        int(Psi_d r1) = [Psi_d e2] - int(Psi_d_dot e2 - k2 Psi_d e2)."""
+        gam = self._g.gamma_tracking
+        if gam == 0.0:
+            return
+        bank = self._bank
+        kf = self._m.wheel_radius_m ** 2 / (v * self._m.wheel_inertia_kgm2)
+        # Regressor of the slip equation at the desired slip: -(R^2/(v J_w)) phi(lam_d).
+        pd1 = -kf * (1.0 - math.exp(-bank.c2(j) * lam_d))
+        pd2 = kf * lam_d
+        if not self._tracking_started:      # Theta_hat(0) term: Psi_d(0)*e2(0) cancels
+            self._tracking_started = True
+            self._psi_d_e2 = (pd1 * e2, pd2 * e2)
+            self._psi_d_prev = (pd1, pd2)
+            return
+        pe1, pe2 = self._psi_d_e2
+        prev1, prev2 = self._psi_d_prev
+        k2 = self._g.k2_per_s
+        d1 = (pd1 * e2 - pe1) - ((pd1 - prev1) * e2 - dt_s * k2 * pd1 * e2)
+        d2 = (pd2 * e2 - pe2) - ((pd2 - prev2) * e2 - dt_s * k2 * pd2 * e2)
+        bank.theta1[j] += gam * d1
+        bank.theta2[j] += gam * d2
+        self._psi_d_e2 = (pd1 * e2, pd2 * e2)
+        self._psi_d_prev = (pd1, pd2)
+
+    # ------------------------------------------------------------------ logging
+    def state(self) -> dict[str, float]:
+        """Flat state for the log; units in the key names, see ``docs/derivation.md``."""
+        bank = self._bank
+        j = self._selected
+        g = self._g
+        t1 = bank.theta1[j]
+        lam_star = bank.optimal_slip(j, g.slip_max)
+        load_n = t1 / bank.c1(j) if bank.c1(j) > 0.0 else math.nan
+        peak_force_n = bank.friction_force_n(j, lam_star)
+        w = self._critic.weights
+        out = {
+            "theta1_n": t1,
+            "theta2_n": bank.theta2[j],
+            "excitation": bank.excitation(j),
+            "surface_index": float(j),
+            "surface_c2": bank.c2(j),
+            "optimal_slip": lam_star,
+            "peak_friction_force_n": peak_force_n,
+            "peak_mu": peak_force_n / load_n if load_n > 0.0 else math.nan,
+            "load_estimate_n": load_n,
+            "estimate_trusted": 1.0 if (self._trusted or not self._auto) else 0.0,
+            "runway_changes": float(self._changes),
+            "slip_target": self._target,
+            "e1": self._e1,
+            "e2_per_s": self._e2,
+            "e3_radps": self._e3,
+            "mu1_per_s2": self._mu1,
+            "mu2_radps2": self._mu2,
+            "rise1_integral_per_s2": self._i1,
+            "rise2_integral_radps2": self._i2,
+            "alpha2_radps": self._alpha2,
+            "u_o_radps2": self._u_o,
+            "saturated": self._saturated,
+            "critic_xi_norm": self._critic.xi_norm,
+        }
+        for k, wk in enumerate(w):
+            out[f"critic_w{k}"] = wk
+        return out
+
+
+class GradientAdaptiveController(AdaptiveOptimalController):
+    """``gradient-adaptive``: the same loop; Theta_hat from the prediction-error gradient law
+    ``Theta_hat_dot = gamma*Psi_f*(y - Theta_hat^T Psi_f)``, with no G, Q or H."""
+
+    @dataclass(frozen=True, slots=True)
+    class Gains(LoopGains):
+        gamma_gradient: float
+        """Gradient-law gain [N^2 s kg^2 m^2 ... see docs/derivation.md]."""
+
+    _USE_H = False
+
+
+def _sgn(x: float) -> float:
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
