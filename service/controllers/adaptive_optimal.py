@@ -105,6 +105,21 @@ class LoopGains:
     """Runway change: the threshold must be exceeded this long [s]."""
     force_floor_n: float
     """Below this clamp force the motor is not driven further open [N]."""
+    falloff_ratio_min: float
+    """Projection: lower bound of Theta2/Theta1 = c3/c1 [-]; bounds lambda* above."""
+    falloff_ratio_max: float
+    """Projection: upper bound of Theta2/Theta1 = c3/c1 [-]."""
+    peak_margin: float
+    """The auto reference sits this far below the estimated optimal slip [-] ..."""
+    peak_margin_speed_mps: float
+    """... plus this over the speed [m/s]: slip dynamics scale as 1/v, so at low speed the
+    reference moves onto the stable side of the peak, where friction itself damps slip."""
+    deep_slip_error: float
+    """Slip error above which the command is full release until the slip is back [-]."""
+    rise1_integral_limit_per_s2: float
+    """Anti-windup bound on |integral part of mu1| [1/s^2]."""
+    rise2_integral_limit_radps2: float
+    """Anti-windup bound on |integral part of mu2| [rad/s^2]."""
 
 
 class AdaptiveOptimalController:
@@ -134,6 +149,8 @@ class AdaptiveOptimalController:
             forgetting_per_s=gains.forgetting_per_s,
             sigma_h_per_s=getattr(gains, "sigma_h_per_s", 0.0),
             sigma_ft_nps=getattr(gains, "sigma_ft_nps", 0.0),
+            falloff_ratio_min=gains.falloff_ratio_min,
+            falloff_ratio_max=gains.falloff_ratio_max,
             gamma_gradient=getattr(gains, "gamma_gradient", 0.0))
         # Nominal load for Theta_hat(0) only: half the weight on the braked wheels.
         load0 = 0.5 * model.mass_kg * _GRAVITY_MPS2 / model.braked_wheels
@@ -175,12 +192,13 @@ class AdaptiveOptimalController:
         self._u_o = 0.0
         self._u = 0.0
         self._saturated = 0.0
+        self._deep_releases = 0
         self._psi_d_e2 = (0.0, 0.0)         # Gamma-term state of eq. (24)
         self._psi_d_prev = (0.0, 0.0)
         self._tracking_started = False
 
     # ------------------------------------------------------------------ reference
-    def _update_reference(self, dt_s: float) -> tuple[float, float, float]:
+    def _update_reference(self, dt_s: float, speed_mps: float) -> tuple[float, float, float]:
         """The slip reference and its first two derivatives for this step."""
         if not self._auto:
             return self._lam_d, 0.0, 0.0
@@ -205,7 +223,9 @@ class AdaptiveOptimalController:
         if bank.excitation(j) >= g.excitation_min:
             self._trusted = True
         if self._trusted:
-            self._target = min(g.slip_max, max(g.slip_min, bank.optimal_slip(j, g.slip_max)))
+            margin = g.peak_margin + g.peak_margin_speed_mps / speed_mps
+            self._target = min(g.slip_max, max(
+                g.slip_min, bank.optimal_slip(j, g.slip_max) - margin))
         else:
             self._target = g.slip_initial
         wn = g.slip_reference_bandwidth_per_s
@@ -219,10 +239,11 @@ class AdaptiveOptimalController:
                 acc - amp * w * w * s)
 
     def _select(self) -> int:
-        """Best-fitting candidate with 10 % hysteresis against needless switching."""
+        """Best-fitting candidate; it must halve the residual of the one in use, because a
+        switch also changes the model in the control law."""
         bank = self._bank
         best, cur = bank.best, self._selected
-        if best != cur and bank.residual[best] < 0.9 * bank.residual[cur]:
+        if best != cur and bank.residual[best] < 0.5 * bank.residual[cur]:
             self._selected = best
         return self._selected
 
@@ -241,13 +262,14 @@ class AdaptiveOptimalController:
         bank = self._bank
         bank.update(x1, omega, known, dt_s)                            # eqs. (7)-(12), (23)
         j = self._select()
-        lam_d, lam_d_dot, lam_d_ddot = self._update_reference(dt_s)
+        lam_d, lam_d_dot, lam_d_ddot = self._update_reference(dt_s, v)
 
         t1, t2 = bank.theta1[j], bank.theta2[j]
-        # omega_dot: measured at low frequency (filtered derivative), model at high frequency;
-        # the error is only Theta_tilde^T (Psi - Psi_f), the high-pass part of the regressor.
-        omega_dot = (bank.y + bank.f_now + t1 * (bank.psi1[j] - bank.psi_f1[j])
-                     + t2 * (bank.psi2[j] - bank.psi_f2[j]))
+        # omega_dot: the filtered derivative z = y + F_f, with the known brake-torque term F
+        # restored at high frequency (F - F_f). The friction term is left filtered: its
+        # high-pass part evaluated at the measured slip would turn the encoder's slip
+        # quantisation (0.23/v) into thousands of rad/s^2 through the tyre's steep slope.
+        omega_dot = bank.y + bank.f_now
         x1_dot = -(r / v) * omega_dot + (1.0 - x1) * acc / v           # eq. (1)
         e1 = x1 - lam_d                                                # eq. (5)
         e1_dot = x1_dot - lam_d_dot
@@ -293,15 +315,23 @@ class AdaptiveOptimalController:
                  + u_o) / self._k3_model                               # eq. (28)
         limit = m.current_limit_a
         u = min(limit, max(-limit, u_raw))
+        deep = e1 > g.deep_slip_error
+        if deep:
+            # Last line before a lock: the wheel is far past the peak, where slip diverges
+            # faster (~1/v) than the loop can follow; release fully until it returns.
+            u_raw = u = -limit
+            self._deep_releases += 1
         # Conditional integration: a RISE integral grows only if that does not push the
         # command further into saturation (both integrals raise u when they decrease).
         high, low = u_raw > limit, u_raw < -limit
         if not ((high and di1 < 0.0) or (low and di1 > 0.0)
                 or (opening_clamped and di1 > 0.0)):
-            self._i1 += di1
+            lim1 = g.rise1_integral_limit_per_s2
+            self._i1 = min(lim1, max(-lim1, self._i1 + di1))
         if not ((high and di2 < 0.0) or (low and di2 > 0.0)):
-            self._i2 += di2
-        if not (high or low):
+            lim2 = g.rise2_integral_limit_radps2
+            self._i2 = min(lim2, max(-lim2, self._i2 + di2))
+        if not (high or low or deep):
             self._critic.learn(e3, u_o, dt_s)                          # eqs. (40)-(44)
         self._tracking_update(j, lam_d, v, e2, dt_s)                   # Gamma term, eq. (24)
         self._t_s += dt_s
@@ -373,6 +403,7 @@ class AdaptiveOptimalController:
             "alpha2_radps": self._alpha2,
             "u_o_radps2": self._u_o,
             "saturated": self._saturated,
+            "deep_slip_steps": float(self._deep_releases),
             "critic_xi_norm": self._critic.xi_norm,
         }
         for k, wk in enumerate(w):

@@ -39,6 +39,10 @@ class EstimatorGains:
     """Gain of the exponential part sigma*H of eq. (23) [1/(s * G unit)]."""
     sigma_ft_nps: float
     """Gain of the finite-time part sigma*G^T H/||H|| of eq. (23) [N/(s * G unit)]."""
+    falloff_ratio_min: float
+    """Lower bound of Theta2/Theta1 = c3/c1 in the projection [-]."""
+    falloff_ratio_max: float
+    """Upper bound of Theta2/Theta1 = c3/c1 in the projection [-]."""
     gamma_gradient: float
     """Gain of the prediction-error gradient law (the baseline) [N^2 kg m / s ...]; 0 in the
     auxiliary-filter estimator."""
@@ -125,8 +129,9 @@ class SurfaceBank:
         self.y = y
         self._ryy = decay * self._ryy + dt_s * y * y
         s = self._psi_scale
-        sig_h = g.sigma_h_per_s * dt_s
-        sig_ft = g.sigma_ft_nps * dt_s
+        sig_h_dt = g.sigma_h_per_s * dt_s
+        sig_ft_dt = g.sigma_ft_nps * dt_s
+        r_min, r_max = g.falloff_ratio_min, g.falloff_ratio_max
         gam = g.gamma_gradient * dt_s
         use_h = self._use_h
         best = self.best
@@ -151,6 +156,11 @@ class SurfaceBank:
             t1 = self.theta1[j]
             t2 = self.theta2[j]
             if use_h:
+                # Explicit Euler on -sigma*G*Theta_tilde is stable only for
+                # sigma*dt*lambda_max(G) < 2: cap the step at 1 (tr G >= lambda_max).
+                tr = g11 + g22
+                sig_h = sig_h_dt if sig_h_dt * tr <= 1.0 else 1.0 / tr
+                sig_ft = sig_ft_dt if sig_h_dt * tr <= 1.0 else sig_ft_dt / (sig_h_dt * tr)
                 h1 = g11 * t1 + g12 * t2 - q1              # H = G Theta_hat - Q, eq. (10)
                 h2 = g12 * t1 + g22 * t2 - q2
                 t1 -= sig_h * h1                           # -sigma*H, eqs. (22)-(23)
@@ -164,6 +174,12 @@ class SurfaceBank:
                 err = y - (t1 * f1 + t2 * f2)              # filtered prediction error
                 t1 += gam * f1 * err                       # gradient law (baseline)
                 t2 += gam * f2 * err
+            # Projection onto the physical set c1 >= 0 and r_min <= c3/c1 <= r_max: near the
+            # peak the fall-off c3 is the ill-excited direction, and an estimate drifting to
+            # c3 -> 0 would put the optimal slip at infinity. r_min bounds lambda* above by
+            # ln(c2/r_min)/c2, close to every surface's true peak (docs/derivation.md).
+            t1 = max(t1, 0.0)
+            t2 = min(max(t2, r_min * t1), r_max * t1)
             self.theta1[j] = t1
             self.theta2[j] = t2
             # Windowed LS residual of candidate j: sum e^{-l(t-r)} (y - Theta^T Psi_f)^2.
