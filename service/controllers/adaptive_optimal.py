@@ -114,6 +114,20 @@ class LoopGains:
     peak_margin_speed_mps: float
     """... plus this over the speed [m/s]: slip dynamics scale as 1/v, so at low speed the
     reference moves onto the stable side of the peak, where friction itself damps slip."""
+    hold_speed_mps: float
+    """Below this speed the clamp force is held instead of the slip tracked [m/s]."""
+    hold_force_fraction: float
+    """Held force as a fraction of the averaged force the slip loop needed [-]."""
+    hold_force_gain_apn: float
+    """Proportional gain of the force hold [A/N]."""
+    hold_damping_asprad: float
+    """Motor-speed damping of the force hold [A s/rad]."""
+    model_slip_filter_s: float
+    """Low-pass time constant of the slip at which that term is evaluated [s]."""
+    model_fade_low_mps: float
+    """Below this speed the friction model's high-pass term is not used in e1_dot [m/s]."""
+    model_fade_high_mps: float
+    """Above this speed it is used in full [m/s]."""
     deep_slip_error: float
     """Slip error above which the command is full release until the slip is back [-]."""
     rise1_integral_limit_per_s2: float
@@ -193,6 +207,10 @@ class AdaptiveOptimalController:
         self._u = 0.0
         self._saturated = 0.0
         self._deep_releases = 0
+        self._slip_lp = 0.0
+        self._force_avg_n = 0.0
+        self._holding = False
+        self._hold_force_n = 0.0
         self._psi_d_e2 = (0.0, 0.0)         # Gamma-term state of eq. (24)
         self._psi_d_prev = (0.0, 0.0)
         self._tracking_started = False
@@ -261,15 +279,32 @@ class AdaptiveOptimalController:
         known = -(m.torque_per_force_m * x2 + m.axle_friction_nmps * omega) / jw  # F, eq. (6)
         bank = self._bank
         bank.update(x1, omega, known, dt_s)                            # eqs. (7)-(12), (23)
+        if v < g.hold_speed_mps:
+            return self._hold(x1, x2, x3, dt_s)
+        # Clamp force the slip loop needs, averaged: the hold below hold_speed_mps uses it.
+        self._force_avg_n += (1.0 - math.exp(-dt_s / 0.1)) * (x2 - self._force_avg_n)
         j = self._select()
         lam_d, lam_d_dot, lam_d_ddot = self._update_reference(dt_s, v)
 
         t1, t2 = bank.theta1[j], bank.theta2[j]
-        # omega_dot: the filtered derivative z = y + F_f, with the known brake-torque term F
-        # restored at high frequency (F - F_f). The friction term is left filtered: its
-        # high-pass part evaluated at the measured slip would turn the encoder's slip
-        # quantisation (0.23/v) into thousands of rad/s^2 through the tyre's steep slope.
-        omega_dot = bank.y + bank.f_now
+        # omega_dot: the filtered derivative z = y + F_f (low frequencies, measured), the known
+        # brake-torque term F - F_f and the friction model Theta_hat^T (Psi - Psi_f) at high
+        # frequencies, so the error is only Theta_tilde^T (Psi - Psi_f). The friction part is
+        # faded out at low speed: evaluated at the measured slip it turns the encoder's slip
+        # quantisation (~0.23/v) into noise through the tyre's steep slope.
+        # The model is evaluated at a slip low-passed over a few samples, which removes the
+        # count-to-count alternation of the encoder.
+        if not self._started:
+            self._slip_lp = x1
+        self._slip_lp += (1.0 - math.exp(-dt_s / g.model_slip_filter_s)) * (x1 - self._slip_lp)
+        fade = min(1.0, max(0.0, (v - g.model_fade_low_mps)
+                            / (g.model_fade_high_mps - g.model_fade_low_mps)))
+        psi_scale = r / jw
+        c2j = bank.c2(j)
+        p1 = psi_scale * (1.0 - math.exp(-c2j * self._slip_lp))
+        p2 = -psi_scale * self._slip_lp
+        omega_dot = bank.y + bank.f_now + fade * (t1 * (p1 - bank.psi_f1[j])
+                                                  + t2 * (p2 - bank.psi_f2[j]))
         x1_dot = -(r / v) * omega_dot + (1.0 - x1) * acc / v           # eq. (1)
         e1 = x1 - lam_d                                                # eq. (5)
         e1_dot = x1_dot - lam_d_dot
@@ -342,6 +377,27 @@ class AdaptiveOptimalController:
         self._lam_out = lam_d
         return WheelCommand(current_a=u, slip_reference=lam_d)
 
+    def _hold(self, slip: float, force_n: float, motor_speed_radps: float,
+              dt_s: float) -> WheelCommand:
+        """Low-speed clamp-force hold (not in the paper): below ``hold_speed_mps`` the slip
+        quantum of the encoder (0.23/v at 4096 counts and 500 Hz) is as large as the margin
+        to the peak, and the slip loop would chatter. Equilibrium slip at a constant force does
+        not depend on v, so holding a fraction of the force the loop needed keeps the wheel on
+        the stable side; a slip beyond the deep-slip limit lowers the held force by 10 %."""
+        g, m = self._g, self._m
+        if not self._holding:
+            self._holding = True
+            self._hold_force_n = g.hold_force_fraction * self._force_avg_n
+        if slip - self._lam_out > g.deep_slip_error:
+            self._hold_force_n *= 0.9
+            self._deep_releases += 1
+        u = (self._k4_model * self._hold_force_n / self._k3_model
+             + g.hold_force_gain_apn * (self._hold_force_n - force_n)
+             - g.hold_damping_asprad * motor_speed_radps)
+        limit = m.current_limit_a
+        self._u = u = min(limit, max(-limit, u))
+        return WheelCommand(current_a=u, slip_reference=self._lam_out)
+
     def _tracking_update(self, j: int, lam_d: float, v: float, e2: float,
                          dt_s: float) -> None:
         """Gamma*Psi_d*r1 of eq. (22) in the integrated form (24), without r1 itself:
@@ -404,6 +460,8 @@ class AdaptiveOptimalController:
             "u_o_radps2": self._u_o,
             "saturated": self._saturated,
             "deep_slip_steps": float(self._deep_releases),
+            "holding": 1.0 if self._holding else 0.0,
+            "hold_force_n": self._hold_force_n,
             "critic_xi_norm": self._critic.xi_norm,
         }
         for k, wk in enumerate(w):
