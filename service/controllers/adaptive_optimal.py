@@ -109,8 +109,8 @@ class LoopGains:
     """Projection: lower bound of Theta2/Theta1 = c3/c1 [-]; bounds lambda* above."""
     falloff_ratio_max: float
     """Projection: upper bound of Theta2/Theta1 = c3/c1 [-]."""
-    peak_margin: float
-    """The auto reference sits this far below the estimated optimal slip [-] ..."""
+    peak_margin_fraction: float
+    """The auto reference sits this fraction of the estimated optimal slip below it [-] ..."""
     peak_margin_speed_mps: float
     """... plus this over the speed [m/s]: slip dynamics scale as 1/v, so at low speed the
     reference moves onto the stable side of the peak, where friction itself damps slip."""
@@ -225,7 +225,9 @@ class AdaptiveOptimalController:
         j = self._selected
         peak_accel = abs(bank.theta1[j]) * self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
         err = bank.y - (bank.theta1[j] * bank.psi_f1[j] + bank.theta2[j] * bank.psi_f2[j])
-        if peak_accel > 0.0 and abs(err) > g.change_threshold * peak_accel:
+        # Only a trusted estimate can be contradicted; after a reset the detector waits for
+        # the re-identified surface, or it would reset again before G had any data.
+        if self._trusted and abs(err) > g.change_threshold * peak_accel:
             self._change_timer_s += dt_s
         else:
             self._change_timer_s = 0.0
@@ -241,9 +243,9 @@ class AdaptiveOptimalController:
         if bank.excitation(j) >= g.excitation_min:
             self._trusted = True
         if self._trusted:
-            margin = g.peak_margin + g.peak_margin_speed_mps / speed_mps
-            self._target = min(g.slip_max, max(
-                g.slip_min, bank.optimal_slip(j, g.slip_max) - margin))
+            lam_star = bank.optimal_slip(j, g.slip_max)
+            margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
+            self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
         else:
             self._target = g.slip_initial
         wn = g.slip_reference_bandwidth_per_s
