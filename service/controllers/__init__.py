@@ -18,6 +18,7 @@ from service.controllers.base import ConfigError, NominalModel, SlipReference, W
 CONTROLLERS: dict[str, tuple[str, str]] = {
     "adaptive-optimal": ("service.controllers.adaptive_optimal", "AdaptiveOptimalController"),
     "gradient-adaptive": ("service.controllers.adaptive_optimal", "GradientAdaptiveController"),
+    "bang-bang": ("service.controllers.bang_bang", "BangBangController"),
     "open-loop": ("service.controllers.open_loop", "OpenLoopController"),
     "pid": ("service.controllers.pid", "PidController"),
 }
