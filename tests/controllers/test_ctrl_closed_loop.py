@@ -1,0 +1,102 @@
+"""Evidence 2-4 against the lead's simulator: estimation, tracking under D1/D2, efficiency.
+
+Sims are shared through module-scoped fixtures so the file stays near a minute of CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from plant_emulator.friction import SURFACES
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sim import SimResult, simulate
+from service.controllers.base import SlipReference
+from service.pipeline import BRAKING
+
+AUTO = SlipReference.parse("auto")
+HOLD_SPEED_MPS = 12.0   # adaptive-optimal's hold_speed_mps: the slip loop ends there
+
+
+@pytest.fixture(scope="module")
+def dry_runs() -> dict[str, SimResult]:
+    sc = load_scenario("dry")
+    return {c: simulate(sc, c, AUTO) for c in ("adaptive-optimal", "gradient-adaptive")}
+
+
+def _settle_time_s(result: SimResult, rel_tol: float) -> float:
+    """First time after which |Theta1_hat / (F_z c1) - 1| stays below ``rel_tol`` while the slip
+    loop runs (speed above the hold speed); inf if never."""
+    tr = result.trace
+    c1 = SURFACES["dry-asphalt"][0]
+    err = np.abs(tr["state.theta1_n"][:, 0] / (tr["load_n"][:, 0] * c1) - 1.0)
+    active = (tr["mode"][:, 0] == BRAKING) & (tr["speed_mps"] > HOLD_SPEED_MPS)
+    t = tr["t_s"][active]
+    bad = np.nonzero(err[active] >= rel_tol)[0]
+    if bad.size == 0:
+        return float(t[0])
+    return float(t[bad[-1] + 1]) if bad[-1] + 1 < t.size else float("inf")
+
+
+def test_estimate_converges_to_truth_faster_than_gradient(dry_runs: dict[str, SimResult]) -> None:
+    """Theta1 = F_z*c1 (truth: the sim's load_n and the patch's c1) within 5 %, and the
+    auxiliary-filter estimate settles there in less than 0.8x the gradient estimate's time."""
+    t_ao = _settle_time_s(dry_runs["adaptive-optimal"], 0.05)
+    t_grad = _settle_time_s(dry_runs["gradient-adaptive"], 0.05)
+    assert t_ao < 4.0, t_ao
+    assert t_ao < 0.8 * t_grad, (t_ao, t_grad)
+
+
+def test_friction_force_at_operating_slip_matches_truth(dry_runs: dict[str, SimResult]) -> None:
+    """The excited direction: Theta_hat^T phi(lambda) against mu*F_z, within 5 % once settled."""
+    tr = dry_runs["adaptive-optimal"].trace
+    c2 = SURFACES["dry-asphalt"][1]
+    lam = tr["slip"][:, 0]
+    est = tr["state.theta1_n"][:, 0] * (1 - np.exp(-c2 * lam)) - tr["state.theta2_n"][:, 0] * lam
+    truth = tr["mu"][:, 0] * tr["load_n"][:, 0]
+    window = (tr["t_s"] > 3.0) & (tr["speed_mps"] > HOLD_SPEED_MPS)
+    rel = np.abs(est[window] / truth[window] - 1.0)
+    assert np.median(rel) < 0.05, np.median(rel)
+
+
+def test_tracking_rms_with_disturbances() -> None:
+    """Assumption 1's bounded D1 (clamp-force rate) and D2 (motor acceleration) injected; after
+    the 1.5 s transient and above the hold speed, slip RMS error < 0.01 at fixed:0.1."""
+    sc = load_scenario("paper")
+    dist = dataclasses.replace(sc.plant.disturbance,
+                               clamp_force_rate_amplitude_nps=20000.0,
+                               clamp_force_rate_frequency_hz=2.0,
+                               motor_accel_amplitude_radps2=2000.0,
+                               motor_accel_frequency_hz=5.0)
+    sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, disturbance=dist))
+    tr = simulate(sc, "adaptive-optimal").trace
+    window = (tr["t_s"] > 1.5) & (tr["speed_mps"] > HOLD_SPEED_MPS)
+    err = tr["slip"][window, :] - tr["slip_reference"][window, :]
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    assert rms < 0.01, rms
+
+
+def _lock_time_braking_s(result: SimResult) -> float:
+    """Time with any wheel above slip 0.5 while the slip controller is in command."""
+    tr = result.trace
+    locked = np.any((tr["slip"] > 0.5) & (tr["mode"] == BRAKING), axis=1)
+    return float(np.sum(locked[:-1] * np.diff(tr["t_s"])))
+
+
+@pytest.mark.parametrize(("scenario", "minimum"), [
+    ("dry", 0.97), ("wet", 0.97), ("snow", 0.97), ("wet-to-dry", 0.93), ("dry-ice-patch", 0.93),
+])
+def test_auto_efficiency_and_no_lock(scenario: str, minimum: float) -> None:
+    m_res = simulate(load_scenario(scenario), "adaptive-optimal", AUTO)
+    eff = m_res.metrics["braking_efficiency"]
+    assert minimum <= eff <= 1.0, eff
+    lock = _lock_time_braking_s(m_res)
+    if scenario == "dry-ice-patch":
+        # Physically forced (docs/derivation.md section 6): at 44 kN on dry the wheel meets
+        # ice with 7 kNm of excess brake torque and stops in ~25 ms, while the EMA at full
+        # reverse current needs ~40 ms to release; ice then spins it up at only ~350 rad/s^2.
+        assert lock < 0.35, lock
+    else:
+        assert lock == 0.0, lock
