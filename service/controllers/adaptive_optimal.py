@@ -168,13 +168,15 @@ class AdaptiveOptimalController:
             gamma_gradient=getattr(gains, "gamma_gradient", 0.0))
         # Nominal load for Theta_hat(0) only: half the weight on the braked wheels.
         load0 = 0.5 * model.mass_kg * _GRAVITY_MPS2 / model.braked_wheels
-        self._bank = SurfaceBank(c1, c2, est, model.wheel_radius_m, model.wheel_inertia_kgm2,
-                                 load0, use_h=self._USE_H)
+        self._bank = SurfaceBank(c1, c2, est, wheel_radius_m=model.wheel_radius_m,
+                                 wheel_inertia_kgm2=model.wheel_inertia_kgm2,
+                                 initial_load_n=load0, use_h=self._USE_H)
         try:
             self._critic = SingleCritic(
-                model.k5, gains.critic_q, gains.critic_r, powers, gains.critic_scale_radps,
-                gains.critic_learning_rate, gains.critic_forgetting_per_s,
-                tuple(0.0 for _ in powers))
+                model.k5, gains.critic_q, gains.critic_r, powers=powers,
+                scale_radps=gains.critic_scale_radps, learning_rate=gains.critic_learning_rate,
+                forgetting_per_s=gains.critic_forgetting_per_s,
+                initial_weights=tuple(0.0 for _ in powers))
         except ValueError as e:
             raise ConfigError(str(e)) from None
         self._auto = slip_reference.mode == "auto"

@@ -31,10 +31,24 @@ class SingleCritic:
     its solution, so one learning rate works from e3 = 0.1 rad/s to 1000 rad/s.
     """
 
-    __slots__ = ("_a", "_b", "_inv_r", "_k5", "_powers", "_q", "_r", "_rate",
-                 "_scale", "_forget", "_last_dt", "_decay", "weights", "xi_norm")
+    __slots__ = (
+        "_a",
+        "_b",
+        "_decay",
+        "_forget",
+        "_inv_r",
+        "_k5",
+        "_last_dt",
+        "_powers",
+        "_q",
+        "_r",
+        "_rate",
+        "_scale",
+        "weights",
+        "xi_norm",
+    )
 
-    def __init__(self, k5_per_s: float, q_weight: float, r_weight: float,
+    def __init__(self, k5_per_s: float, q_weight: float, r_weight: float, *,
                  powers: tuple[int, ...], scale_radps: float, learning_rate: float,
                  forgetting_per_s: float, initial_weights: tuple[float, ...]) -> None:
         if not powers or any(p < 2 or p % 2 for p in powers):

@@ -51,12 +51,40 @@ class EstimatorGains:
 class SurfaceBank:
     """Per-candidate ``Theta_hat`` estimators driven by ``H`` (or by the gradient baseline)."""
 
-    __slots__ = ("_c1", "_c2", "_gains", "_psi_scale", "_use_h", "_a", "_b", "_decay",
-                 "_last_dt", "_omega_prev", "_f_prev", "_z", "_f_f", "_ryy", "_started",
-                 "psi_f1", "psi_f2", "g11", "g12", "g22", "q1", "q2", "theta1", "theta2",
-                 "residual", "best", "y", "psi1", "psi2", "f_now")
+    __slots__ = (
+        "_a",
+        "_b",
+        "_c1",
+        "_c2",
+        "_decay",
+        "_f_f",
+        "_f_prev",
+        "_gains",
+        "_last_dt",
+        "_omega_prev",
+        "_psi_scale",
+        "_ryy",
+        "_started",
+        "_use_h",
+        "_z",
+        "best",
+        "f_now",
+        "g11",
+        "g12",
+        "g22",
+        "psi1",
+        "psi2",
+        "psi_f1",
+        "psi_f2",
+        "q1",
+        "q2",
+        "residual",
+        "theta1",
+        "theta2",
+        "y",
+    )
 
-    def __init__(self, c1: tuple[float, ...], c2: tuple[float, ...], gains: EstimatorGains,
+    def __init__(self, c1: tuple[float, ...], c2: tuple[float, ...], gains: EstimatorGains, *,
                  wheel_radius_m: float, wheel_inertia_kgm2: float, initial_load_n: float,
                  use_h: bool) -> None:
         if len(c1) != len(c2) or not c2:

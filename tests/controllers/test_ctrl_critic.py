@@ -13,9 +13,11 @@ K5_PER_S = 0.02 / 6.38e-4   # B_v/J of the paper's Table 1
 def _run_critic(dt_s: float = 0.002, duration_s: float = 10.0) -> SingleCritic:
     g = load_gains("adaptive-optimal")
     powers = tuple(int(p) for p in g.critic_powers.split())
-    critic = SingleCritic(K5_PER_S, g.critic_q, g.critic_r, powers, g.critic_scale_radps,
-                          g.critic_learning_rate, g.critic_forgetting_per_s,
-                          tuple(0.0 for _ in powers))
+    critic = SingleCritic(K5_PER_S, g.critic_q, g.critic_r, powers=powers,
+                          scale_radps=g.critic_scale_radps,
+                          learning_rate=g.critic_learning_rate,
+                          forgetting_per_s=g.critic_forgetting_per_s,
+                          initial_weights=tuple(0.0 for _ in powers))
     e3 = 0.0
     for k in range(round(duration_s / dt_s)):
         if k % 250 == 0:   # persistent excitation: a new initial error every 0.5 s
