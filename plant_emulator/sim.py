@@ -39,9 +39,9 @@ def nominal_model(params: PlantParams) -> NominalModel:
         wheel_inertia_kgm2=w.inertia_kgm2, axle_friction_nmps=w.axle_friction_nmps,
         torque_per_force_m=e.torque_per_force_m, torque_constant_nmpa=e.torque_constant_nmpa,
         rotor_inertia_kgm2=e.rotor_inertia_kgm2, viscous_damping_nmps=e.viscous_damping_nmps,
-        screw_travel_per_motor_rad_m=e.screw_travel_per_motor_rad_m,
+        screw_lead_m=e.screw_lead_m, gear_ratio=e.gear_ratio,
         gear_efficiency=e.gear_efficiency, disc_stiffness_npm=e.disc_stiffness_npm,
-        current_limit_a=e.current_limit_a, stall_clamp_force_n=e.stall_clamp_force_n)
+        current_limit_a=e.current_limit_a)
 
 
 def plant_summary(params: PlantParams) -> dict[str, Any]:
@@ -126,7 +126,9 @@ def simulate(scenario: Scenario, controller: str = "pid",
             frame.accel_mps2, dt_ctrl, allowed,
             None if gs is None else gs.speed_mps,
             0.0 if gs is None else plant.t_s - gs.measured_at_s)
-        currents = [o.command.current_a for o in outputs]
+        # A negative command is the EMA's RELEASE mode, as the daemon sends it on CAN.
+        currents = [plant.release_current_a(w) if o.command.current_a < 0.0
+                    else o.command.current_a for w, o in enumerate(outputs)]
         v_ref = pipeline.reference.speed_mps
         rec["t_s"].append(plant.t_s)
         rec["speed_mps"].append(plant.speed_mps)
@@ -135,7 +137,7 @@ def simulate(scenario: Scenario, controller: str = "pid",
         rec["slip"].append(list(plant.slip))
         rec["slip_measured"].append([o.slip for o in outputs])
         rec["slip_reference"].append([o.command.slip_reference for o in outputs])
-        rec["current_cmd_a"].append(currents)
+        rec["current_cmd_a"].append([o.command.current_a for o in outputs])
         rec["motor_current_a"].append(list(plant.motor_current_a))
         rec["clamp_force_n"].append(list(plant.clamp_force_n))
         rec["mu"].append(list(plant.mu))
