@@ -13,13 +13,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
 
-from plant_emulator.friction import SURFACES  # noqa: E402
-from plant_emulator.scenario import available, load_scenario  # noqa: E402
-from plant_emulator.sim import SimResult, simulate  # noqa: E402
-from service.controllers.base import SlipReference  # noqa: E402
+from plant_emulator.friction import SURFACES
+from plant_emulator.scenario import available, load_scenario
+from plant_emulator.sim import SimResult, simulate
+from service.controllers.base import SlipReference
 
 PAPER_STOP_TIME_S = 21.6
 PAPER_STOP_DISTANCE_M = 702.5
