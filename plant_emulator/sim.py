@@ -76,7 +76,7 @@ class SimResult:
     """The plant at the end of the run (energies, final state)."""
 
 
-def simulate(scenario: Scenario, controller: str = "pid",
+def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
              slip_reference: SlipReference | None = None, seed: int = 0,
              gains: Mapping[str, Any] | None = None,
              service_config: Path = DEFAULT_SERVICE_CONFIG,

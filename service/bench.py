@@ -13,6 +13,8 @@ from service.controllers.base import ConfigError, SlipReference
 
 SECTIONS: dict[str, tuple[str, str]] = {
     "plant_realtime": ("service.bench", "plant_realtime"),
+    "controller_step": ("service.controllers.bench", "run"),
+    "protocols": ("protocols.bench", "run"),
 }
 
 

@@ -14,9 +14,10 @@ from service.controllers.base import ConfigError, SlipReference
 
 EPILOG_SIM = """\
 examples:
-  uavbrake sim --scenario dry                      readable summary, default controller
+  uavbrake sim --scenario dry                      readable summary, adaptive-optimal
   uavbrake sim --scenario paper --controller pid --json
-  uavbrake sim --scenario wet --slip-reference fixed:0.12 --set ki_n_per_m=8000
+  uavbrake sim --scenario wet --controller pid --slip-reference fixed:0.12 \
+      --set ki_n_per_m=8000
   uavbrake sim --scenario configs/scenarios/my-runway.toml --seed 3
 
 Scenarios live in configs/scenarios/*.toml (a name, or a path to your own file that
@@ -167,6 +168,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0 if demo.emulator.stopped else 1
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from service.report import write_paper_report
+
+    path = write_paper_report(Path(args.out), progress=print)
+    print(f"report: {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavbrake",
@@ -184,8 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--scenario", default="dry",
                      help="scenario name in configs/scenarios/ or a path to a .toml (default: "
                           "dry)")
-    sim.add_argument("--controller", default="pid", choices=controllers.names(),
-                     help="registered controller (default: pid)")
+    sim.add_argument("--controller", default="adaptive-optimal", choices=controllers.names(),
+                     help="registered controller (default: adaptive-optimal, the paper's)")
     sim.add_argument("--slip-reference", metavar="fixed:VALUE|auto",
                      help="override the scenario's slip reference")
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: 0)")
@@ -207,6 +218,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--only", action="append", metavar="NAME",
                        help="run only this benchmark; repeat")
     bench.set_defaults(func=_cmd_bench)
+
+    rep = sub.add_parser(
+        "report", help="regenerate the paper reproduction (figures 2-9 and tables)",
+        description="Runs the simulator on the paper's case and on every scenario with every "
+                    "controller, and writes the paper's figures 2-9 as PNG plus a markdown "
+                    "table set beside the paper's 21.6 s and 702.5 m.",
+        epilog="example:\n  uavbrake report paper --out docs/results   (about 2 minutes)",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    rep.add_argument("which", choices=["paper"], help="which report (only 'paper' for now)")
+    rep.add_argument("--out", default="docs/results", help="output folder")
+    rep.set_defaults(func=_cmd_report)
 
     svc = sub.add_parser(
         "service", help="run the brake controller daemon (what systemd starts)",

@@ -10,7 +10,8 @@ Modes per wheel (SAE AIR1739 features in brackets):
   force until ``R*omega >= spin_up_ratio * v_ref``.
 - ``BRAKING``: the slip controller is in command.
 - ``LOW_SPEED``: below ``cutoff_speed_mps`` slip is ill-conditioned (it divides by v), so the
-  clamp force at hand-over is held by a force loop down to the stop [low-speed hand-over].
+  clamp force of the last 0.2 s of braking is held by a force loop down to the stop
+  [low-speed hand-over].
 - ``FAULT``: this wheel's inputs are missing or implausible; its brake is released. It
   re-enters through ``SPIN_UP`` once the inputs are good again [fault detection].
 
@@ -37,6 +38,8 @@ from service.controllers.base import (
 
 STANDBY, SPIN_UP, BRAKING, LOW_SPEED, FAULT = (
     "STANDBY", "SPIN_UP", "BRAKING", "LOW_SPEED", "FAULT")
+HOLD_FORCE_AVERAGE_S = 0.2
+"""Time constant of the clamp-force average that LOW_SPEED holds [s]."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,9 +194,14 @@ class BrakePipeline:
             if mode == SPIN_UP and (model.wheel_radius_m * sensors.wheel_speed_radps
                                     >= cfg.spin_up_ratio * v_ref):
                 mode = BRAKING
+            if mode == BRAKING:
+                # The force to hold below the cut-off is the recent average, not the force of
+                # the last loop: a controller may be in a momentary release at the hand-over.
+                k = min(dt_s / HOLD_FORCE_AVERAGE_S, 1.0)
+                self._hold_force_n[w] += k * (max(sensors.clamp_force_n, 0.0)
+                                              - self._hold_force_n[w])
             if mode == BRAKING and v_ref < cfg.cutoff_speed_mps:
                 mode = LOW_SPEED
-                self._hold_force_n[w] = max(sensors.clamp_force_n, 0.0)
             if mode == BRAKING and lam > cfg.lock_protection_slip:
                 self.lock_releases[w] += 1
                 cmd = release

@@ -39,10 +39,10 @@ def main() -> int:
     ready.bind(str(notify))
     ready.settimeout(120.0)
     exe = [sys.executable, "-m", "service.cli"]
-    service = subprocess.Popen(
-        [*exe, "service", "--config", str(cfg_path), "--log-dir", str(out / "logs")],
-        env={**os.environ, "NOTIFY_SOCKET": str(notify)}, stderr=open(out / "service.err", "w"),
-        cwd=ROOT)
+    with (out / "service.err").open("w") as service_err:
+        service = subprocess.Popen(
+            [*exe, "service", "--config", str(cfg_path), "--log-dir", str(out / "logs")],
+            env={**os.environ, "NOTIFY_SOCKET": str(notify)}, stderr=service_err, cwd=ROOT)
     try:
         while b"READY=1" not in ready.recv(256):
             pass
