@@ -71,7 +71,7 @@ def test_dry_landing_on_socketcan_vcan0(tmp_path: Path) -> None:
     """Function, not timing: at 100 Hz in a slow VM the aircraft must stop without a lock."""
     result = _landing([], tmp_path, "socketcan", "vcan0", 100, 900)
     e = result["emulator"]
-    assert e["stopped"]
+    assert e["stopped"], f"{e}\n{result['service_stderr']}"
     assert e["wheel_lock_time_s"] == 0.0
     assert e["commands_accepted"] > 200
     assert sum(e["command_rejects"].values()) == 0
