@@ -256,6 +256,11 @@ class LogWriter:
                           time.time_ns() if log_time_ns is None else log_time_ns,
                           (t_s, msg_id, bytes(data), direction)))
 
+    @property
+    def writer_thread(self) -> threading.Thread:
+        """The thread that encodes and writes (for CPU accounting)."""
+        return self._thread
+
     def health(self) -> LogHealth:
         """Counters and state now; cheap, callable from any thread."""
         return LogHealth(

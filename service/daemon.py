@@ -123,9 +123,11 @@ class Inputs:
         """value: (demand 0..1, armed)."""
         self.ema: list[Stamped | None] = [None] * n_wheels
         """value: EmaStatus."""
-        self.sender_offset_s = math.inf
-        """min(local rx time - sender time) over the high-rate wheel stream: converts sender
-        timestamps (ground speed measurement time) to local time."""
+        self.sender_clock: tuple[float, float] | None = None
+        """(sender time, local receive time) [s] of the latest wheel-distance message: the
+        high-rate stream that ties the autopilot's clock to ours. A ground-speed sample measured
+        at sender time t was measured at local ``rx - (sender - t)``: only the clocks' rates
+        must agree over the sample's latency, never their offset."""
 
 
 @dataclass
@@ -293,11 +295,7 @@ class Service:
         self._seq += 1
         inp = self.inputs
         if isinstance(parsed, mc.WheelDistance):
-            sender_s = parsed.time_usec * 1e-6
-            # The least (receive - send) time is the clock offset plus the shortest transport
-            # delay; it may creep up by 1 % of elapsed time so it follows a slower sender clock.
-            last = inp.wheel_speed.rx_s if inp.wheel_speed is not None else now
-            inp.sender_offset_s = min(inp.sender_offset_s + 0.01 * (now - last), now - sender_s)
+            inp.sender_clock = (parsed.time_usec * 1e-6, now)
             prev, self._last_wheel_distance = self._last_wheel_distance, parsed
             if prev is not None and len(parsed.distances_m) >= self.n_wheels:
                 speeds = mc.wheel_speeds_mps(prev, parsed)
@@ -411,9 +409,9 @@ class Service:
         gs_age = math.inf
         if gs is not None:
             speed, measured = gs.value
-            local_measured = (measured + inp.sender_offset_s
-                              if measured is not None and math.isfinite(inp.sender_offset_s)
-                              else gs.rx_s)
+            clock = inp.sender_clock
+            local_measured = (clock[1] - (clock[0] - measured)
+                              if measured is not None and clock is not None else gs.rx_s)
             gs_age = now - local_measured
             if gs.seq != self._ground_seq_used and gs_age <= cfg.mavlink.max_ground_speed_age_s:
                 sample, age = speed, max(gs_age, 0.0)
@@ -587,11 +585,30 @@ class Service:
             self.release_all()
             self.notifier.notify("STOPPING=1")
             self.event(dialect.MAV_SEVERITY_NOTICE, "uavbrake stopping: brakes released")
+            # Per-thread CPU, read while the threads still run: the logging overhead is the
+            # writer thread's share (uavbrake bench service).
+            cpu = thread_cpu_s({"control": threading.current_thread(),
+                                "log_writer": self.log.writer_thread,
+                                **{t.name.split(" ")[0]: t for t in self._threads}})
             self._stop.set()
             for t in self._threads:
                 t.join(timeout=1.0)
+            if cpu:
+                self.event(dialect.MAV_SEVERITY_INFO, "cpu_s " + " ".join(
+                    f"{name}={seconds:.3f}" for name, seconds in sorted(cpu.items())), "cpu")
             self.log.close()
         return self.counters
+
+
+def thread_cpu_s(threads: dict[str, threading.Thread]) -> dict[str, float]:
+    """CPU time [s] each live thread has used so far (POSIX per-thread clocks)."""
+    out: dict[str, float] = {}
+    for name, t in threads.items():
+        if t.ident is None or not t.is_alive():
+            continue
+        with contextlib.suppress(OSError, OverflowError):
+            out[name] = time.clock_gettime(time.pthread_getcpuclockid(t.ident))
+    return out
 
 
 # --- process set-up -------------------------------------------------------------------------
