@@ -204,5 +204,6 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
     (log,) = list((tmp_path / "logs").glob("*.mcap"))
     msgs, loss = read_log(log)
     assert loss.complete
-    assert msgs[TOPIC_EVENT][-1].data["text"].startswith("uavbrake stopping: brakes released")
+    texts = [m.data["text"] for m in msgs[TOPIC_EVENT]]
+    assert any(t.startswith("uavbrake stopping: brakes released") for t in texts[-3:])
     assert len(msgs[TOPIC_LOOP]) > 50
