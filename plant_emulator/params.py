@@ -70,7 +70,7 @@ class EmaParams:
     """Electro-mechanical actuator: motor -> gear -> ball screw -> pads -> disc stack.
 
     Departures from the paper's Table 1 (its sizing cannot stop the aircraft; see
-    ``docs/derivation.md`` section 3) are ``gear_ratio``, ``gear_efficiency``,
+    ``docs/plant.md`` section 2) are ``gear_ratio``, ``gear_efficiency``,
     ``torque_per_force_m`` and ``current_limit_a``.
     """
 

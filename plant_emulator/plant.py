@@ -4,7 +4,7 @@ Pure computation, no I/O and no clock: ``Plant.step(currents_a, dt_s)`` advances
 The state is plain floats in lists (not numpy) because a step touches a handful of scalars and
 CPython's float arithmetic beats numpy's per-call overhead by far at this size.
 
-Equations (derived in ``docs/derivation.md`` section 1; the paper's eq. (1) is the slip form):
+Equations (derived in ``docs/plant.md`` section 1; the paper's eq. (1) is the slip form):
 
     m v'           = -sum_w mu_w F_z - D(v) - F_roll                 aircraft
     J_w omega_w'   = mu_w F_z R - K_b P_A sgn(omega) - B_w omega      wheel w
