@@ -261,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out", help="output folder (default: out/)")
     demo.add_argument("--config", help="service TOML (default: configs/service.toml)")
     demo.set_defaults(func=_cmd_demo)
+
+    from service.analysis import add_subcommands as add_analysis_subcommands
+    add_analysis_subcommands(sub)
     return parser
 
 
