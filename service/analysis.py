@@ -101,9 +101,19 @@ def log_metrics(trace: LogTrace) -> dict[str, Any]:
             basis += "; current is the commanded current (no measured current in this source)"
     onset = _brake_onset_index(trace)
     if onset is None or lam is None or current is None or not np.any(np.isfinite(speed)):
-        why = ("braking never started in this log" if onset is None
-               else "this source carries no aircraft speed, slip or current")
-        return {"metrics_basis": basis, "metrics_unavailable": {k: why for k in METRIC_KEYS}}
+        why = ("this source carries no aircraft speed or slip" if lam is None
+               or not np.any(np.isfinite(speed)) else "braking never started in this log")
+        out = {"metrics_basis": basis, "metrics_unavailable": {k: why for k in METRIC_KEYS}}
+        if current is not None and len(trace.t_s) > 1:
+            # Without a stop to measure from, the current is judged over the whole record.
+            cur = np.nan_to_num(current)
+            out["control_energy_a2s"] = float(np.sum(np.sum(cur[:-1] ** 2, axis=1)
+                                                     * np.diff(trace.t_s)))
+            out["peak_current_a"] = float(np.max(np.abs(cur)))
+            for k in ("control_energy_a2s", "peak_current_a"):
+                del out["metrics_unavailable"][k]
+            out["metrics_basis"] += "; current metrics over the whole record (no brake onset)"
+        return out
     ideal_m = math.nan
     plant = trace.plant
     if plant:
@@ -232,6 +242,7 @@ def log_health(trace: LogTrace) -> dict[str, Any]:
         out["can_rejects_note"] = "not logged (/uavbrake/can_raw empty)"
     if out["mavlink_rejects"] is None:
         out["mavlink_rejects_note"] = "not logged (/uavbrake/mavlink_raw empty)"
+    out.update(trace.import_health)
     out["mode_timeline"] = mode_timeline(trace)
     out["fault_timeline"] = fault_timeline(trace)
     out["events"] = trace.events

@@ -108,6 +108,8 @@ class LogTrace:
     """What was recovered and lost (``LossReport`` fields for MCAP; counts for imports)."""
     notes: list[str] = field(default_factory=list)
     """What this source cannot tell, for the report."""
+    import_health: dict[str, Any] = field(default_factory=dict)
+    """Health figures only an imported capture has (tlog parse errors, CAN command jitter)."""
     bytes_read: int = 0
     records_read: int = 0
 
