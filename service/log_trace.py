@@ -1,9 +1,11 @@
 """One log as arrays: the common input of ``uavbrake analyze`` and ``uavbrake replay``.
 
-``load_trace(path)`` reads an MCAP log (``protocols.mcap_log.read_log``, which recovers every
-complete chunk of a damaged file) and turns its ``/uavbrake/loop`` records into numpy arrays on
-the loop clock. The importers in ``service.log_import`` build the same ``LogTrace`` from a MAVLink
-``.tlog`` or a ``candump -L`` capture, with fewer signals.
+``load_trace(path)`` turns an MCAP log's ``/uavbrake/loop`` records into numpy arrays on the
+loop clock. An intact file is decoded through its chunk index, chunks in parallel processes
+straight to arrays (``read_log`` would hold every record as a dict: about 3 KB each, 6 GB for an
+hour at 500 Hz); a truncated or damaged one goes through ``protocols.mcap_log.read_log``, which
+recovers every complete chunk and reports the loss. The importers in ``service.log_import``
+build the same ``LogTrace`` from a MAVLink ``.tlog`` or a ``candump -L`` capture.
 
 ``plant_from_summary`` rebuilds the ``PlantParams`` that ``plant_emulator.sim.plant_summary``
 wrote into the run record, so the oracle and the closed-loop replay see the logged plant.
@@ -12,13 +14,25 @@ wrote into the run record, so the oracle and the closed-loop replay see the logg
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
 import math
+import multiprocessing
+import os
+import struct
+import sys
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import get_chunk_data_stream
 
 from plant_emulator.params import (
     AircraftParams,
@@ -132,73 +146,105 @@ def _floats(values: list[Any]) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
-def _wheel_array(records: list[dict[str, Any]], n_wheels: int, key: str) -> np.ndarray:
-    return _floats([[w.get(key) for w in r["wheels"][:n_wheels]] for r in records])
+@dataclass(frozen=True)
+class _Layout:
+    """The shape of a log's loop records, from its first one."""
+
+    n_wheels: int
+    state_keys: tuple[str, ...]
+    truth: bool
+
+    @classmethod
+    def of(cls, first: dict[str, Any]) -> _Layout:
+        wheels = first.get("wheels") or []
+        keys = tuple(wheels[0].get("controller") or {}) if wheels else ()
+        return cls(len(wheels), keys, "truth" in first)
 
 
-def trace_from_messages(messages: dict[str, list[Any]], loss: LossReport, path: str,
-                        progress: Progress | None = None) -> LogTrace:
-    """Arrays from ``read_log`` output. Loop records shorter than the first (a record that does
-    not follow the schema) are skipped and counted in ``loss['malformed_loop_records']``."""
-    runs = messages.get(TOPIC_RUN, [])
-    run = runs[0].data if runs and isinstance(runs[0].data, dict) else None
-    raw = [m.data for m in messages.get(TOPIC_LOOP, [])]
-    n_wheels = len(raw[0].get("wheels", [])) if raw else 0
-    records = [r for r in raw if isinstance(r, dict) and len(r.get("wheels", ())) >= n_wheels
-               and "t_s" in r]
-    if progress:
-        progress("decoding loop records", 0.0)
-    aircraft = [r.get("aircraft", {}) for r in records]
-    wheel_recs = [r["wheels"][:n_wheels] for r in records]
-    wheels = {}
-    for k, key in enumerate(WHEEL_FIELDS):
-        wheels[key] = _floats([[w.get(key) for w in ws] for ws in wheel_recs]).reshape(
-            len(records), n_wheels)
-        if progress:
-            progress("decoding loop records", (k + 1) / (len(WHEEL_FIELDS) + 4))
-    mode = np.array([[str(w.get("mode", "")) for w in ws] for ws in wheel_recs],
-                    dtype=object).reshape(len(records), n_wheels).astype(str)
-    state_keys = list(wheel_recs[0][0].get("controller", {})) if records and n_wheels else []
-    state = {key: _floats([[w.get("controller", {}).get(key) for w in ws] for ws in wheel_recs])
-             for key in state_keys}
-    truth = None
-    if records and "truth" in records[0]:
-        tr = [r.get("truth") or {} for r in records]
-        truth = {"position_m": _floats([x.get("position_m") for x in tr]),
-                 "speed_mps": _floats([x.get("speed_mps") for x in tr])}
+Columns = dict[str, np.ndarray]
+"""Loop records as arrays: ``t_s``, ``aircraft.*``, ``loop.*`` [n]; ``wheel.*``, ``mode``,
+``state.*``, ``truth.*`` [n, w] (``truth.position_m``, ``truth.speed_mps`` [n])."""
+
+
+def _columns(raw: list[Any], layout: _Layout) -> tuple[Columns, int]:
+    """Arrays of the loop records that follow ``layout``; returns (columns, records skipped)."""
+    nw = layout.n_wheels
+    records = [r for r in raw if isinstance(r, dict) and "t_s" in r
+               and len(r.get("wheels") or ()) >= nw]
+    n = len(records)
+    aircraft = [r.get("aircraft") or {} for r in records]
+    loops = [r.get("loop") or {} for r in records]
+    wheels = [r["wheels"][:nw] for r in records]
+    flat = [w for ws in wheels for w in ws]  # one pass per field over n*w wheel dicts
+    cols: Columns = {"t_s": _floats([r["t_s"] for r in records])}
+    for key in ("speed_mps", "accel_mps2", "faults"):
+        cols[f"aircraft.{key}"] = _floats([a.get(key) for a in aircraft])
+    for key in ("index", "lateness_us", "compute_us", "overruns"):
+        cols[f"loop.{key}"] = _floats([lp.get(key) for lp in loops])
+    for key in WHEEL_FIELDS:
+        cols[f"wheel.{key}"] = _floats([w.get(key) for w in flat]).reshape(n, nw)
+    cols["mode"] = np.array([str(w.get("mode", "")) for w in flat], dtype=str).reshape(n, nw)
+    states = [w.get("controller") or {} for w in flat]
+    for key in layout.state_keys:
+        cols[f"state.{key}"] = _floats([st.get(key) for st in states]).reshape(n, nw)
+    if layout.truth:
+        truths = [r.get("truth") or {} for r in records]
+        cols["truth.position_m"] = _floats([x.get("position_m") for x in truths])
+        cols["truth.speed_mps"] = _floats([x.get("speed_mps") for x in truths])
+        tw = [w for x in truths for w in ((x.get("wheels") or []) + [{}] * nw)[:nw]]
         for key in TRUTH_WHEEL_FIELDS:
-            truth[key] = _floats([[w.get(key) for w in (x.get("wheels") or [{}] * n_wheels)]
-                                  for x in tr]).reshape(len(records), n_wheels)
-    loops = [r.get("loop", {}) for r in records]
-    faults = [a.get("faults") for a in aircraft]
+            cols[f"truth.{key}"] = _floats([w.get(key) for w in tw]).reshape(n, nw)
+    return cols, len(raw) - n
+
+
+def _trace(cols: Columns, others: dict[str, list[Any]], loss: dict[str, Any], path: str,
+           bytes_read: int, records_read: int) -> LogTrace:
+    """A ``LogTrace`` from loop columns and the other topics' decoded messages."""
+    runs = others.get(TOPIC_RUN, [])
+    run = runs[0] if runs and isinstance(runs[0], dict) else None
+    faults = cols["aircraft.faults"]
     trace = LogTrace(
-        label=Path(path).stem, path=str(path), kind="mcap", run=run,
-        t_s=_floats([r["t_s"] for r in records]),
-        speed_mps=_floats([a.get("speed_mps") for a in aircraft]),
-        accel_mps2=_floats([a.get("accel_mps2") for a in aircraft]),
-        wheels=wheels, mode=mode, state=state, truth=truth,
-        loop_index=_floats([lp.get("index") for lp in loops]),
-        lateness_us=_floats([lp.get("lateness_us") for lp in loops]),
-        compute_us=_floats([lp.get("compute_us") for lp in loops]),
-        overruns=_floats([lp.get("overruns") for lp in loops]),
-        aircraft_faults=(_floats(faults) if any(f is not None for f in faults) else None),
-        events=[m.data for m in messages.get(TOPIC_EVENT, []) if isinstance(m.data, dict)],
-        can_frames=_raw_frames(messages.get(TOPIC_CAN_RAW, [])),
-        mavlink_frames=_raw_frames(messages.get(TOPIC_MAVLINK_RAW, [])),
-        loss={**dataclasses.asdict(loss), "malformed_loop_records": len(raw) - len(records),
-              "messages_by_topic": {t: len(v) for t, v in sorted(messages.items())}},
-        bytes_read=loss.bytes_total, records_read=loss.messages_recovered)
+        label=Path(path).stem, path=str(path), kind="mcap", run=run, t_s=cols["t_s"],
+        speed_mps=cols["aircraft.speed_mps"], accel_mps2=cols["aircraft.accel_mps2"],
+        wheels={k: cols[f"wheel.{k}"] for k in WHEEL_FIELDS}, mode=cols["mode"],
+        state={k.removeprefix("state."): v for k, v in cols.items() if k.startswith("state.")},
+        truth=({k.removeprefix("truth."): v for k, v in cols.items() if k.startswith("truth.")}
+               or None),
+        loop_index=cols["loop.index"], lateness_us=cols["loop.lateness_us"],
+        compute_us=cols["loop.compute_us"], overruns=cols["loop.overruns"],
+        aircraft_faults=faults if np.any(np.isfinite(faults)) else None,
+        events=[e for e in others.get(TOPIC_EVENT, []) if isinstance(e, dict)],
+        can_frames=_raw_frames(others.get(TOPIC_CAN_RAW, [])),
+        mavlink_frames=_raw_frames(others.get(TOPIC_MAVLINK_RAW, [])),
+        loss=loss, bytes_read=bytes_read, records_read=records_read)
     if run is None:
         trace.notes.append("no /uavbrake/run record: controller, rate and plant unknown")
-    if progress:
-        progress("decoding loop records", 1.0)
     return trace
 
 
-def _raw_frames(messages: list[Any]) -> list[RawFrame]:
+def _empty_layout_columns() -> Columns:
+    return _columns([], _Layout(0, (), False))[0]
+
+
+def trace_from_messages(messages: dict[str, list[Any]], loss: LossReport, path: str
+                        ) -> LogTrace:
+    """A ``LogTrace`` from ``read_log`` output (the recovering path). Loop records that do not
+    follow the first one's shape are skipped and counted in ``loss['malformed_loop_records']``."""
+    raw = [m.data for m in messages.get(TOPIC_LOOP, [])]
+    first = next((r for r in raw if isinstance(r, dict)), None)
+    cols, skipped = (_columns(raw, _Layout.of(first)) if first is not None
+                     else (_empty_layout_columns(), len(raw)))
+    others = {t: [m.data for m in v] for t, v in messages.items() if t != TOPIC_LOOP}
+    return _trace(cols, others,
+                  {**dataclasses.asdict(loss), "malformed_loop_records": skipped,
+                   "messages_by_topic": {t: len(v) for t, v in sorted(messages.items())},
+                   "reader": "read_log (recovering)"},
+                  path, loss.bytes_total, loss.messages_recovered)
+
+
+def _raw_frames(records: list[Any]) -> list[RawFrame]:
     out = []
-    for m in messages:
-        d = m.data
+    for d in records:
         try:
             out.append(RawFrame(float(d["t_s"]), int(d["id"]), bytes.fromhex(d["data_hex"]),
                                 d["direction"] == "rx", bool(d.get("extended", False))))
@@ -207,10 +253,128 @@ def _raw_frames(messages: list[Any]) -> list[RawFrame]:
     return out
 
 
-def load_trace(path: str | Path, progress: Progress | None = None) -> LogTrace:
+# --- the fast path for intact files: chunks decoded in parallel, straight to arrays ---------
+
+PARALLEL_MIN_BYTES = 8 << 20
+"""Files smaller than this are decoded in this process (a pool costs more than it saves)."""
+CHUNKS_PER_TASK = 4
+"""Chunks per worker task: bounds the decoded dicts alive at once (4 chunks: about 2 s of
+loops at 500 Hz)."""
+_MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_messages(f: Any, offset: int, length: int) -> list[tuple[int, int, bytes]]:
+    """(channel id, log time [ns], payload) of every message of the chunk record at
+    ``offset``, its CRC checked. Raises on any damage (the caller falls back to read_log)."""
+    f.seek(offset)
+    body = f.read(length)
+    if len(body) != length or body[0] != Opcode.CHUNK:
+        raise ProtocolError(f"no chunk at offset {offset}")
+    chunk = Chunk.read(ReadDataStream(io.BytesIO(body[9:])))
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)
+    out = []
+    pos, end = 0, len(data)
+    header = _MESSAGE_HEADER
+    while pos < end:
+        opcode = data[pos]
+        rec_len = int.from_bytes(data[pos + 1:pos + 9], "little")
+        if opcode == Opcode.MESSAGE:
+            channel, _, log_time, _ = header.unpack_from(data, pos + 9)
+            out.append((channel, log_time, data[pos + 9 + header.size:pos + 9 + rec_len]))
+        pos += 9 + rec_len
+    return out
+
+
+def _decode_task(path: str, spans: list[tuple[int, int]], topics: dict[int, str],
+                 layout: _Layout) -> tuple[Columns, list[tuple[str, Any]], int, int, int]:
+    """One worker task: (loop columns, other messages (topic, data) in order, loop records
+    skipped, messages decoded, latest log time [ns])."""
+    loops: list[Any] = []
+    others: list[tuple[str, Any]] = []
+    last_ns = count = 0
+    with open(path, "rb") as f:
+        for offset, length in spans:
+            for channel, log_time, payload in _chunk_messages(f, offset, length):
+                topic = topics[channel]
+                data = json.loads(payload.decode("utf-8"))
+                if topic == TOPIC_LOOP:
+                    loops.append(data)
+                else:
+                    others.append((topic, data))
+                count += 1
+                last_ns = max(last_ns, log_time)
+    cols, skipped = _columns(loops, layout)
+    return cols, others, skipped, count, last_ns
+
+
+def _read_intact(path: Path, progress: Progress | None, workers: int | None
+                 ) -> LogTrace | None:
+    """The whole file through its summary's chunk index, or None if it has no usable summary
+    (truncated: the recovering reader takes over). Raises on damage inside a chunk."""
+    with path.open("rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception:  # no footer, bad summary: not an intact file
+            return None
+    if summary is None or not summary.chunk_indexes:
+        return None
+    topics = {cid: ch.topic for cid, ch in summary.channels.items()}
+    if any(ch.message_encoding != "json" for ch in summary.channels.values()):
+        return None
+    spans = sorted((c.chunk_start_offset, c.chunk_length) for c in summary.chunk_indexes)
+    first = None
+    with path.open("rb") as f:
+        for off, ln in spans:
+            first = next((json.loads(p) for cid, _, p in _chunk_messages(f, off, ln)
+                          if topics[cid] == TOPIC_LOOP), None)
+            if first is not None:
+                break
+    layout = _Layout.of(first) if isinstance(first, dict) else _Layout(0, (), False)
+    tasks = [spans[i:i + CHUNKS_PER_TASK] for i in range(0, len(spans), CHUNKS_PER_TASK)]
+    size = path.stat().st_size
+    n_workers = workers if workers is not None else (
+        min(os.cpu_count() or 1, len(tasks)) if size >= PARALLEL_MIN_BYTES else 1)
+    results = []
+    if n_workers > 1:
+        ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
+        with ProcessPoolExecutor(n_workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_decode_task, str(path), t, topics, layout) for t in tasks]
+            for k, fut in enumerate(futures):
+                results.append(fut.result())
+                if progress:
+                    progress("decoding chunks", (k + 1) / len(tasks))
+    else:
+        for k, t in enumerate(tasks):
+            results.append(_decode_task(str(path), t, topics, layout))
+            if progress:
+                progress("decoding chunks", (k + 1) / len(tasks))
+    cols = {key: np.concatenate([r[0][key] for r in results]) for key in results[0][0]}
+    others: dict[str, list[Any]] = {}
+    for r in results:
+        for topic, data in r[1]:
+            others.setdefault(topic, []).append(data)
+    count = sum(r[3] for r in results)
+    by_topic = {t: len(v) for t, v in others.items()}
+    by_topic[TOPIC_LOOP] = len(cols["t_s"]) + sum(r[2] for r in results)
+    loss = {"complete": True, "truncated": False, "damaged_records": 0,
+            "undecodable_messages": 0, "bytes_total": size, "bytes_unread": 0,
+            "messages_recovered": count,
+            "last_good_log_time_ns": max(r[4] for r in results) if count else None,
+            "error": None, "malformed_loop_records": sum(r[2] for r in results),
+            "messages_by_topic": dict(sorted(by_topic.items())),
+            "reader": f"chunk index, {n_workers} process(es)"}
+    return _trace(cols, others, loss, str(path), size, count)
+
+
+def load_trace(path: str | Path, progress: Progress | None = None,
+               workers: int | None = None) -> LogTrace:
     """Any supported log by its suffix: ``.mcap``, ``.tlog`` (MAVLink), ``.log`` (candump -L).
 
-    Raises ProtocolError for a file that is none of these or cannot be read."""
+    An intact MCAP file is decoded through its chunk index (``workers`` processes; default:
+    one per CPU for files over ``PARALLEL_MIN_BYTES``); a truncated or damaged one through
+    ``read_log``, which recovers every complete chunk. Raises ProtocolError for a file that is
+    none of these or cannot be read."""
     p = Path(path)
     if not p.is_file():
         raise ProtocolError(f"{p}: no such file")
@@ -221,10 +385,22 @@ def load_trace(path: str | Path, progress: Progress | None = None) -> LogTrace:
     if suffix == ".log":
         from service.log_import import load_candump
         return load_candump(p, progress)
+    try:
+        trace = _read_intact(p, progress, workers)
+    except Exception as error:  # damage inside a chunk: the recovering reader says what
+        fast_error = f"{type(error).__name__}: {error}"
+    else:
+        if trace is not None:
+            return trace
+        fast_error = None
     if progress:
-        progress("reading and decompressing", 0.0)
+        progress("recovering a damaged or truncated log", 0.0)
     messages, loss = read_log(p)
-    return trace_from_messages(messages, loss, str(p), progress)
+    trace = trace_from_messages(messages, loss, str(p))
+    if fast_error:
+        trace.notes.append(f"chunk-index reader failed ({fast_error}); read with the "
+                           "recovering reader")
+    return trace
 
 
 def plant_from_summary(summary: dict[str, Any]) -> PlantParams:

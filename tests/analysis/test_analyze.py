@@ -8,12 +8,14 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from plant_emulator.scenario import available, load_scenario
 from plant_emulator.sim import plant_summary
+from protocols.mcap_log import read_log
 from service.analysis import METRIC_KEYS, analyze, comparison_rows, json_safe
-from service.log_trace import plant_from_summary
+from service.log_trace import load_trace, plant_from_summary, trace_from_messages
 from tests.analysis.support import (
     GOLDEN_LOG,
     GOLDEN_SIM_JSON,
@@ -163,3 +165,41 @@ def test_plant_from_summary_inverts_plant_summary(name: str) -> None:
     plant = load_scenario(name).plant
     summary = json.loads(json.dumps(json_safe(plant_summary(plant))))  # as the log has it
     assert plant_from_summary(summary) == plant
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_chunk_index_reader_equals_the_recovering_reader(tmp_path: Path, workers: int) -> None:
+    path = tmp_path / "chunked.mcap"
+    write_rechunked(path)
+    fast = load_trace(path, workers=workers)
+    messages, loss = read_log(path)
+    slow = trace_from_messages(messages, loss, str(path))
+    assert fast.loss["reader"].startswith("chunk index") and fast.loss["complete"]
+    assert slow.loss["reader"].startswith("read_log")
+    np.testing.assert_array_equal(fast.t_s, slow.t_s)
+    for key in slow.wheels:
+        np.testing.assert_array_equal(fast.wheels[key], slow.wheels[key])
+    for key in slow.state:
+        np.testing.assert_array_equal(fast.state[key], slow.state[key])
+    assert fast.truth is not None and slow.truth is not None
+    np.testing.assert_array_equal(fast.truth["slip"], slow.truth["slip"])
+    np.testing.assert_array_equal(fast.mode, slow.mode)
+    assert fast.run == slow.run
+    assert fast.loss["messages_recovered"] == slow.loss["messages_recovered"]
+    assert fast.loss["messages_by_topic"] == slow.loss["messages_by_topic"]
+
+
+def test_damage_inside_a_chunk_falls_back_to_the_recovering_reader(tmp_path: Path) -> None:
+    path = tmp_path / "chunked.mcap"
+    chunks = write_rechunked(path)
+    data = bytearray(path.read_bytes())
+    start, length, _ = chunks[1]
+    data[start + length // 2] ^= 0xFF  # one flipped byte: the chunk's CRC fails
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    log = analyze([damaged], None)["logs"][0]
+    loss = log["health"]["loss"]
+    assert loss["reader"].startswith("read_log") and loss["damaged_records"] == 1
+    assert not loss["complete"] and not loss["truncated"]
+    assert log["health"]["missing_loop_records"] > 0  # the damaged chunk's loops
+    assert any("chunk-index reader failed" in n for n in log["notes"])
