@@ -61,6 +61,7 @@ def write_synthetic_log(path: Path, seconds: float) -> int:
 
 
 def _rss_mb() -> float:
+    """Peak resident set size of this process so far [MB] (Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -84,16 +85,9 @@ def run(quick: bool) -> dict[str, Any]:
 
         rss0 = _rss_mb()
         t0 = time.perf_counter()
-        messages, loss = read_log(path)
-        t1 = time.perf_counter()
-        trace_from_messages(messages, loss, str(path))
-        t2 = time.perf_counter()
-        del messages
-        out["read_log"] = {**figures(t2 - t0), "read_log_only_s": t1 - t0,
-                           "peak_rss_growth_mb": _rss_mb() - rss0}
-        t0 = time.perf_counter()
         load_trace(path, workers=1)
-        out["chunk_index_1_process"] = figures(time.perf_counter() - t0)
+        out["chunk_index_1_process"] = {**figures(time.perf_counter() - t0),
+                                        "peak_rss_growth_mb": _rss_mb() - rss0}
         t0 = time.perf_counter()
         trace = load_trace(path, workers=os.cpu_count() or 1)
         out["chunk_index_all_cpus"] = figures(time.perf_counter() - t0)
@@ -105,6 +99,16 @@ def run(quick: bool) -> dict[str, Any]:
         from service.analysis_plots import write_plots
         write_plots([trace], Path(tmp))
         out["plots_s"] = time.perf_counter() - t0
+        # Last: its heap of record dicts would be copied into forked workers.
+        rss0 = _rss_mb()
+        t0 = time.perf_counter()
+        messages, loss = read_log(path)
+        t1 = time.perf_counter()
+        trace_from_messages(messages, loss, str(path))
+        t2 = time.perf_counter()
+        del messages
+        out["read_log"] = {**figures(t2 - t0), "read_log_only_s": t1 - t0,
+                           "peak_rss_growth_mb": _rss_mb() - rss0}
     out["hour_log_s"] = (out["chunk_index_all_cpus"]["hour_log_s"]
                          + out["metrics_health_s"] / seconds * 3600.0 + out["plots_s"])
     return out

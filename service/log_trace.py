@@ -14,6 +14,7 @@ wrote into the run record, so the oracle and the closed-loop replay see the logg
 from __future__ import annotations
 
 import dataclasses
+import gc
 import io
 import json
 import math
@@ -290,6 +291,21 @@ def _decode_task(path: str, spans: list[tuple[int, int]], topics: dict[int, str]
                  layout: _Layout) -> tuple[Columns, list[tuple[str, Any]], int, int, int]:
     """One worker task: (loop columns, other messages (topic, data) in order, loop records
     skipped, messages decoded, latest log time [ns])."""
+    # Decoded JSON holds no reference cycles; the collector would only re-walk a growing heap
+    # of record dicts (10 % of the decode time).
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        loops, others, count, last_ns = _decode_spans(path, spans, topics)
+    finally:
+        if collecting:
+            gc.enable()
+    cols, skipped = _columns(loops, layout)
+    return cols, others, skipped, count, last_ns
+
+
+def _decode_spans(path: str, spans: list[tuple[int, int]], topics: dict[int, str]
+                  ) -> tuple[list[Any], list[tuple[str, Any]], int, int]:
     loops: list[Any] = []
     others: list[tuple[str, Any]] = []
     last_ns = count = 0
@@ -304,8 +320,7 @@ def _decode_task(path: str, spans: list[tuple[int, int]], topics: dict[int, str]
                     others.append((topic, data))
                 count += 1
                 last_ns = max(last_ns, log_time)
-    cols, skipped = _columns(loops, layout)
-    return cols, others, skipped, count, last_ns
+    return loops, others, count, last_ns
 
 
 def _read_intact(path: Path, progress: Progress | None, workers: int | None
