@@ -370,6 +370,9 @@ def _read_intact(path: Path, progress: Progress | None, workers: int | None
         for topic, data in r[1]:
             others.setdefault(topic, []).append(data)
     count = sum(r[3] for r in results)
+    stats = summary.statistics
+    if stats is not None and stats.message_count != count:
+        return None  # messages outside the indexed chunks: only the full walk finds them
     by_topic = {t: len(v) for t, v in others.items()}
     by_topic[TOPIC_LOOP] = len(cols["t_s"]) + sum(r[2] for r in results)
     loss = {"complete": True, "truncated": False, "damaged_records": 0,
