@@ -36,17 +36,20 @@ def test_other_gains_and_controllers_differ_and_say_by_how_much() -> None:
     assert all(w["max_abs_difference_a"] > 5.0 for w in constant["wheels"])
 
 
-def test_closed_loop_with_the_logged_controller_reproduces_the_landing() -> None:
-    trace = load_trace(GOLDEN_LOG)
+def test_closed_loop_with_the_logged_controller_reproduces_the_landing(
+        dry_ice_patch_log: tuple[Path, dict]) -> None:
+    # A live log: a committed one reproduces only until the plant or the pipeline changes.
+    trace = load_trace(dry_ice_patch_log[0])
     same = replay_closed_loop(trace, "pid")
     # Same plant, runway, seed and gains: the simulator is deterministic.
     for key in ("stopping_distance_m", "stopping_time_s", "braking_efficiency",
                 "slip_rms_error", "controller_steps"):
         assert same["replayed"][key] == pytest.approx(same["logged"][key], rel=1e-12), key
     assert set(same["replayed"]) == set(METRIC_KEYS)
-    locked = replay_closed_loop(trace, "open-loop", {"current_a": 40.0})
-    assert locked["replayed"]["wheel_lock_time_s"] > 0.1
-    assert locked["difference"]["wheel_lock_time_s"] > 0.1
+    softer = replay_closed_loop(trace, "pid", {"kp_n_per_mps": 250.0, "ki_n_per_m": 5000.0})
+    assert softer["replayed"]["stopping_distance_m"] != same["replayed"]["stopping_distance_m"]
+    assert softer["difference"]["stopping_distance_m"] == pytest.approx(
+        softer["replayed"]["stopping_distance_m"] - softer["logged"]["stopping_distance_m"])
 
 
 def test_replay_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
