@@ -123,16 +123,25 @@ def _tracking(ax: Axes, traces: list[LogTrace], many: bool) -> bool:
 
 
 def _states(prefixes: tuple[str, ...], ylabel: str) -> Draw:
+    """Controller state keys with these prefixes; ``excitation*`` on its own right axis (its
+    scale is unrelated to the estimates')."""
     def draw(ax: Axes, traces: list[LogTrace], many: bool) -> bool:
         drew = False
+        right: Axes | None = None
         for c, t in enumerate(traces):
             s = slice(None, None, _step(len(t.t_s)))
             keys = sorted(k for k in t.state if k.startswith(prefixes))
             for j, key in enumerate(keys):
+                target = ax
+                if key.startswith("excitation"):
+                    right = right or ax.twinx()
+                    right.set_ylabel("excitation (right, grey)")
+                    target = right
                 for w in range(t.n_wheels):
-                    ax.plot(t.t_s[s], t.state[key][s, w], color=f"C{(c + j) % 10}",
-                            ls=WHEEL_STYLES[w % 4], lw=0.8,
-                            label=_wheel_label(t, many, w, f"{key} "))
+                    target.plot(t.t_s[s], t.state[key][s, w],
+                                color="C7" if target is right else f"C{(c + j) % 10}",
+                                ls=WHEEL_STYLES[w % 4], lw=0.8,
+                                label=_wheel_label(t, many, w, f"{key} "))
                     drew = True
         ax.set_ylabel(ylabel)
         return drew
@@ -195,7 +204,7 @@ PLOTS: tuple[tuple[str, str, Draw, str], ...] = (
     ("Tracking error", "tracking.png", _tracking,
      "Slip minus reference while the controller is in command (BRAKING)."),
     ("Parameter estimates and excitation", "estimates.png",
-     _states(ESTIMATE_PREFIXES, "estimate / excitation"),
+     _states(ESTIMATE_PREFIXES, "estimate"),
      "Controller state keys starting with theta or excitation."),
     ("Critic weights", "critic.png", _states(CRITIC_PREFIXES, "critic weight"),
      "Controller state keys critic_w*."),
