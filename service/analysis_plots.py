@@ -217,8 +217,9 @@ PLOTS: tuple[tuple[str, str, Draw, str], ...] = (
 
 def write_plots(traces: list[LogTrace], out_dir: Path,
                 progress: Progress | None = None) -> list[tuple[str, str, str]]:
-    """Draw every plot some trace has data for into ``out_dir``; returns (title, file,
+    """Draw every plot some trace has data for into ``out_dir`` (created); returns (title, file,
     caption) of each written, in report order."""
+    out_dir.mkdir(parents=True, exist_ok=True)
     many = len(traces) > 1
     written = []
     for k, (title, filename, draw, caption) in enumerate(PLOTS):
