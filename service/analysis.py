@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import dataclasses
 import html
 import json
 import math
@@ -126,7 +127,7 @@ def log_metrics(trace: LogTrace) -> dict[str, Any]:
     out.update(landing_metrics(trace.t_s, speed, position, lam, ref, current, trace.mode, onset,
                                _cutoff_speed_mps(trace), ideal_m))
     out["controller_steps"] = int(np.count_nonzero(trace.mode == BRAKING))
-    if not plant:
+    if not plant:  # landing_metrics writes 0.0 for a log that did not stop; unknown is NaN
         out["braking_efficiency"] = math.nan
     if trace.kind == "tlog":
         unavailable["controller_steps"] = "telemetry rate, not the loop rate: counts samples"
@@ -209,8 +210,7 @@ def mavlink_rejects(trace: LogTrace) -> dict[str, int] | None:
     endpoint = mc.MavlinkEndpoint(255, 0)
     for f in rx:
         endpoint.feed(f.data)
-    c = endpoint.counters
-    return {name: getattr(c, name) for name in c.__slots__}  # type: ignore[attr-defined]
+    return dataclasses.asdict(endpoint.counters)
 
 
 def log_health(trace: LogTrace) -> dict[str, Any]:

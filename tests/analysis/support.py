@@ -88,8 +88,9 @@ def write_candump(path: Path, corrupt_index: int | None = None) -> int:
 def write_daemon_like_log(path: Path, period_us: float = 8000.0) -> dict[str, int]:
     """The golden loops re-labelled as a flight: run source ``service``, plant None, no truth,
     measured loop timing (every 50th loop late by 1.5 periods, every 70th computes for 1.2
-    periods), 3 loop records missing, fault bits, events and raw CAN with one bad CRC and
-    one unexpected node. Returns the expected counts."""
+    periods), 3 loop records missing, fault bits, events, raw CAN with one bad CRC and one
+    unexpected node, raw MAVLink with one good frame and 7 bytes of noise. Returns the
+    expected counts."""
     run, records = golden_records()
     writer = LogWriter(path, LogWriterConfig(drop_when_full=False))
     writer.write_run({**run, "source": "service", "scenario": None, "plant": None, "seed": None},
@@ -115,6 +116,10 @@ def write_daemon_like_log(path: Path, period_us: float = 8000.0) -> dict[str, in
     writer.write_can_raw(0.2, good_id, bytes([good[0] ^ 1]) + good[1:], "rx")
     other_id, other = cc.encode_status(3, cc.EmaStatus(10.0, 1000.0, 0.0, 40.0), 0)
     writer.write_can_raw(0.3, other_id, other, "rx")
+    frame = mc.MavlinkEndpoint(1, 1).pack(mc.build_heartbeat())
+    writer.write_mavlink_raw(0.4, 0, frame, "rx")
+    writer.write_mavlink_raw(0.5, -1, b"\x00\x01noise", "rx")
+    writer.write_mavlink_raw(0.6, 0, frame, "tx")  # ours: not counted
     writer.close()
     return {"deadline_misses": misses, "loops": written, "missing": 3}
 

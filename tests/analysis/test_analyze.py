@@ -152,7 +152,8 @@ def test_flight_log_health_timing_losses_rejects_and_timelines(tmp_path: Path) -
     assert h["can_rejects"]["accepted"] == 1
     assert h["can_rejects"]["bad_crc"] == 1
     assert h["can_rejects"]["unexpected_node"] == 1
-    assert h["mavlink_rejects"] is None
+    assert h["mavlink_rejects"]["accepted"] == 1
+    assert h["mavlink_rejects"]["garbage_bytes"] == 7
     faults = [f for f in h["fault_timeline"] if f["source"] == "loop"]
     assert faults[0]["faults"] == ["EMA_STATUS_STALE"] and faults[1]["faults"] == ["none"]
     assert any("BRAKING -> FAULT" in f["faults"][0] for f in h["fault_timeline"])
