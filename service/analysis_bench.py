@@ -1,7 +1,7 @@
 """Benchmark of ``uavbrake analyze``: MB/s and records/s on a synthetic flight log.
 
 ``run(quick) -> dict`` writes a daemon-shaped log (500 Hz, 2 wheels, pid state, measured
-timing; quick: 20 s of loops, else 5 minutes) with the real ``LogWriter``, then times loading
+timing; quick: 10 s of loops, else 5 minutes) with the real ``LogWriter``, then times loading
 it three ways (``read_log`` + arrays, the recovering path; the chunk-index reader in one
 process; and in one process per CPU), metrics and health, and the plots. ``hour_log_s``
 extrapolates to an hour-long log: loading, metrics and health are linear in records; the plots
@@ -69,7 +69,7 @@ def run(quick: bool) -> dict[str, Any]:
     """Stage timings [s], throughput (MB/s of file, records/s) and the one-hour estimate, for
     the recovering reader (``read_log``) and the chunk-index reader (1 process, and one per
     CPU)."""
-    seconds = 20.0 if quick else 300.0
+    seconds = 10.0 if quick else 300.0
     out: dict[str, Any] = {"log_seconds": seconds, "cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "synthetic.mcap"

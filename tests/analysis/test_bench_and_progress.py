@@ -12,7 +12,7 @@ from tests.analysis.support import GOLDEN_LOG
 
 def test_quick_benchmark_reports_throughput() -> None:
     out = run(quick=True)
-    assert out["records"] == 10000
+    assert out["records"] == 5000
     for path in ("chunk_index_1_process", "chunk_index_all_cpus", "read_log"):
         assert out[path]["mb_per_s"] > 0 and out[path]["records_per_s"] > 0
     assert out["hour_log_s"] > 0
