@@ -474,7 +474,7 @@ def analyze(paths: Sequence[str | Path], out_dir: str | Path | None,
 
 EPILOG_ANALYZE = """\
 examples:
-  uavbrake sim --scenario dry --slip-reference fixed:0.1 --log dry.mcap
+  uavbrake sim --scenario dry --controller pid --slip-reference fixed:0.1 --log dry.mcap
   uavbrake analyze dry.mcap --out report/          summary.json, plots, report.html
   uavbrake analyze pid.mcap adaptive.mcap --out cmp/   side by side, overlaid plots
   uavbrake analyze /var/log/uavbrake/uavbrake-*.mcap --json
