@@ -352,7 +352,9 @@ def _read_intact(path: Path, progress: Progress | None, workers: int | None
         min(os.cpu_count() or 1, len(tasks)) if size >= PARALLEL_MIN_BYTES else 1)
     results = []
     if n_workers > 1:
-        ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
+        # Not fork: a caller with threads (the demo, a log writer) could hand a child a held
+        # lock. The fork server costs about as much as fork here, once per analysis.
+        ctx = multiprocessing.get_context("forkserver" if sys.platform == "linux" else "spawn")
         with ProcessPoolExecutor(n_workers, mp_context=ctx) as pool:
             futures = [pool.submit(_decode_task, str(path), t, topics, layout) for t in tasks]
             for k, fut in enumerate(futures):
