@@ -26,7 +26,7 @@ from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ProtocolError
 from protocols.generated import uavbrake as dialect
-from service.log_trace import LogTrace, Progress, RawFrame
+from service.log_trace import LoggedFrame, LogTrace, Progress
 from service.pipeline import BRAKING, FAULT, LOW_SPEED, SPIN_UP, STANDBY
 
 MAV_TO_MODE = {mc.BrakeMode.STANDBY: STANDBY, mc.BrakeMode.ARMED: SPIN_UP,
@@ -116,7 +116,7 @@ def load_candump(path: Path, progress: Progress | None = None) -> LogTrace:
     if progress:
         progress("decoding CAN frames", 0.5)
     # Direction by id: COMMAND frames are the controller's (tx), everything else it receives.
-    frames = [RawFrame(float(m.timestamp), int(m.arbitration_id), bytes(m.data),
+    frames = [LoggedFrame(float(m.timestamp), int(m.arbitration_id), bytes(m.data),
                        (int(m.arbitration_id) & ~0xF) != cc.frame_id(cc.FrameKind.COMMAND, 0),
                        bool(m.is_extended_id)) for m in messages]
     t0 = frames[0].t_s if frames else 0.0

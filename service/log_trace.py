@@ -17,7 +17,6 @@ import dataclasses
 import gc
 import io
 import json
-import math
 import multiprocessing
 import os
 import struct
@@ -68,7 +67,7 @@ TRUTH_WHEEL_FIELDS = ("slip", "mu", "load_n", "clamp_force_n")
 
 
 @dataclass
-class RawFrame:
+class LoggedFrame:
     """A CAN or MAVLink frame from the log's raw channels (or a capture)."""
 
     t_s: float
@@ -117,8 +116,8 @@ class LogTrace:
     """``UAVBRAKE_FAULT`` bitmask per sample [n] (daemon logs and tlogs)."""
     events: list[dict[str, Any]] = field(default_factory=list)
     """``{t_s, severity, source, text}`` in log order."""
-    can_frames: list[RawFrame] = field(default_factory=list)
-    mavlink_frames: list[RawFrame] = field(default_factory=list)
+    can_frames: list[LoggedFrame] = field(default_factory=list)
+    mavlink_frames: list[LoggedFrame] = field(default_factory=list)
     loss: dict[str, Any] = field(default_factory=dict)
     """What was recovered and lost (``LossReport`` fields for MCAP; counts for imports)."""
     notes: list[str] = field(default_factory=list)
@@ -243,11 +242,11 @@ def trace_from_messages(messages: dict[str, list[Any]], loss: LossReport, path: 
                   path, loss.bytes_total, loss.messages_recovered)
 
 
-def _raw_frames(records: list[Any]) -> list[RawFrame]:
+def _raw_frames(records: list[Any]) -> list[LoggedFrame]:
     out = []
     for d in records:
         try:
-            out.append(RawFrame(float(d["t_s"]), int(d["id"]), bytes.fromhex(d["data_hex"]),
+            out.append(LoggedFrame(float(d["t_s"]), int(d["id"]), bytes.fromhex(d["data_hex"]),
                                 d["direction"] == "rx", bool(d.get("extended", False))))
         except (KeyError, TypeError, ValueError):
             continue  # off-schema raw record: nothing to count it against
@@ -462,8 +461,3 @@ def control_period_s(trace: LogTrace) -> float:
         plant_rate = float(plant["plant_rate_hz"])
         return round(plant_rate / rate_hz) * (1.0 / plant_rate)
     return 1.0 / rate_hz
-
-
-def finite_or_none(value: float) -> float | None:
-    """JSON-safe number: NaN and inf become None."""
-    return value if math.isfinite(value) else None
