@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import Sensors
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
+from service.daemon import set_thread_fifo
 from service.metrics import LOCK_SLIP
 from service.transports import MavlinkLink, frame_kind
 
@@ -47,7 +49,9 @@ class EmulatorSettings:
     command_timeout_s: float = 0.05
     """The EMA releases when no valid command arrived for this long [s]."""
     cutoff_speed_mps: float = 5.0
-    """Wheel lock only counts above this speed [s] (the service's cut-off)."""
+    """Wheel lock only counts above this speed [m/s] (the service's cut-off)."""
+    sched_fifo_priority: int = 0
+    """SCHED_FIFO priority of the emulator's loop thread; 0 leaves it SCHED_OTHER."""
 
 
 @dataclass
@@ -121,6 +125,7 @@ class EmulatorNode:
     def run(self, should_stop: Callable[[], bool] = lambda: False,
             progress: Callable[[float, float], None] | None = None) -> EmulatorResult:
         s, p = self.settings, self.scenario.plant
+        set_thread_fifo(s.sched_fifo_priority, lambda text: print(text, file=sys.stderr))
         period = 1.0 / s.rate_hz
         dt_plant = 1.0 / p.plant_rate_hz
         start = self.clock_s()

@@ -15,6 +15,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "plant_realtime": ("service.bench", "plant_realtime"),
     "controller_step": ("service.controllers.bench", "run"),
     "protocols": ("protocols.bench", "run"),
+    "analysis": ("service.analysis_bench", "run"),
     "service": ("service.service_bench", "run"),
 }
 

@@ -92,7 +92,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from protocols.mcap_log import LogWriter, LogWriterConfig
         from service.sim_log import run_info, sim_loop_sink
 
-        writer = LogWriter(args.log, LogWriterConfig(drop_when_full=False))
+        # Small chunks: the sim outruns the wall clock, so age alone would make one chunk.
+        writer = LogWriter(args.log, LogWriterConfig(drop_when_full=False,
+                                                     chunk_size_bytes=256 * 1024))
         writer.write_run(run_info(scenario, args.controller, ref or scenario.slip_reference,
                                   args.seed, gains), log_time_ns=0)
         sink = sim_loop_sink(writer)
@@ -143,7 +145,7 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     nodes = tuple(range(scenario.plant.aircraft.braked_wheels))
     node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
-                                args.rate_hz, nodes, args.seed)
+                                args.rate_hz, nodes, args.seed, args.sched_fifo_priority)
     try:
         result = node.run()
     finally:
@@ -265,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--rate-hz", type=float, default=500.0,
                      help="tick rate: CAN status and wheel distance per tick (default 500)")
     emu.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    emu.add_argument("--sched-fifo-priority", type=int, default=0, metavar="1..99",
+                     help="run the emulator loop SCHED_FIFO (needs CAP_SYS_NICE; default off)")
     emu.add_argument("--result", help="also write the JSON result to this file")
     emu.set_defaults(func=_cmd_emulator)
 

@@ -502,6 +502,7 @@ class Service:
     def run(self, max_loops: int | None = None) -> Counters:
         """The control loop, until ``stop()`` (or ``max_loops``). Releases the brakes on exit."""
         cfg = self.cfg
+        set_thread_fifo(cfg.loop.sched_fifo_priority, self.status)
         self._open_log()
         assert self.log is not None
         self.event(dialect.MAV_SEVERITY_INFO,
@@ -593,9 +594,22 @@ class Service:
             self._stop.set()
             for t in self._threads:
                 t.join(timeout=1.0)
+            # Final counters and per-thread CPU go to the log only (not STATUSTEXT), for
+            # `uavbrake analyze` and `uavbrake bench service`.
+            t_end = self.clock_s() - self.started_s
+            c = self.counters
+            self.log.write_event(t_end, dialect.MAV_SEVERITY_INFO, "counters",
+                                 f"loops={c.loops} deadline_misses={c.deadline_misses} "
+                                 f"overruns={c.overruns} param_rejects={c.param_rejects} "
+                                 f"mavlink_implausible={c.mavlink_implausible} " + " ".join(
+                                     f"can_{k}={v}" for k, v in self.validator.counts().items()))
+            for link in self.links:
+                self.log.write_event(t_end, dialect.MAV_SEVERITY_INFO,
+                                     f"mavlink {link.connection}", " ".join(
+                    f"{k}={v}" for k, v in dataclasses.asdict(link.endpoint.counters).items()))
             if cpu:
-                self.event(dialect.MAV_SEVERITY_INFO, "cpu_s " + " ".join(
-                    f"{name}={seconds:.3f}" for name, seconds in sorted(cpu.items())), "cpu")
+                self.log.write_event(t_end, dialect.MAV_SEVERITY_INFO, "cpu", "cpu_s " + " ".join(
+                    f"{name}={seconds:.3f}" for name, seconds in sorted(cpu.items())))
             self.log.close()
         return self.counters
 
@@ -642,12 +656,6 @@ def realtime_setup(cfg: ServiceConfig, warn: Callable[[str], None]) -> None:
     The GIL switch interval drops from 5 ms to 0.2 ms so the control thread, when it wakes,
     takes the interpreter from an I/O thread within a fraction of a loop period."""
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    if cfg.loop.sched_fifo_priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.loop.sched_fifo_priority))
-        except (PermissionError, OSError) as e:
-            warn(f"SCHED_FIFO {cfg.loop.sched_fifo_priority} not permitted ({e}); "
-                 f"running SCHED_OTHER")
     if cfg.loop.mlockall:
         libc = ctypes.CDLL(None, use_errno=True)
         mcl_current, mcl_future = 1, 2
@@ -657,6 +665,17 @@ def realtime_setup(cfg: ServiceConfig, warn: Callable[[str], None]) -> None:
         gc.collect()
         gc.freeze()
         gc.disable()
+
+
+def set_thread_fifo(priority: int, warn: Callable[[str], None]) -> None:
+    """Put the calling thread (only it: Linux schedules threads) on SCHED_FIFO ``priority``;
+    0 leaves it alone. A warning, not an error, where it is not permitted."""
+    if not priority:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as e:
+        warn(f"SCHED_FIFO {priority} not permitted ({e}); running SCHED_OTHER")
 
 
 def make_links(cfg: ServiceConfig) -> list[MavlinkLink]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import socket
 import sys
 import threading
@@ -31,6 +32,8 @@ from service.transports import MavlinkLink, open_can_bus
 
 EMULATOR_SYSTEM_ID = 1
 EMULATOR_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: the emulator plays the autopilot
+DEMO_FIFO_PRIORITY = 40
+"""SCHED_FIFO priority of the demo's two loop threads when run as root."""
 
 
 def _err(text: str) -> None:
@@ -64,12 +67,12 @@ def run_service(cfg: ServiceConfig, log_dir: Path) -> int:
 
 
 def emulator_node(scenario: Scenario, mavlink: str, can_interface: str, can_channel: str,
-                  rate_hz: float, nodes: tuple[int, ...], seed: int
+                  rate_hz: float, nodes: tuple[int, ...], seed: int, sched_fifo_priority: int = 0
                   ) -> tuple[EmulatorNode, Callable[[], None]]:
     link = MavlinkLink(mavlink, mc.MavlinkEndpoint(EMULATOR_SYSTEM_ID, EMULATOR_COMPONENT_ID))
     bus = open_can_bus(can_interface, can_channel)
-    node = EmulatorNode(scenario, link, bus, EmulatorSettings(rate_hz=rate_hz, nodes=nodes),
-                        seed=seed)
+    node = EmulatorNode(scenario, link, bus, EmulatorSettings(
+        rate_hz=rate_hz, nodes=nodes, sched_fifo_priority=sched_fifo_priority), seed=seed)
 
     def close() -> None:
         bus.shutdown()
@@ -106,9 +109,13 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
     out_dir = out_root / f"demo-{scenario.name}-{stamp}"
     port, gcs_port = free_udp_port(), free_udp_port()
     gcs = f"udpin:127.0.0.1:{gcs_port}"
+    # As root, both loops run SCHED_FIFO (as they would on the aircraft), so a loaded machine
+    # does not distort the landing; elsewhere they run as they can.
+    fifo = DEMO_FIFO_PRIORITY if os.geteuid() == 0 else 0
     cfg = override(cfg, mavlink={"connection": f"udpin:127.0.0.1:{port}",
                                  "gcs_connection": gcs},
                    can={"interface": "virtual", "channel": f"uavbrake-demo-{port}"},
+                   loop={"sched_fifo_priority": fifo},
                    controller={"name": controller} if controller else {})
     if scenario.plant.aircraft.braked_wheels != cfg.model.braked_wheels:
         raise ConfigError(f"scenario {scenario.name} has {scenario.plant.aircraft.braked_wheels}"
@@ -118,7 +125,8 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # two real-time loops share this interpreter
     service = Service(cfg, links, bus, out_dir, status=progress)
     node, close_node = emulator_node(scenario, f"udpout:127.0.0.1:{port}", "virtual",
-                                     cfg.can.channel, cfg.loop.rate_hz, cfg.can.nodes, seed)
+                                     cfg.can.channel, cfg.loop.rate_hz, cfg.can.nodes, seed,
+                                     fifo)
     progress(f"ground station: connect to the service with `mavproxy.py --master=udpout:"
              f"127.0.0.1:{gcs_port} --target-system {cfg.mavlink.system_id} --target-component "
              f"{cfg.mavlink.component_id}` (pymavlink: mavutil.mavlink_connection("

@@ -204,6 +204,7 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
     (log,) = list((tmp_path / "logs").glob("*.mcap"))
     msgs, loss = read_log(log)
     assert loss.complete
-    texts = [m.data["text"] for m in msgs[TOPIC_EVENT]]
-    assert any(t.startswith("uavbrake stopping: brakes released") for t in texts[-3:])
+    service_events = [m.data["text"] for m in msgs[TOPIC_EVENT]
+                      if m.data["source"] == "service"]
+    assert service_events[-1].startswith("uavbrake stopping: brakes released")
     assert len(msgs[TOPIC_LOOP]) > 50
