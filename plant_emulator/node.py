@@ -33,7 +33,8 @@ from service.daemon import set_thread_fifo
 from service.metrics import LOCK_SLIP
 from service.transports import MavlinkLink, frame_kind
 
-AUTOPILOT_COMPONENT_ID = 1
+MAX_CATCH_UP_TICKS = 50
+"""At most this many missed ticks are made up at once; beyond, plant time slips."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +67,7 @@ class EmulatorResult:
     commands_accepted: int
     command_rejects: dict[str, int]
     late_ticks: int
+    """Ticks made up late (the plant stepped for them, the sensors were sent once)."""
     ticks: int
 
     def as_dict(self) -> dict[str, Any]:
@@ -129,7 +131,6 @@ class EmulatorNode:
         period = 1.0 / s.rate_hz
         dt_plant = 1.0 / p.plant_rate_hz
         start = self.clock_s()
-        due = start
         tick = late = 0
         onset_state: tuple[float, float, float] | None = None
         stop_at: tuple[float, float] | None = None
@@ -139,6 +140,10 @@ class EmulatorNode:
         next_progress = 1.0
         while not should_stop():
             now = self.clock_s()
+            # Physics does not wait: a late tick is made up by stepping the plant for every
+            # period missed (up to MAX_CATCH_UP_TICKS), so plant time stays on wall time.
+            steps = min(max(int((now - start) / period) + 1 - tick, 1), MAX_CATCH_UP_TICKS)
+            late += steps - 1
             mission_s = now - start - s.pre_roll_s  # < 0: still in the air
             self._drain_commands(now)
             airborne = mission_s < 0.0
@@ -148,8 +153,9 @@ class EmulatorNode:
                             if now - rx > s.command_timeout_s or c < 0.0 else c
                             for w, (c, rx) in enumerate(zip(self.commands, self.command_rx_s,
                                                             strict=True))]
-                for _ in range(self.n_sub):
+                for _ in range(self.n_sub * steps):
                     self.plant.step(currents, dt_plant)
+            tick += steps - 1
             self._publish(tick, airborne)
             pl = self.plant
             braking = pl.t_s >= p.initial.brake_onset_s and not airborne
@@ -162,7 +168,7 @@ class EmulatorNode:
                     max_slip = max(max_slip, pl.slip[w])
             if braking and pl.speed_mps > s.cutoff_speed_mps and any(
                     spun_up[w] and pl.slip[w] > LOCK_SLIP for w in range(pl.n_wheels)):
-                lock_s += period
+                lock_s += period * steps
             if onset_state is not None and stop_at is None and pl.speed_mps <= STOP_SPEED_MPS:
                 stop_at = (pl.t_s, pl.position_m)
             if stop_at is not None and pl.t_s - stop_at[0] >= s.post_stop_s:
@@ -173,13 +179,9 @@ class EmulatorNode:
                 progress(pl.t_s, pl.speed_mps)
                 next_progress += 1.0
             tick += 1
-            due += period
-            delay = due - self.clock_s()
+            delay = start + tick * period - self.clock_s()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -period:
-                late += 1
-                due = self.clock_s()  # do not try to catch up a burst of ticks
         return self._result(onset_state, stop_at, max_slip, lock_s, late, tick)
 
     def _publish(self, tick: int, airborne: bool) -> None:

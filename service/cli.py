@@ -146,8 +146,12 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
     nodes = tuple(range(scenario.plant.aircraft.braked_wheels))
     node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
                                 args.rate_hz, nodes, args.seed, args.sched_fifo_priority)
+    def progress(t_s: float, speed_mps: float) -> None:
+        print(f"emulator: t = {t_s:6.1f} s  v = {speed_mps:5.1f} m/s", file=sys.stderr,
+              flush=True)
+
     try:
-        result = node.run()
+        result = node.run(progress=None if args.quiet else progress)
     finally:
         close()
     text = json.dumps(result.as_dict(), indent=2)
@@ -270,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--sched-fifo-priority", type=int, default=0, metavar="1..99",
                      help="run the emulator loop SCHED_FIFO (needs CAP_SYS_NICE; default off)")
     emu.add_argument("--result", help="also write the JSON result to this file")
+    emu.add_argument("--quiet", action="store_true",
+                     help="no progress line per simulated second on stderr")
     emu.set_defaults(func=_cmd_emulator)
 
     demo = sub.add_parser(

@@ -502,9 +502,16 @@ class Service:
     def run(self, max_loops: int | None = None) -> Counters:
         """The control loop, until ``stop()`` (or ``max_loops``). Releases the brakes on exit."""
         cfg = self.cfg
-        set_thread_fifo(cfg.loop.sched_fifo_priority, self.status)
+        prio = cfg.loop.sched_fifo_priority
+        set_thread_fifo(prio, self.status)
         self._open_log()
         assert self.log is not None
+        # Every thread that can hold the GIL runs SCHED_FIFO just below the control thread:
+        # a SCHED_OTHER thread holding the GIL while the machine is busy would stall the loop
+        # (priority inversion through the GIL).
+        for t in (*self._threads, self.log.writer_thread):
+            if t.native_id is not None:
+                set_thread_fifo(max(prio - 1, 1) if prio else 0, self.status, t.native_id)
         self.event(dialect.MAV_SEVERITY_INFO,
                    f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up")
         self.notifier.notify("READY=1\nSTATUS=control loop running")
@@ -667,13 +674,13 @@ def realtime_setup(cfg: ServiceConfig, warn: Callable[[str], None]) -> None:
         gc.disable()
 
 
-def set_thread_fifo(priority: int, warn: Callable[[str], None]) -> None:
-    """Put the calling thread (only it: Linux schedules threads) on SCHED_FIFO ``priority``;
-    0 leaves it alone. A warning, not an error, where it is not permitted."""
+def set_thread_fifo(priority: int, warn: Callable[[str], None], native_id: int = 0) -> None:
+    """Put one thread (Linux schedules threads; ``native_id`` 0 is the caller) on SCHED_FIFO
+    ``priority``; 0 leaves it alone. A warning, not an error, where it is not permitted."""
     if not priority:
         return
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
     except OSError as e:
         warn(f"SCHED_FIFO {priority} not permitted ({e}); running SCHED_OTHER")
 

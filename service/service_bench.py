@@ -31,6 +31,8 @@ from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = "239.74.163.2"
+EMULATOR_FIFO_PRIORITY = 40
+"""The emulator always runs SCHED_FIFO here, so the figures are the service's, not the load's."""
 
 
 def _percentiles(values: list[float]) -> dict[str, float]:
@@ -73,7 +75,8 @@ def _one_run(work: Path, scenario: str, rate_hz: float, fifo: int) -> dict[str, 
     emulator = subprocess.run(
         [*exe, "emulator", "--scenario", scenario, "--mavlink", f"udpout:127.0.0.1:{port}",
          "--can-interface", "udp_multicast", "--can-channel", GROUP, "--rate-hz",
-         str(rate_hz)], capture_output=True, text=True, timeout=900, cwd=ROOT, check=False)
+         str(rate_hz), "--sched-fifo-priority", str(EMULATOR_FIFO_PRIORITY)],
+        capture_output=True, text=True, timeout=900, cwd=ROOT, check=False)
     service.terminate()
     _, status, usage = os.wait4(service.pid, 0)
     service.returncode = os.waitstatus_to_exitcode(status)

@@ -3,7 +3,8 @@
 or the vcan VM (socketcan); it prints one JSON object: the emulator's result and the service's
 exit status and log.
 
-    python tests/service/landing_processes.py OUT_DIR SCENARIO CAN_INTERFACE CAN_CHANNEL RATE_HZ
+    python tests/service/landing_processes.py OUT_DIR SCENARIO CAN_INTERFACE CAN_CHANNEL RATE_HZ \
+        EMULATOR_TIMEOUT_S
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def main() -> int:
-    out_dir, scenario, interface, channel, rate = sys.argv[1:6]
+    out_dir, scenario, interface, channel, rate, timeout = sys.argv[1:7]
+    timeout_s = float(timeout)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -32,6 +34,10 @@ def main() -> int:
     cfg = cfg.replace('interface = "virtual"', f'interface = "{interface}"')
     cfg = cfg.replace('channel = "uavbrake"', f'channel = "{channel}"')
     cfg = cfg.replace("rate_hz = 500.0", f"rate_hz = {float(rate)}")
+    # As root both loops run SCHED_FIFO, as on the aircraft: a loaded CI machine then cannot
+    # starve them.
+    fifo = 40 if os.geteuid() == 0 else 0
+    cfg = cfg.replace("sched_fifo_priority = 0", f"sched_fifo_priority = {fifo}")
     cfg_path = out / "service.toml"
     cfg_path.write_text(cfg)
     notify = out / "notify"
@@ -46,11 +52,16 @@ def main() -> int:
     try:
         while b"READY=1" not in ready.recv(256):
             pass
-        emulator = subprocess.run(
-            [*exe, "emulator", "--scenario", scenario, "--mavlink", f"udpout:127.0.0.1:{port}",
-             "--can-interface", interface, "--can-channel", channel, "--rate-hz", rate,
-             "--result", str(out / "emulator.json")],
-            capture_output=True, text=True, timeout=600, cwd=ROOT, check=False)
+        try:
+            emulator = subprocess.run(
+                [*exe, "emulator", "--scenario", scenario, "--mavlink",
+                 f"udpout:127.0.0.1:{port}", "--can-interface", interface, "--can-channel",
+                 channel, "--rate-hz", rate, "--sched-fifo-priority", str(fifo),
+                 "--result", str(out / "emulator.json")],
+                capture_output=True, text=True, timeout=timeout_s, cwd=ROOT, check=False)
+        except subprocess.TimeoutExpired as e:
+            stderr = e.stderr.decode() if isinstance(e.stderr, bytes) else (e.stderr or "")
+            emulator = subprocess.CompletedProcess(e.cmd, -9, "", f"TIMEOUT\n{stderr}")
     finally:
         service.send_signal(signal.SIGTERM)
         try:

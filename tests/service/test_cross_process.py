@@ -34,12 +34,12 @@ def _has_vcan() -> bool:
 def _landing(cmd_prefix: list[str], out: Path, interface: str, channel: str, rate_hz: int,
              timeout_s: float) -> dict:
     script = f"{sys.executable} {HERE / 'landing_processes.py'} {out} dry {interface} " \
-             f"{channel} {rate_hz}"
+             f"{channel} {rate_hz} {timeout_s - 60}"
     r = subprocess.run([*cmd_prefix, "sh", "-c", script], capture_output=True, text=True,
                        timeout=timeout_s, check=False)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout.strip().splitlines()[-1])
-    assert result["emulator_rc"] == 0, result["emulator_stderr"]
+    assert result["emulator_rc"] == 0, result["emulator_stderr"] + result["service_stderr"]
     assert result["service_rc"] == 0, result["service_stderr"]
     return result
 
