@@ -12,6 +12,7 @@ import statistics
 import time
 
 from service import controllers
+from service.config import load_service_config
 from service.controllers.base import NominalModel, SlipReference, WheelInput
 
 _CASES: tuple[tuple[str, str], ...] = (
@@ -24,13 +25,8 @@ _CASES: tuple[tuple[str, str], ...] = (
 
 
 def _model() -> NominalModel:
-    travel = 0.008 / (2.0 * math.pi * 5.0)
-    return NominalModel(
-        mass_kg=5000.0, braked_wheels=2, wheel_radius_m=0.3, wheel_inertia_kgm2=0.95,
-        axle_friction_nmps=0.01, torque_per_force_m=0.17, torque_constant_nmpa=0.4,
-        rotor_inertia_kgm2=6.38e-4, viscous_damping_nmps=0.02,
-        screw_travel_per_motor_rad_m=travel, gear_efficiency=0.9, disc_stiffness_npm=5.0e6,
-        current_limit_a=40.0, stall_clamp_force_n=0.4 * 40.0 * 0.9 / travel)
+    """The service's own nominal model (configs/service.toml [model])."""
+    return load_service_config().model
 
 
 def _inputs(n: int, dt_s: float) -> list[WheelInput]:

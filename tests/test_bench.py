@@ -1,0 +1,20 @@
+"""``uavbrake bench`` runs and prints one JSON object keyed by benchmark name (no timing is
+asserted: figures live in the benchmark, not in tests)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from service.cli import main
+
+
+def test_bench_quick_json_has_every_cheap_section(capsys: pytest.CaptureFixture[str]) -> None:
+    sections = ["plant_realtime", "controller_step", "protocols"]
+    argv = ["bench", "--quick", "--json"] + [a for s in sections for a in ("--only", s)]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"machine", *sections}
+    assert out["plant_realtime"]["plant_step_us"]["median_us"] > 0
+    assert out["controller_step"]["adaptive-optimal auto"]["median_us"] > 0
