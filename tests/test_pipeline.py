@@ -4,8 +4,9 @@ import random
 
 import pytest
 
-from plant_emulator.scenario import load_scenario
+from plant_emulator.scenario import available, load_scenario
 from plant_emulator.sim import DEFAULT_SERVICE_CONFIG, simulate
+from service import controllers
 from service.controllers.base import SlipReference
 from service.pipeline import (
     BRAKING,
@@ -60,11 +61,15 @@ def test_modes_run_standby_to_low_speed() -> None:
     assert r.trace["v_ref_mps"][low].max() < cfg.cutoff_speed_mps
 
 
-@pytest.mark.parametrize("scenario", ["paper", "dry", "wet", "snow", "ice", "wet-to-dry",
-                                      "dry-ice-patch", "touchdown", "heavy", "light",
-                                      "wet-speed", "mu-split"])
-@pytest.mark.parametrize("controller", ["pid", "open-loop"])
+ESTIMATING = {"adaptive-optimal", "gradient-adaptive"}
+
+
+@pytest.mark.parametrize("scenario", available())
+@pytest.mark.parametrize("controller", controllers.names())
 def test_efficiency_never_exceeds_one(scenario: str, controller: str) -> None:
-    m = simulate(load_scenario(scenario), controller, SlipReference("fixed", 0.1)).metrics
+    """Every registered controller on every scenario: the oracle is never beaten."""
+    sc = load_scenario(scenario)
+    ref = sc.slip_reference if controller in ESTIMATING else SlipReference("fixed", 0.1)
+    m = simulate(sc, controller, ref).metrics
     assert m["stopped"]
     assert 0.0 < m["braking_efficiency"] <= 1.0
