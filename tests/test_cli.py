@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -53,3 +54,20 @@ def test_console_script_help_teaches() -> None:
     out = subprocess.run([sys.executable, "-m", "service.cli", "sim", "--help"],
                          capture_output=True, text=True, check=True).stdout
     assert "examples:" in out and "--slip-reference" in out and "efficiency" in out
+
+
+def test_sim_log_is_read_back_complete(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from protocols.mcap_log import TOPIC_LOOP, TOPIC_RUN, read_log
+
+    log = tmp_path / "light.mcap"
+    assert main(["sim", "--scenario", "light", "--controller", "pid", "--slip-reference",
+                 "fixed:0.1", "--log", str(log), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    msgs, loss = read_log(log)
+    assert loss.complete and loss.damaged_records == 0
+    (run,) = msgs[TOPIC_RUN]
+    assert run.data["plant"]["mass_kg"] == m["plant"]["mass_kg"]
+    loops = msgs[TOPIC_LOOP]
+    braking = sum(w["mode"] == "BRAKING" for r in loops for w in r.data["wheels"])
+    assert braking == m["controller_steps"]
+    assert loops[-1].data["truth"]["speed_mps"] <= 0.5

@@ -208,3 +208,25 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
                       if m.data["source"] == "service"]
     assert service_events[-1].startswith("uavbrake stopping: brakes released")
     assert len(msgs[TOPIC_LOOP]) > 50
+
+
+def test_log_rotates_past_max_file_bytes_and_every_file_is_complete(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    from service.runner import override
+
+    cfg = override(service_config, log={"max_file_bytes": 20_000, "chunk_age_s": 0.1})
+    rs = RunningService(cfg, tmp_path).start()
+    deadline = time.monotonic() + 10.0
+    while len(rs.service.log_paths) < 3 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    rs.stop()
+    time.sleep(0.5)  # the last rotated file is closed off the control thread
+    paths = rs.service.log_paths
+    assert len(paths) >= 3
+    total = 0
+    for path in paths:
+        msgs, loss = read_log(path)
+        assert loss.complete, path
+        assert msgs["/uavbrake/run"], "every file starts with its run record"
+        total += len(msgs[TOPIC_LOOP])
+    assert total == rs.service.counters.loops
