@@ -150,12 +150,13 @@ class ParamTable:
     same sign (zero stays zero): wide enough to tune, too narrow to type a decimal point wrong.
     """
 
-    def __init__(self, gains: Any) -> None:
+    def __init__(self, gains: Any, construction_only: frozenset[str] = frozenset()) -> None:
         self.gains = gains
         self.configured = dataclasses.asdict(gains)
         self.by_param: dict[str, str] = {}
         for name, value in self.configured.items():
-            if not isinstance(value, (int, float)) or isinstance(value, bool):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or \
+                    name in construction_only:
                 continue
             pid = name.upper()[:16]
             if pid in self.by_param:
@@ -211,8 +212,8 @@ class Service:
         self.period_s = 1.0 / cfg.loop.rate_hz
         ref = cfg.slip_reference()
         gains = controllers.load_gains(cfg.controller.name, None, cfg.gains_path())
-        self.params = ParamTable(gains)
         cls = controllers.controller_class(cfg.controller.name)
+        self.params = ParamTable(gains, getattr(cls, "CONSTRUCTION_GAINS", frozenset()))
         self.pipeline = BrakePipeline(cfg.model, cfg.pipeline,
                                       lambda: cls(cfg.model, ref, self.params.gains), n)
         self._param_updates: queue.SimpleQueue[Any] = queue.SimpleQueue()

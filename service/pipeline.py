@@ -169,7 +169,7 @@ class BrakePipeline:
     def set_gains(self, gains: object) -> None:
         """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
         for c in self.controllers:
-            c.gains = gains  # type: ignore[attr-defined]
+            c.gains = gains
 
     def step(self, wheels: Sequence[WheelSensors], accel_mps2: float, dt_s: float,
              brake_allowed: bool, ground_speed_mps: float | None = None,

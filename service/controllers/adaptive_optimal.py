@@ -147,6 +147,27 @@ class AdaptiveOptimalController:
         """sigma of eq. (23), finite-time part [N/(s G unit)]."""
 
     _USE_H = True
+    CONSTRUCTION_GAINS = frozenset({
+        "critic_q", "critic_r", "critic_powers", "critic_scale_radps", "critic_learning_rate",
+        "critic_forgetting_per_s", "filter_time_constant_s", "forgetting_per_s", "bank_c1",
+        "bank_c2", "falloff_ratio_min", "falloff_ratio_max", "sigma_h_per_s", "sigma_ft_nps",
+        "gamma_gradient"})
+    """Gains built into the estimator bank and the critic at construction: a live change
+    (a MAVLink PARAM_SET) would not reach them, so they are not offered as parameters."""
+
+    @property
+    def gains(self) -> LoopGains:
+        return self._g
+
+    @gains.setter
+    def gains(self, new: LoopGains) -> None:
+        """Retune live; every gain but ``CONSTRUCTION_GAINS`` is read at each step."""
+        frozen = [f for f in self.CONSTRUCTION_GAINS
+                  if getattr(new, f, None) != getattr(self._g, f, None)]
+        if frozen:
+            raise ConfigError(f"gain(s) {', '.join(sorted(frozen))} cannot change while "
+                              f"running")
+        self._g = new
 
     def __init__(self, model: NominalModel, slip_reference: SlipReference,
                  gains: LoopGains) -> None:

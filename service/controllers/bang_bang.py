@@ -38,7 +38,7 @@ class BangBangController:
             raise ConfigError("bang-bang has no friction estimate: use --slip-reference "
                               "fixed:VALUE")
         self._m = model
-        self._g = gains
+        self.gains = gains
         self._lam_d = slip_reference.value
         self._ramp_n = 0.0
         self._setpoint_n = 0.0
@@ -47,7 +47,7 @@ class BangBangController:
         self._direction = 0.0
 
     def step(self, inp: WheelInput, dt_s: float) -> WheelCommand:
-        m, g = self._m, self._g
+        m, g = self._m, self.gains
         lam = (inp.aircraft_speed_mps - m.wheel_radius_m * inp.wheel_speed_radps) \
             / inp.aircraft_speed_mps
         self._direction = 1.0 if lam < self._lam_d else -1.0       # bang-bang on slip error

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 
 class ConfigError(ValueError):
@@ -106,7 +106,14 @@ class WheelCommand:
 
 @runtime_checkable
 class WheelController(Protocol):
-    """A per-wheel slip controller. Implementations register in ``service.controllers``."""
+    """A per-wheel slip controller. Implementations register in ``service.controllers``.
+
+    ``gains`` is the controller's ``Gains`` instance; assigning a new one retunes it live
+    (the MAVLink parameter protocol does). A class may name ``CONSTRUCTION_GAINS`` that only
+    take effect at construction; those are not offered for live tuning.
+    """
+
+    gains: Any
 
     def step(self, inp: WheelInput, dt_s: float) -> WheelCommand:
         """Advance the controller by ``dt_s`` seconds and return the command for this loop."""

@@ -15,12 +15,13 @@ class OpenLoopController:
         """The constant current command [A], clipped to the EMA limit."""
 
     def __init__(self, model: NominalModel, slip_reference: SlipReference, gains: Gains) -> None:
-        limit = model.current_limit_a
-        self.current_a = min(max(gains.current_a, -limit), limit)
+        self.limit_a = model.current_limit_a
+        self.gains = gains
         self.slip_reference = slip_reference.value if slip_reference.mode == "fixed" else 0.0
 
     def step(self, inp: WheelInput, dt_s: float) -> WheelCommand:
-        return WheelCommand(self.current_a, self.slip_reference)
+        current = min(max(self.gains.current_a, -self.limit_a), self.limit_a)
+        return WheelCommand(current, self.slip_reference)
 
     def state(self) -> dict[str, float]:
         return {}
