@@ -22,8 +22,8 @@ from service.controllers.base import SlipReference
 
 PAPER_STOP_TIME_S = 21.6
 PAPER_STOP_DISTANCE_M = 702.5
-TABLE_CONTROLLERS: tuple[str, ...] = ("adaptive-optimal", "gradient-adaptive", "pid",
-                                      "bang-bang")
+TABLE_CONTROLLERS: tuple[str, ...] = ("adaptive-optimal", "gradient-adaptive", "critic-actor",
+                                      "pid", "bang-bang")
 """Controllers without a friction estimate run every scenario at ``fixed:0.1``."""
 _NEEDS_FIXED = frozenset({"pid", "bang-bang"})
 

@@ -61,7 +61,7 @@ def test_modes_run_standby_to_low_speed() -> None:
     assert r.trace["v_ref_mps"][low].max() < cfg.cutoff_speed_mps
 
 
-ESTIMATING = {"adaptive-optimal", "gradient-adaptive"}
+ESTIMATING = {"adaptive-optimal", "gradient-adaptive", "critic-actor"}
 
 
 @pytest.mark.parametrize("scenario", available())

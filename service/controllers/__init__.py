@@ -19,6 +19,7 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
     "adaptive-optimal": ("service.controllers.adaptive_optimal", "AdaptiveOptimalController"),
     "gradient-adaptive": ("service.controllers.adaptive_optimal", "GradientAdaptiveController"),
     "bang-bang": ("service.controllers.bang_bang", "BangBangController"),
+    "critic-actor": ("service.controllers.adaptive_optimal", "CriticActorController"),
     "open-loop": ("service.controllers.open_loop", "OpenLoopController"),
     "pid": ("service.controllers.pid", "PidController"),
 }

@@ -27,7 +27,7 @@ from service.controllers.base import (
     WheelCommand,
     WheelInput,
 )
-from service.controllers.critic import SingleCritic
+from service.controllers.critic import ActorCritic, SingleCritic
 from service.controllers.estimator import EstimatorGains, SurfaceBank
 
 _GRAVITY_MPS2 = 9.80665
@@ -155,6 +155,15 @@ class AdaptiveOptimalController:
     """Gains built into the estimator bank and the critic at construction: a live change
     (a MAVLink PARAM_SET) would not reach them, so they are not offered as parameters."""
 
+    @staticmethod
+    def _make_critic(model: NominalModel, gains: LoopGains,
+                     powers: tuple[int, ...]) -> SingleCritic:
+        return SingleCritic(
+            model.k5, gains.critic_q, gains.critic_r, powers=powers,
+            scale_radps=gains.critic_scale_radps, learning_rate=gains.critic_learning_rate,
+            forgetting_per_s=gains.critic_forgetting_per_s,
+            initial_weights=tuple(0.0 for _ in powers))
+
     @property
     def gains(self) -> LoopGains:
         return self._g
@@ -193,11 +202,7 @@ class AdaptiveOptimalController:
                                  wheel_inertia_kgm2=model.wheel_inertia_kgm2,
                                  initial_load_n=load0, use_h=self._USE_H)
         try:
-            self._critic = SingleCritic(
-                model.k5, gains.critic_q, gains.critic_r, powers=powers,
-                scale_radps=gains.critic_scale_radps, learning_rate=gains.critic_learning_rate,
-                forgetting_per_s=gains.critic_forgetting_per_s,
-                initial_weights=tuple(0.0 for _ in powers))
+            self._critic = self._make_critic(model, gains, powers)
         except ValueError as e:
             raise ConfigError(str(e)) from None
         self._auto = slip_reference.mode == "auto"
@@ -508,3 +513,29 @@ class GradientAdaptiveController(AdaptiveOptimalController):
 
 def _sgn(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+class CriticActorController(AdaptiveOptimalController):
+    """``critic-actor``: the same loop and estimator; ``u_o`` from a critic-actor ADP (the
+    paper's comparison, ref. [31]) instead of the single critic (``critic.ActorCritic``)."""
+
+    @dataclass(frozen=True, slots=True)
+    class Gains(LoopGains):
+        sigma_h_per_s: float
+        """sigma of eq. (23), exponential part [1/(s G unit)]."""
+        sigma_ft_nps: float
+        """sigma of eq. (23), finite-time part [N/(s G unit)]."""
+        actor_rate_per_s: float
+        """Rate at which the actor's weights follow the critic's [1/s]."""
+
+    CONSTRUCTION_GAINS = AdaptiveOptimalController.CONSTRUCTION_GAINS | {"actor_rate_per_s"}
+
+    @staticmethod
+    def _make_critic(model: NominalModel, gains: LoopGains,
+                     powers: tuple[int, ...]) -> SingleCritic:
+        return ActorCritic(
+            model.k5, gains.critic_q, gains.critic_r, powers=powers,
+            scale_radps=gains.critic_scale_radps, learning_rate=gains.critic_learning_rate,
+            forgetting_per_s=gains.critic_forgetting_per_s,
+            initial_weights=tuple(0.0 for _ in powers),
+            actor_rate_per_s=gains.actor_rate_per_s)  # type: ignore[attr-defined]

@@ -112,3 +112,52 @@ class SingleCritic:
         for i in range(n):
             w[i] -= rate_dt * xi[i]                                 # W_hat update, eq. (44)
         self.xi_norm = math.sqrt(sum(x * x for x in xi))
+
+
+class ActorCritic(SingleCritic):
+    """The paper's comparison, ref. [31]: a critic-actor ADP with two weight vectors.
+
+    The critic ``W_c`` is tuned by normalised gradient descent on the instantaneous HJB
+    residual ``delta = W_c^T rho_bar + eta_bar`` (Vamvoudakis-Lewis), with no filtered
+    regression: that is what the single critic's ``A``, ``B`` and ``Xi`` (eqs. (41)-(42)) add.
+    A separate actor ``W_a`` produces the control, ``u_o = -(1/2) R^-1 W_a^T d phi/d e3``, and
+    is pulled towards the critic, ``W_a_dot = -actor_rate (W_a - W_c)`` (the simplified actor law
+    of Vamvoudakis & Lewis 2010, without its stabilising cross terms). Same basis, same units.
+    """
+
+    __slots__ = ("_actor_rate", "actor_weights")
+
+    def __init__(self, k5_per_s: float, q_weight: float, r_weight: float, *,
+                 powers: tuple[int, ...], scale_radps: float, learning_rate: float,
+                 forgetting_per_s: float, initial_weights: tuple[float, ...],
+                 actor_rate_per_s: float) -> None:
+        super().__init__(k5_per_s, q_weight, r_weight, powers=powers, scale_radps=scale_radps,
+                         learning_rate=learning_rate, forgetting_per_s=forgetting_per_s,
+                         initial_weights=initial_weights)
+        if actor_rate_per_s <= 0.0:
+            raise ValueError("actor-critic: the actor rate must be positive")
+        self._actor_rate = actor_rate_per_s
+        self.actor_weights = list(initial_weights)
+
+    def control(self, e3: float) -> float:
+        """u_o from the actor's weights [rad/s^2]."""
+        grad = self._gradient(e3)
+        return -0.5 * self._inv_r * sum(w * g for w, g in zip(self.actor_weights, grad,
+                                                               strict=True))
+
+    def learn(self, e3: float, u_o: float, dt_s: float) -> None:
+        """Critic: one normalised gradient step on the HJB residual; actor: towards the critic."""
+        grad = self._gradient(e3)
+        drift = -self._k5 * e3 + u_o
+        rho = [g * drift for g in grad]
+        eta = self._q * e3 * e3 + self._r * u_o * u_o
+        norm = 1.0 / (1.0 + sum(x * x for x in rho))
+        w = self.weights
+        delta = sum(wi * ri for wi, ri in zip(w, rho, strict=True)) + eta
+        rate_dt = self._rate * dt_s
+        for i, ri in enumerate(rho):
+            w[i] -= rate_dt * ri * delta * norm
+        pull = self._actor_rate * dt_s
+        for i, (wa, wc) in enumerate(zip(self.actor_weights, w, strict=True)):
+            self.actor_weights[i] = wa - pull * (wa - wc)
+        self.xi_norm = abs(delta) * math.sqrt(norm)
