@@ -22,6 +22,7 @@ from typing import Any
 import can
 import numpy as np
 
+from plant_emulator.faults import FaultInjector, unchecked_highres_imu, unchecked_wheel_distance
 from plant_emulator.oracle import STOP_SPEED_MPS, ideal_stop
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
@@ -71,7 +72,9 @@ class EmulatorResult:
 class EmulatorNode:
     def __init__(self, scenario: Scenario, mavlink: MavlinkLink, bus: can.BusABC,
                  settings: EmulatorSettings, seed: int = 0,
-                 clock_s: Callable[[], float] = time.monotonic) -> None:
+                 clock_s: Callable[[], float] = time.monotonic,
+                 faults: FaultInjector | None = None) -> None:
+        """``faults``: the fault injector (plant_emulator/faults.py); none by default."""
         self.scenario = scenario
         self.mav = mavlink
         self.bus = bus
@@ -89,6 +92,7 @@ class EmulatorNode:
         self.command_rx_s = [-math.inf] * self.plant.n_wheels
         self.counters = [0] * self.plant.n_wheels
         self.heartbeat_seq = 0
+        self.faults = faults if faults is not None else FaultInjector()
 
     # --- bus I/O -------------------------------------------------------------------------
     def _drain_commands(self, now_s: float) -> None:
@@ -105,6 +109,8 @@ class EmulatorNode:
             if frame is None or frame.node not in self.settings.nodes:
                 continue
             w = self.settings.nodes.index(frame.node)
+            if self.faults.command_dropped(w, self.plant.t_s):
+                continue
             cmd = frame.value
             assert isinstance(cmd, cc.EmaCommand)
             self.commands[w] = (cmd.current_setpoint_a if cmd.mode is cc.EmaMode.CURRENT
@@ -143,6 +149,7 @@ class EmulatorNode:
                             if now - rx > s.command_timeout_s or c < 0.0 else c
                             for w, (c, rx) in enumerate(zip(self.commands, self.command_rx_s,
                                                             strict=True))]
+                currents = self.faults.currents(self.plant, currents, self.plant.t_s)
                 for _ in range(self.n_sub):
                     self.plant.step(currents, dt_plant)
             self._publish(tick, airborne)
@@ -179,7 +186,8 @@ class EmulatorNode:
 
     def _publish(self, tick: int, airborne: bool) -> None:
         pl, s = self.plant, self.settings
-        frame = self.sensors.sample(pl)
+        faults = self.faults
+        frame = faults.sensor_frame(self.sensors.sample(pl), pl.t_s)
         # The sender clock counts ticks, in the air and on the ground alike, so every timestamp
         # (wheel distance, IMU, ground-speed measurement time) is on one clock.
         t_us = round(tick * 1e6 / s.rate_hz)
@@ -188,9 +196,11 @@ class EmulatorNode:
                 motor_current_a=frame.motor_current_a[w], clamp_force_n=frame.clamp_force_n[w],
                 motor_speed_radps=frame.motor_speed_radps[w], temperature_degc=40.0)
             try:
-                self._send_can(*cc.encode_status(node, status, self.counters[w]))
+                frames = faults.status_frames(node, w, status, self.counters[w], pl.t_s)
             except cc.ProtocolError:
                 continue  # an unrepresentable reading is not sent: the service times out
+            for arb, data in frames:
+                self._send_can(arb, data)
             self.counters[w] = (self.counters[w] + 1) % cc.COUNTER_MODULO
         if tick % max(1, round(self.settings.rate_hz / 10)) == 0:
             for node in s.nodes:
@@ -198,22 +208,42 @@ class EmulatorNode:
                     cc.EmaState.OPERATIONAL, cc.EmaFault(0), self.heartbeat_seq)))
             self.heartbeat_seq = (self.heartbeat_seq + 1) % 256
             landed = mc.LandedState.IN_AIR if airborne else mc.LandedState.ON_GROUND
-            self.mav.send(mc.build_extended_sys_state(landed))
+            self._send_mav(mc.build_extended_sys_state(landed))
             demand = 0.0 if airborne or pl.t_s < self.scenario.plant.initial.brake_onset_s \
                 else 1.0
-            self.mav.send(mc.build_brake_command(mc.BrakeCommand(
+            self._send_mav(mc.build_brake_command(mc.BrakeCommand(
                 target_system=0, target_component=0, time_boot_ms=t_us // 1000,
                 demand=demand, armed=True)))
-        self.mav.send(mc.build_wheel_distance(
-            t_us, self._wheel_distances_m(self.scenario.plant.wheel.radius_m)))
-        self.mav.send(mc.build_highres_imu(t_us, frame.accel_mps2))
+        distances = faults.wheel_distances(
+            self._wheel_distances_m(self.scenario.plant.wheel.radius_m), pl.t_s)
+        if distances is not None:
+            self._send_mav(mc.build_wheel_distance(t_us, distances)
+                           if all(map(math.isfinite, distances))
+                           else unchecked_wheel_distance(t_us, distances))
+        accel = faults.accel_mps2(frame.accel_mps2, pl.t_s)
+        self._send_mav(mc.build_highres_imu(t_us, accel) if math.isfinite(accel)
+                       else unchecked_highres_imu(t_us, accel))
         # Ground speed: measured on the plant's schedule, sent when its latency has passed.
         gs = frame.ground_speed
         if airborne and tick % max(1, round(self.settings.rate_hz / 10)) == 0:
-            self.mav.send(mc.build_global_position_int(t_us // 1000, pl.speed_mps, 0.0))
+            self._send_mav(mc.build_global_position_int(t_us // 1000, pl.speed_mps, 0.0))
         elif gs is not None:
             measured_us = round(t_us + (gs.measured_at_s - pl.t_s) * 1e6)
-            self.mav.send(mc.build_global_position_int(measured_us // 1000, gs.speed_mps, 0.0))
+            self._send_mav(mc.build_global_position_int(measured_us // 1000, gs.speed_mps, 0.0))
+        junk, flood = faults.mavlink_extra(pl.t_s)
+        if junk:
+            self._write_mav(junk)
+        for _ in range(flood):
+            self._send_mav(mc.build_heartbeat())
+
+    def _send_mav(self, msg: Any) -> None:
+        """Pack and send one message through the fault injector's byte hook."""
+        self._write_mav(self.faults.mavlink_bytes(self.mav.endpoint.pack(msg), self.plant.t_s))
+
+    def _write_mav(self, data: bytes) -> None:
+        # The emulator's link is written by this thread only, so the endpoint needs no lock.
+        with contextlib.suppress(OSError):
+            self.mav.conn.write(data)
 
     def _wheel_distances_m(self, radius_m: float) -> list[float]:
         """Encoder-quantised cumulative wheel distance [m] (what WHEEL_DISTANCE carries)."""
