@@ -65,6 +65,19 @@ SWITCH_INTERVAL_S = 0.0002
 """GIL switch interval for the service process [s] (CPython's default is 5 ms)."""
 RELEASE_REPEATS = 5
 """Release commands sent to every EMA on shutdown (one may be lost on the bus)."""
+FAULT_HOLD_S = 1.0
+"""A fault is reported once when it appears and as cleared after this long without it [s]:
+a flapping input cannot flood the log or the ground station (at most one event per second)."""
+STUCK_WHEEL_S = 0.5
+"""A braking wheel that reads slip above ``lock_protection_slip`` this long, although
+locked-wheel protection has released it, has a stuck or lost speed sensor [s]: a released
+wheel spins up again within 0.4 s even on ice (mu 0.05, 22 kN load)."""
+FROZEN_GROUND_SPEED_SAMPLES = 5
+"""This many identical ground-speed samples in a row above 1 m/s: the source is frozen (a live
+GNSS velocity is noisy at the cm/s resolution of GLOBAL_POSITION_INT) [-]."""
+MAVLINK_REJECTS = "MAVLINK_REJECTS"
+"""Name of the fault reported when a link drops frames (bad CRC, garbage, bad signature...);
+BRAKE_STATUS has no bit for it, so it is an event and a counter only."""
 
 MODE_TO_MAV = {STANDBY: mc.BrakeMode.STANDBY, SPIN_UP: mc.BrakeMode.ARMED,
                BRAKING: mc.BrakeMode.BRAKING, LOW_SPEED: mc.BrakeMode.LOW_SPEED,
@@ -141,6 +154,8 @@ class Counters:
     mavlink_implausible: int = 0
     param_rejects: int = 0
     transitions: int = 0
+    fault_onsets: dict[str, int] = dataclasses.field(default_factory=dict)
+    """Times each fault (a BRAKE_STATUS fault bit, or MAVLINK_REJECTS) was raised."""
 
 
 class ParamTable:
@@ -225,6 +240,11 @@ class Service:
         self._last_wheel_distance: Any = None
         self._seq = 0
         self._ground_seq_used = -1
+        self._faults_seen_s: dict[str, float] = {}
+        self._rejects_seen = (0, 0)
+        self._high_slip_loops = [0] * n
+        self._gs_repeats = (math.nan, 0)
+        self._gs_frozen_since_s = 0.0
         self.log: LogWriter | None = None
         self.log_paths: list[Path] = []
         self.started_s = clock_s()
@@ -399,8 +419,12 @@ class Service:
                 faults |= mc.BrakeFault.IMPLAUSIBLE_INPUT
             if st is not None and st.faults:
                 faults |= mc.BrakeFault.EMA_FAULT
+            if self._high_slip_loops[w] * self.period_s > STUCK_WHEEL_S:
+                faults |= mc.BrakeFault.WHEEL_SPEED_STALE
+                plausible = False
             sensors.append(WheelSensors(*(v if math.isfinite(v) else 0.0 for v in vals)))
             ok.append(bool(ema_ok and wheel_speed_ok and plausible and not (st and st.faults)))
+        on_ground = inp.landed is not None and bool(inp.landed.value)
         acc = inp.accel
         accel = acc.value if acc is not None and now - acc.rx_s <= cfg.mavlink.max_accel_age_s \
             else 0.0
@@ -413,9 +437,22 @@ class Service:
             local_measured = (clock[1] - (clock[0] - measured)
                               if measured is not None and clock is not None else gs.rx_s)
             gs_age = now - local_measured
-            if gs.seq != self._ground_seq_used and gs_age <= cfg.mavlink.max_ground_speed_age_s:
+            if gs.seq != self._ground_seq_used:
+                # On the ground only: in the air a speed may hold still (the emulator's does).
+                last, repeats = self._gs_repeats
+                self._gs_repeats = (speed, repeats + 1 if on_ground and speed == last
+                                    and speed > 1.0 else 0)
+            frozen = self._gs_repeats[1] >= FROZEN_GROUND_SPEED_SAMPLES - 1
+            if frozen:
+                faults |= mc.BrakeFault.IMPLAUSIBLE_INPUT
+            elif gs.seq != self._ground_seq_used and \
+                    gs_age <= cfg.mavlink.max_ground_speed_age_s:
                 sample, age = speed, max(gs_age, 0.0)
-                self._ground_seq_used = gs.seq
+            self._ground_seq_used = gs.seq
+            if frozen:  # a frozen source ages like a lost one: coast, then release
+                gs_age = now - self._gs_frozen_since_s
+            else:
+                self._gs_frozen_since_s = local_measured
         if gs_age > cfg.mavlink.max_ground_speed_age_s:
             faults |= mc.BrakeFault.GROUND_SPEED_STALE
         coasting_too_long = gs_age > cfg.mavlink.ground_speed_coast_s
@@ -423,12 +460,49 @@ class Service:
         demand_ok = br is not None and now - br.rx_s <= cfg.mavlink.max_brake_command_age_s
         if br is not None and not demand_ok:
             faults |= mc.BrakeFault.BRAKE_COMMAND_STALE
-        on_ground = inp.landed is not None and bool(inp.landed.value)
         allowed = bool(on_ground and demand_ok and br is not None and br.value[1]
                        and br.value[0] > BRAKE_DEMAND_THRESHOLD and not coasting_too_long)
         if coasting_too_long and on_ground:
             ok = [False] * self.n_wheels
         return sensors, ok, accel, allowed, sample, age, int(faults)
+
+    def _track_stuck_wheels(self, outputs: list[WheelOutput]) -> None:
+        """Count loops each braking (or already faulted) wheel reads a slip above the lock
+        protection's: locked-wheel protection releases it, so a sensor that keeps reading it
+        is stuck (``STUCK_WHEEL_S``)."""
+        limit = self.cfg.pipeline.lock_protection_slip
+        for w, out in enumerate(outputs):
+            high = out.mode in (BRAKING, FAULT) and out.slip > limit
+            self._high_slip_loops[w] = self._high_slip_loops[w] + 1 if high else 0
+
+    def _report_faults(self, faults: int, now: float) -> int:
+        """Raise (event, STATUSTEXT, counter) each fault when it appears, and clear it after
+        ``FAULT_HOLD_S`` without it. CAN and MAVLink rejects count as present in a loop in
+        which their counters grew. Returns ``faults`` with CAN_REJECTS while it is raised."""
+        can_rejects = sum(v for k, v in self.validator.counts().items()
+                          if k not in ("accepted", "lost_frames"))
+        mav_rejects = self.counters.mavlink_implausible + sum(
+            c.bad_crc + c.garbage_bytes + c.unsigned_rejected + c.bad_signature + c.malformed
+            + c.parser_errors for c in (link.endpoint.counters for link in self.links))
+        present = [bit.name for bit in mc.BrakeFault if faults & bit and bit.name]
+        if can_rejects > self._rejects_seen[0]:
+            present.append(mc.BrakeFault.CAN_REJECTS.name)
+        if mav_rejects > self._rejects_seen[1]:
+            present.append(MAVLINK_REJECTS)
+        for name in present:
+            if name not in self._faults_seen_s:
+                self.counters.fault_onsets[name] = self.counters.fault_onsets.get(name, 0) + 1
+                self.event(dialect.MAV_SEVERITY_WARNING, f"fault {name} (can {can_rejects} "
+                           f"mavlink {mav_rejects} rejects)", "fault")
+            self._faults_seen_s[name] = now
+        for name, seen_s in list(self._faults_seen_s.items()):
+            if now - seen_s > FAULT_HOLD_S:
+                del self._faults_seen_s[name]
+                self.event(dialect.MAV_SEVERITY_INFO, f"fault {name} cleared", "fault")
+        self._rejects_seen = (can_rejects, mav_rejects)
+        if mc.BrakeFault.CAN_REJECTS.name in self._faults_seen_s:
+            faults |= int(mc.BrakeFault.CAN_REJECTS)
+        return faults
 
     def _send_commands(self, outputs: list[WheelOutput]) -> None:
         for w, out in enumerate(outputs):
@@ -534,6 +608,7 @@ class Service:
                     self.event(dialect.MAV_SEVERITY_NOTICE, f"param {pid} = {value:g}", "param")
                 sensors, ok, accel, allowed, gs, gs_age, faults = self._validate(start)
                 outputs = self.pipeline.step(sensors, accel, period, allowed, gs, gs_age, ok)
+                self._track_stuck_wheels(outputs)
                 self._send_commands(outputs)
                 modes = [o.mode for o in outputs]
                 if modes != last_modes:
@@ -547,6 +622,7 @@ class Service:
                 t_s = start - self.started_s
                 if self.log.health().degraded:
                     faults |= int(mc.BrakeFault.LOG_DEGRADED)
+                faults = self._report_faults(faults, start)
                 if start >= next_status:
                     self._telemetry(outputs, faults, t_s)
                     next_status += status_period

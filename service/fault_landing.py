@@ -1,0 +1,126 @@
+"""One emulator-in-the-loop landing in this process, with faults injected: the harness of the
+reliability tests (tests/reliability/) and of the soak benchmark (``service/soak_bench.py``).
+
+Like ``uavbrake demo`` (``runner.run_demo``): the emulator and the service as threads, CAN on
+a python-can ``virtual`` bus, MAVLink over UDP loopback; unlike it, no report files and no
+lockstep run, and the service's events are kept with their monotonic time so that detection
+times can be measured against the injector's onsets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from plant_emulator.faults import Fault, FaultInjector
+from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
+from plant_emulator.scenario import Scenario
+from protocols import mavlink_codec as mc
+from service.config import ServiceConfig
+from service.daemon import SWITCH_INTERVAL_S, Counters, Service, make_links
+from service.runner import EMULATOR_COMPONENT_ID, EMULATOR_SYSTEM_ID, free_udp_port, override
+from service.transports import MavlinkLink, open_can_bus
+
+
+@dataclass
+class LandingRun:
+    emulator: EmulatorResult
+    counters: Counters
+    can_counts: dict[str, int]
+    """The service's CAN FrameValidator counts by cause."""
+    mavlink: list[mc.MavlinkCounters]
+    """The service's MAVLink endpoint counters, per link."""
+    events: list[tuple[float, str]]
+    """(monotonic time [s], text) of every service event (the STATUSTEXT it sent)."""
+    onsets_s: dict[int, float]
+    """Monotonic time [s] at which fault i first took effect in the emulator."""
+    log_paths: list[Path]
+    wall_s: float
+    """Wall time of the whole landing [s]."""
+    service: Service
+
+    def detection_s(self, fault_index: int, text: str, before_s: float = float("inf")
+                    ) -> float | None:
+        """Time [s] from fault ``fault_index``'s onset to the first event containing ``text``
+        (before monotonic ``before_s``); None if there was none."""
+        onset = self.onsets_s.get(fault_index)
+        if onset is None:
+            return None
+        for t, line in self.events:
+            if onset <= t < before_s and text in line:
+                return t - onset
+        return None
+
+
+def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
+                faults: list[Fault] | tuple[Fault, ...] = (), seed: int = 0,
+                during: Callable[[EmulatorNode, Service], None] | None = None,
+                wrap_service: Callable[[Service], None] | None = None) -> LandingRun:
+    """Fly ``scenario`` against a service built from ``cfg`` (its MAVLink and CAN endpoints
+    are replaced by loopback ones), with ``faults`` in the emulator.
+
+    ``wrap_service(service)`` runs before the service starts (tests wrap its controllers);
+    ``during(node, service)`` runs in its own thread while the landing goes on (faults added
+    at run time)."""
+    port = free_udp_port()
+    cfg = override(cfg, mavlink={"connection": f"udpin:127.0.0.1:{port}", "gcs_connection": ""},
+                   can={"interface": "virtual", "channel": f"uavbrake-faults-{port}"})
+    links = make_links(cfg)
+    bus = open_can_bus("virtual", cfg.can.channel)
+    emu_bus = open_can_bus("virtual", cfg.can.channel)
+    emu_link = MavlinkLink(f"udpout:127.0.0.1:{port}",
+                           mc.MavlinkEndpoint(EMULATOR_SYSTEM_ID, EMULATOR_COMPONENT_ID))
+    events: list[tuple[float, str]] = []
+    service = Service(cfg, links, bus, log_dir,
+                      status=lambda line: events.append((time.monotonic(), line)))
+    if wrap_service is not None:
+        wrap_service(service)
+    injector = FaultInjector(faults, seed)
+    node = EmulatorNode(scenario, emu_link, emu_bus,
+                        EmulatorSettings(rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes),
+                        seed=seed, faults=injector)
+    previous_interval = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # two real-time loops share this interpreter
+    t0 = time.monotonic()
+    service.start_io()
+    service_thread = threading.Thread(target=service.run, name="service", daemon=True)
+    service_thread.start()
+    helper = None
+    try:
+        if during is not None:
+            helper = threading.Thread(target=during, args=(node, service), daemon=True)
+            helper.start()
+        result = node.run()
+    finally:
+        time.sleep(0.1)
+        service.stop()
+        service_thread.join(timeout=5.0)
+        if helper is not None:
+            helper.join(timeout=5.0)
+        emu_bus.shutdown()
+        emu_link.close()
+        bus.shutdown()
+        for link in links:
+            link.close()
+        sys.setswitchinterval(previous_interval)
+    return LandingRun(
+        emulator=result, counters=service.counters, can_counts=service.validator.counts(),
+        mavlink=[dataclasses.replace(link.endpoint.counters) for link in links],
+        events=events, onsets_s=dict(injector.onsets_s), log_paths=list(service.log_paths),
+        wall_s=time.monotonic() - t0, service=service)
+
+
+def summary(run: LandingRun) -> dict[str, Any]:
+    """The figures a report or a benchmark prints."""
+    e = run.emulator
+    return {"stopped": e.stopped, "stopping_distance_m": e.stopping_distance_m,
+            "wheel_lock_time_s": e.wheel_lock_time_s, "loops": run.counters.loops,
+            "deadline_misses": run.counters.deadline_misses,
+            "overruns": run.counters.overruns, "fault_onsets": dict(run.counters.fault_onsets),
+            "wall_s": run.wall_s}
