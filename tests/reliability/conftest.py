@@ -1,0 +1,24 @@
+from __future__ import annotations
+
+import pytest
+
+from service.config import ServiceConfig, load_service_config
+from service.runner import free_udp_port, override
+
+RELIABILITY_RATE_HZ = 250.0
+"""The in-process runs use 250 Hz: two 500 Hz Python loops (emulator and service) in one
+interpreter on a loaded 2-core machine miss ~10 % of their deadlines, and then even a fault-free
+landing locks a wheel for up to 80 ms; at 250 Hz the fault-free landing is clean (see
+docs/reliability.md). The separate-process tests run the product's 500 Hz."""
+
+
+@pytest.fixture
+def reliability_config() -> ServiceConfig:
+    return override(load_service_config(), loop={"rate_hz": RELIABILITY_RATE_HZ})
+
+
+@pytest.fixture
+def service_config(reliability_config: ServiceConfig) -> ServiceConfig:
+    port = free_udp_port()
+    return override(reliability_config, mavlink={"connection": f"udpin:127.0.0.1:{port}"},
+                    can={"interface": "virtual", "channel": f"fuzz-{port}"})

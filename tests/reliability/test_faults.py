@@ -1,0 +1,179 @@
+"""Every injectable fault against the running service, emulator in the loop (one process,
+virtual CAN bus, UDP loopback MAVLink): detected within its bound (the fault bit in the loop log
+and an event with STATUSTEXT, counted), no wheel lock, the aircraft stops, the extra distance is
+reported. Each case is one dry landing with faults in separate windows of the braking phase.
+
+Print the measured table: ``pytest -s tests/reliability/test_faults.py`` (docs/reliability.md).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from plant_emulator.faults import Fault
+from plant_emulator.node import EmulatorNode
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sim import simulate
+from protocols import mavlink_codec as mc
+from protocols.mcap_log import TOPIC_LOOP, read_log
+from service.config import ServiceConfig, load_service_config
+from service.daemon import MAVLINK_REJECTS, Service
+from service.fault_landing import LandingRun, run_landing
+from tests.reliability.conftest import RELIABILITY_RATE_HZ
+from tests.reliability.support import check_controllers
+
+F = mc.BrakeFault
+SLACK_S = 0.1
+"""Scheduling slack on top of each stated bound [s]: two 500 Hz loops share one interpreter on
+a loaded 2-core machine (the service skips ticks of up to tens of ms there)."""
+
+
+@dataclass(frozen=True)
+class Expect:
+    fault: Fault
+    detected_by: str | None
+    """The fault's name: a BrakeFault bit (found in the loop log) or MAVLINK_REJECTS (an
+    event only); None: tolerated, nothing to detect."""
+    bound_s: float = 0.0
+    """Stated detection bound [s], before SLACK_S."""
+
+
+GS_PERIOD_S, GS_AGE_S, WHEEL_AGE_S = 0.1, 0.5, 0.05
+EMA_AGE_S = 10 / RELIABILITY_RATE_HZ  # max_status_age_loops = 10
+CASES: dict[str, list[Expect]] = {
+    "ground_speed_lost_and_late": [
+        # Stale once the last sample is older than max_ground_speed_age_s; it was measured one
+        # latency (0.1 s) before the onset, so the bound is the age limit.
+        Expect(Fault("ground_speed_lost", 1.0, 1.0), "GROUND_SPEED_STALE", GS_AGE_S),
+        Expect(Fault("ground_speed_late", 2.5, 1.0, magnitude=0.3), None),
+        Expect(Fault("ground_speed_late", 4.0, 1.0, magnitude=0.5), "GROUND_SPEED_STALE",
+               GS_AGE_S + GS_PERIOD_S),
+    ],
+    "ground_speed_frozen_and_noisy": [
+        Expect(Fault("ground_speed_frozen", 1.0, 1.0), "IMPLAUSIBLE_INPUT", 5 * GS_PERIOD_S),
+        Expect(Fault("ground_speed_noise", 3.0, 1.5, magnitude=1.0), None),
+    ],
+    "wheel_speed_lost_frozen_nan": [
+        Expect(Fault("wheel_speed_lost", 1.0, 0.3), "WHEEL_SPEED_STALE", WHEEL_AGE_S),
+        # A stuck encoder reads 0: lock protection releases at once, the stuck-sensor check
+        # faults the wheel after STUCK_WHEEL_S of slip above the lock limit.
+        Expect(Fault("wheel_speed_frozen", 2.5, 1.0, wheel=0), "WHEEL_SPEED_STALE", 0.5 + 0.1),
+        # WHEEL_DISTANCE carries both wheels: one NaN drops the message (both wheels stale).
+        Expect(Fault("wheel_speed_nan", 4.5, 0.3, wheel=1), "WHEEL_SPEED_STALE", WHEEL_AGE_S),
+    ],
+    "implausible_values": [
+        Expect(Fault("wheel_speed_negative", 1.0, 0.3, wheel=1), "IMPLAUSIBLE_INPUT", 0.01),
+        Expect(Fault("accel_nan", 2.5, 0.5), MAVLINK_REJECTS, 0.01),
+        Expect(Fault("clamp_force_implausible", 4.0, 0.3, wheel=0, magnitude=55000.0),
+               "IMPLAUSIBLE_INPUT", 0.01),
+    ],
+    "can_lost_crc_dlc_counter": [
+        Expect(Fault("ema_status_lost", 1.0, 0.3, wheel=0), "EMA_STATUS_STALE", EMA_AGE_S),
+        Expect(Fault("can_bad_crc", 2.0, 0.3, wheel=1), "CAN_REJECTS", 0.01),
+        Expect(Fault("can_wrong_dlc", 3.0, 0.3, wheel=0), "CAN_REJECTS", 0.01),
+        Expect(Fault("can_repeated_counter", 4.0, 0.3, wheel=1), "CAN_REJECTS", 0.01),
+    ],
+    "can_order_replay_foreign_range": [
+        Expect(Fault("can_counter_jump", 1.0, 0.3, wheel=0), "CAN_REJECTS", 0.01),
+        Expect(Fault("can_replay", 2.0, 0.5, wheel=1), "CAN_REJECTS", 0.01),
+        Expect(Fault("can_foreign_node", 3.0, 0.5, wheel=0), "CAN_REJECTS", 0.01),
+        Expect(Fault("can_out_of_range", 4.5, 0.3, wheel=1, magnitude=62000.0),
+               "CAN_REJECTS", 0.01),
+    ],
+    "mavlink_garbage_crc_flood": [
+        Expect(Fault("mavlink_garbage", 1.0, 1.0, magnitude=200.0), MAVLINK_REJECTS, 0.01),
+        Expect(Fault("mavlink_bad_crc", 2.5, 0.3), "WHEEL_SPEED_STALE", WHEEL_AGE_S),
+        Expect(Fault("mavlink_flood", 3.5, 1.0, magnitude=20.0), None),
+    ],
+    "actuator_stall_dead_bias": [
+        Expect(Fault("motor_stall", 1.0, 0.5, wheel=0), "EMA_FAULT", EMA_AGE_S),
+        Expect(Fault("ema_dead", 2.5, 0.5, wheel=1), "EMA_STATUS_STALE", EMA_AGE_S),
+        Expect(Fault("force_bias", 4.0, math.inf, wheel=0, magnitude=2000.0), None),
+    ],
+    "current_limit_falls": [
+        Expect(Fault("current_limit", 2.0, math.inf, magnitude=15.0), None),
+    ],
+}
+
+
+def _first_loop_with(run: LandingRun, loops: list, name: str, onset_s: float) -> float | None:
+    """Monotonic time [s] of the first loop at or after ``onset_s`` with fault ``name``."""
+    bit = int(F[name])
+    for m in loops:
+        t = run.service.started_s + m.data["t_s"]
+        if t >= onset_s and m.data["aircraft"]["faults"] & bit:
+            return t
+    return None
+
+
+@pytest.fixture(scope="module")
+def nominal_distance_m() -> float:
+    cfg = load_service_config()
+    return simulate(load_scenario("dry"), cfg.controller.name, cfg.slip_reference(), 0
+                    ).metrics["stopping_distance_m"]
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
+        case: str, tmp_path: Path, nominal_distance_m: float,
+        reliability_config: ServiceConfig) -> None:
+    expects = CASES[case]
+    checked = []
+    run = run_landing(load_scenario("dry"), reliability_config, tmp_path,
+                      [e.fault for e in expects], seed=len(case),
+                      wrap_service=lambda s: checked.extend(check_controllers(s)))
+    e = run.emulator
+    extra_m = e.stopping_distance_m - nominal_distance_m
+    msgs, loss = read_log(run.log_paths[0])
+    assert loss.complete
+    loops = msgs[TOPIC_LOOP]
+    lines = []
+    for i, ex in enumerate(expects):
+        onset = run.onsets_s.get(i)
+        assert onset is not None, f"{ex.fault.kind} never took effect"
+        if ex.detected_by is None:
+            lines.append(f"{ex.fault.kind}: tolerated")
+            continue
+        if ex.detected_by == MAVLINK_REJECTS:
+            detection = run.detection_s(i, f"fault {MAVLINK_REJECTS}")
+        else:
+            t = _first_loop_with(run, loops, ex.detected_by, onset)
+            detection = None if t is None else t - onset
+        assert detection is not None, f"{ex.fault.kind}: {ex.detected_by} never raised"
+        assert detection <= ex.bound_s + SLACK_S, f"{ex.fault.kind}: {detection:.3f} s"
+        assert run.counters.fault_onsets.get(ex.detected_by, 0) >= 1
+        assert any(f"fault {ex.detected_by}" in line for _, line in run.events)
+        lines.append(f"{ex.fault.kind}: {ex.detected_by} after {detection * 1e3:.0f} ms "
+                     f"(bound {ex.bound_s * 1e3:.0f} ms)")
+    print(f"\n{case}: stop {e.stopping_distance_m:.1f} m ({extra_m:+.1f} m vs lockstep "
+          f"{nominal_distance_m:.1f} m), lock {e.wheel_lock_time_s:.3f} s, "
+          f"{run.counters.deadline_misses} misses / {run.counters.loops} loops; "
+          + "; ".join(lines))
+    assert e.stopped
+    assert e.wheel_lock_time_s == 0.0
+    assert all(c.steps > 0 for c in checked)
+    assert [v for c in checked for v in c.violations] == []
+
+
+def test_a_fault_added_at_run_time_is_detected(tmp_path: Path,
+                                               reliability_config: ServiceConfig) -> None:
+    """``FaultInjector.add`` while the node runs: an EMA stops answering 1 s into braking."""
+    added: list[int] = []
+
+    def during(node: EmulatorNode, _service: Service) -> None:
+        deadline = time.monotonic() + 10.0
+        while node.plant.t_s < 1.5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        added.append(node.faults.add(Fault("ema_dead", node.plant.t_s, 0.5, wheel=0)))
+
+    run = run_landing(load_scenario("dry"), reliability_config, tmp_path, [], seed=3,
+                      during=during)
+    (index,) = added
+    detection = run.detection_s(index, "wheel 0: BRAKING -> FAULT")
+    assert detection is not None and detection <= EMA_AGE_S + SLACK_S
+    assert run.emulator.stopped and run.emulator.wheel_lock_time_s == 0.0
