@@ -24,7 +24,6 @@ Kinds (``wheel`` is the wheel index where it matters, ``magnitude`` is per kind)
 | ``ema_status_lost`` | one EMA's status frames are not sent | |
 | ``ema_dead`` | one EMA sends nothing and ignores commands (its drive times out) | |
 | ``can_out_of_range`` | clamp force sent beyond the DBC's valid range | force [N] |
-| ``clamp_force_implausible`` | clamp force in range but beyond 1.2 x stall | force [N] |
 | ``can_bad_crc`` | status CRC byte inverted | |
 | ``can_repeated_counter`` | status alive counter frozen | |
 | ``can_counter_jump`` | status alive counter runs backwards (out of order) | |
@@ -60,7 +59,7 @@ from service.controllers.base import ConfigError
 KINDS = frozenset({
     "ground_speed_lost", "ground_speed_late", "ground_speed_frozen", "ground_speed_noise",
     "wheel_speed_lost", "wheel_speed_frozen", "wheel_speed_nan", "wheel_speed_negative",
-    "accel_nan", "ema_status_lost", "ema_dead", "can_out_of_range", "clamp_force_implausible",
+    "accel_nan", "ema_status_lost", "ema_dead", "can_out_of_range",
     "can_bad_crc", "can_repeated_counter", "can_counter_jump", "can_replay", "can_wrong_dlc",
     "can_foreign_node", "mavlink_garbage", "mavlink_bad_crc", "mavlink_flood",
     "current_limit", "motor_stall", "force_bias"})
@@ -233,11 +232,10 @@ class FaultInjector:
         if self._active("motor_stall", t_s, wheel):
             status = replace(status, faults=cc.EmaFault.OVERCURRENT)
         check = True
-        for kind in ("can_out_of_range", "clamp_force_implausible"):
-            bad = self._active(kind, t_s, wheel)
-            if bad is not None:
-                status = replace(status, clamp_force_n=bad.magnitude)
-                check = False
+        bad = self._active("can_out_of_range", t_s, wheel)
+        if bad is not None:
+            status = replace(status, clamp_force_n=bad.magnitude)
+            check = False
         back = self._active("can_counter_jump", t_s, wheel)
         if back is not None:
             self._counter_back[wheel] = (self._counter_back.get(wheel, counter) - 1) % 16

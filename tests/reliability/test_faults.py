@@ -69,8 +69,9 @@ CASES: dict[str, list[Expect]] = {
     "implausible_values": [
         Expect(Fault("wheel_speed_negative", 1.0, 0.3, wheel=1), "IMPLAUSIBLE_INPUT", 0.01),
         Expect(Fault("accel_nan", 2.5, 0.5), MAVLINK_REJECTS, 0.01),
-        Expect(Fault("clamp_force_implausible", 4.0, 0.3, wheel=0, magnitude=55000.0),
-               "IMPLAUSIBLE_INPUT", 0.01),
+        # Beyond the stall force (56.5 kN at 40 A) is beyond the DBC's valid 60 kN as well.
+        Expect(Fault("can_out_of_range", 4.0, 0.3, wheel=0, magnitude=65000.0),
+               "CAN_REJECTS", 0.01),
     ],
     "can_lost_crc_dlc_counter": [
         Expect(Fault("ema_status_lost", 1.0, 0.3, wheel=0), "EMA_STATUS_STALE", EMA_AGE_S),
