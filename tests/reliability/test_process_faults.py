@@ -1,0 +1,94 @@
+"""Process faults: SIGKILL mid-landing with a systemd-style restart (separate processes in a
+private network namespace), and a full disk under the log (a 300 kB tmpfs in a private mount
+namespace). Both need root; they skip cleanly elsewhere. SIGTERM's clean release and clean log
+are tests/service/test_daemon.py::test_sigterm_releases_and_closes_the_log."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from protocols.mcap_log import TOPIC_LOOP, read_log
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+NETNS_SETUP = ("ip link set lo up && ip link set lo multicast on && "
+               "ip route add 224.0.0.0/4 dev lo && ")
+RESUME_BOUND_S = 1.0
+"""Control must resume within this long after the kill [s] (issue 7)."""
+LOG_AT_RISK_S = 1.0
+"""The killed run's log must be readable up to at most this long before the kill [s]."""
+
+needs_root = pytest.mark.skipif(
+    os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None,
+    reason="needs root, unshare and ip")
+
+
+def _unshare(flag: str) -> None:
+    probe = subprocess.run(["unshare", flag, "true"], capture_output=True, check=False)
+    if probe.returncode != 0:
+        pytest.skip(f"unshare {flag} not permitted here: {probe.stderr.decode().strip()}")
+
+
+@pytest.mark.root
+@needs_root
+def test_sigkill_mid_landing_restart_resumes_control_and_keeps_the_log(tmp_path: Path) -> None:
+    _unshare("-n")
+    script = f"{sys.executable} {HERE / 'kill_restart_processes.py'} {tmp_path} 3.0"
+    r = subprocess.run(["unshare", "-n", "sh", "-c", NETNS_SETUP + script],
+                       capture_output=True, text=True, timeout=300, check=False, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    result = json.loads(r.stdout.strip().splitlines()[-1])
+    assert result["emulator_rc"] == 0, result["emulator_stderr"]
+    assert result["first_rc"] == -9 and result["second_rc"] == 0
+    kill_ns = result["kill_s"] * 1e9
+    (killed,) = result["first_logs"]
+    msgs, loss = read_log(killed)
+    assert loss.truncated and not loss.complete
+    assert loss.last_good_log_time_ns is not None
+    lost_s = (kill_ns - loss.last_good_log_time_ns) / 1e9
+    assert 0.0 <= lost_s <= LOG_AT_RISK_S
+    braking_before = [m for m in msgs[TOPIC_LOOP]
+                      if any(w["mode"] == "BRAKING" for w in m.data["wheels"])]
+    assert braking_before, "the kill must come mid-landing, while braking"
+    (restarted,) = result["second_logs"]
+    msgs2, loss2 = read_log(restarted)
+    assert loss2.complete
+    resumed = next(m.log_time_ns for m in msgs2[TOPIC_LOOP]
+                   if any(w["mode"] == "BRAKING" for w in m.data["wheels"]))
+    resume_s = (resumed - kill_ns) / 1e9
+    e = result["emulator"]
+    print(f"\nsigkill: READY {result['ready_after_kill_s']:.3f} s and BRAKING {resume_s:.3f} s "
+          f"after the kill; killed log good up to {lost_s:.3f} s before it; stop "
+          f"{e['stopping_distance_m']:.1f} m, lock {e['wheel_lock_time_s']:.3f} s")
+    assert resume_s <= RESUME_BOUND_S
+    assert e["stopped"] and e["wheel_lock_time_s"] == 0.0
+
+
+@pytest.mark.root
+@needs_root
+def test_full_disk_degrades_the_log_and_control_goes_on(tmp_path: Path) -> None:
+    _unshare("-m")
+    logs = tmp_path / "tiny"
+    logs.mkdir()
+    script = (f"mount -t tmpfs -o size=300k tmpfs {logs} && "
+              f"{sys.executable} {HERE / 'full_disk_landing.py'} {logs}")
+    r = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True,
+                       timeout=300, check=False, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    result = json.loads(r.stdout.strip().splitlines()[-1])
+    print(f"\nfull disk: {result}")
+    assert result["degraded"] and "No space left" in result["error"]
+    assert result["log_degraded_raised"] == 1
+    assert result["event_sent"]
+    assert result["records_lost"] > 1000
+    # Control went on: the landing finished, no wheel locked, the loop ran to the end.
+    assert result["stopped"] and result["wheel_lock_time_s"] == 0.0
+    assert result["loops_after_degraded"] > 500
+    assert result["recovered_loops"] > 0

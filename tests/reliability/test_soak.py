@@ -1,0 +1,17 @@
+"""The short soak (the long one is ``uavbrake bench``'s ``soak`` section, 10 minutes): three
+landings back to back in one process, different scenarios, seeds and faults."""
+
+from __future__ import annotations
+
+from service import soak_bench
+
+
+def test_short_soak_keeps_deadlines_memory_and_logs() -> None:
+    result = soak_bench.run(quick=True)
+    print(f"\nsoak: { {k: v for k, v in result.items() if k != 'per_landing'} }")
+    assert result["landings"] == soak_bench.QUICK_LANDINGS
+    assert result["logs_complete"]
+    assert result["all_stopped"]
+    assert result["max_wheel_lock_time_s"] == 0.0
+    assert result["miss_rate_growth"] <= soak_bench.MAX_MISS_RATE_GROWTH
+    assert result["rss_growth_mb"] <= soak_bench.MAX_RSS_GROWTH_MB
