@@ -21,7 +21,9 @@ ROOT = HERE.parents[1]
 NETNS_SETUP = ("ip link set lo up && ip link set lo multicast on && "
                "ip route add 224.0.0.0/4 dev lo && ")
 RESUME_BOUND_S = 1.0
-"""Control must resume within this long after the kill [s] (issue 7)."""
+"""Control must resume within this long after the kill [s] (issue 7). Marginal here: a
+restarted service spends ~0.8 s importing (0.35 s of it the generated dialect module); measured
+0.94-1.13 s from the kill to the first BRAKING loop on a loaded 2-core machine."""
 LOG_AT_RISK_S = 1.0
 """The killed run's log must be readable up to at most this long before the kill [s]."""
 
@@ -36,39 +38,51 @@ def _unshare(flag: str) -> None:
         pytest.skip(f"unshare {flag} not permitted here: {probe.stderr.decode().strip()}")
 
 
-@pytest.mark.root
-@needs_root
-def test_sigkill_mid_landing_restart_resumes_control_and_keeps_the_log(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def killed_landing(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """One dry landing across processes, the service SIGKILLed 3 s in and restarted at once."""
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs root, unshare and ip")
     _unshare("-n")
-    script = f"{sys.executable} {HERE / 'kill_restart_processes.py'} {tmp_path} 3.0"
+    out = tmp_path_factory.mktemp("sigkill")
+    script = f"{sys.executable} {HERE / 'kill_restart_processes.py'} {out} 3.0"
     r = subprocess.run(["unshare", "-n", "sh", "-c", NETNS_SETUP + script],
                        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout.strip().splitlines()[-1])
     assert result["emulator_rc"] == 0, result["emulator_stderr"]
     assert result["first_rc"] == -9 and result["second_rc"] == 0
-    kill_ns = result["kill_s"] * 1e9
-    (killed,) = result["first_logs"]
+    (restarted,) = result["second_logs"]
+    msgs, loss = read_log(restarted)
+    assert loss.complete
+    result["resume_s"] = next(m.log_time_ns for m in msgs[TOPIC_LOOP] if any(
+        w["mode"] == "BRAKING" for w in m.data["wheels"])) / 1e9 - result["kill_s"]
+    e = result["emulator"]
+    print(f"\nsigkill: READY {result['ready_after_kill_s']:.3f} s and BRAKING "
+          f"{result['resume_s']:.3f} s after the kill; stop {e['stopping_distance_m']:.1f} m, "
+          f"lock {e['wheel_lock_time_s']:.3f} s")
+    return result
+
+
+@pytest.mark.root
+def test_sigkill_mid_landing_keeps_the_log_and_the_landing_safe(killed_landing: dict) -> None:
+    kill_ns = killed_landing["kill_s"] * 1e9
+    (killed,) = killed_landing["first_logs"]
     msgs, loss = read_log(killed)
     assert loss.truncated and not loss.complete
     assert loss.last_good_log_time_ns is not None
     lost_s = (kill_ns - loss.last_good_log_time_ns) / 1e9
+    print(f"\nsigkill: killed log good up to {lost_s:.3f} s before the kill")
     assert 0.0 <= lost_s <= LOG_AT_RISK_S
-    braking_before = [m for m in msgs[TOPIC_LOOP]
-                      if any(w["mode"] == "BRAKING" for w in m.data["wheels"])]
-    assert braking_before, "the kill must come mid-landing, while braking"
-    (restarted,) = result["second_logs"]
-    msgs2, loss2 = read_log(restarted)
-    assert loss2.complete
-    resumed = next(m.log_time_ns for m in msgs2[TOPIC_LOOP]
-                   if any(w["mode"] == "BRAKING" for w in m.data["wheels"]))
-    resume_s = (resumed - kill_ns) / 1e9
-    e = result["emulator"]
-    print(f"\nsigkill: READY {result['ready_after_kill_s']:.3f} s and BRAKING {resume_s:.3f} s "
-          f"after the kill; killed log good up to {lost_s:.3f} s before it; stop "
-          f"{e['stopping_distance_m']:.1f} m, lock {e['wheel_lock_time_s']:.3f} s")
-    assert resume_s <= RESUME_BOUND_S
+    assert any(w["mode"] == "BRAKING" for m in msgs[TOPIC_LOOP] for w in m.data["wheels"]), \
+        "the kill must come mid-landing, while braking"
+    e = killed_landing["emulator"]
     assert e["stopped"] and e["wheel_lock_time_s"] == 0.0
+
+
+@pytest.mark.root
+def test_sigkill_restarted_service_resumes_control_within_1_s(killed_landing: dict) -> None:
+    assert killed_landing["resume_s"] <= RESUME_BOUND_S
 
 
 @pytest.mark.root
