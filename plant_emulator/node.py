@@ -8,6 +8,9 @@ command has arrived for ``command_timeout_s``.
 Timeline: ``pre_roll_s`` in the air (IN_AIR, ground speed sent, plant frozen), touchdown at
 plant time 0, brake demand from the scenario's brake onset, stop at v <= 0.5 m/s, then
 ``post_stop_s`` more before it reports.
+
+Faults (``plant_emulator/faults.py``) enter through ``self.faults`` at five hooks: commands in,
+currents to the plant, the sensor frame, each EMA status frame, each MAVLink frame's bytes.
 """
 
 from __future__ import annotations

@@ -16,7 +16,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from plant_emulator.faults import Fault, FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
@@ -45,15 +44,14 @@ class LandingRun:
     """Wall time of the whole landing [s]."""
     service: Service
 
-    def detection_s(self, fault_index: int, text: str, before_s: float = float("inf")
-                    ) -> float | None:
-        """Time [s] from fault ``fault_index``'s onset to the first event containing ``text``
-        (before monotonic ``before_s``); None if there was none."""
+    def detection_s(self, fault_index: int, text: str) -> float | None:
+        """Time [s] from fault ``fault_index``'s onset to the first event containing ``text``;
+        None if there was none."""
         onset = self.onsets_s.get(fault_index)
         if onset is None:
             return None
         for t, line in self.events:
-            if onset <= t < before_s and text in line:
+            if t >= onset and text in line:
                 return t - onset
         return None
 
@@ -115,12 +113,3 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
         events=events, onsets_s=dict(injector.onsets_s), log_paths=list(service.log_paths),
         wall_s=time.monotonic() - t0, service=service)
 
-
-def summary(run: LandingRun) -> dict[str, Any]:
-    """The figures a report or a benchmark prints."""
-    e = run.emulator
-    return {"stopped": e.stopped, "stopping_distance_m": e.stopping_distance_m,
-            "wheel_lock_time_s": e.wheel_lock_time_s, "loops": run.counters.loops,
-            "deadline_misses": run.counters.deadline_misses,
-            "overruns": run.counters.overruns, "fault_onsets": dict(run.counters.fault_onsets),
-            "wall_s": run.wall_s}
