@@ -92,7 +92,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from protocols.mcap_log import LogWriter, LogWriterConfig
         from service.sim_log import run_info, sim_loop_sink
 
-        writer = LogWriter(args.log, LogWriterConfig(drop_when_full=False))
+        # Small chunks: the sim outruns the wall clock, so age alone would make one chunk.
+        writer = LogWriter(args.log, LogWriterConfig(drop_when_full=False,
+                                                     chunk_size_bytes=256 * 1024))
         writer.write_run(run_info(scenario, args.controller, ref or scenario.slip_reference,
                                   args.seed, gains), log_time_ns=0)
         sink = sim_loop_sink(writer)
@@ -143,9 +145,13 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     nodes = tuple(range(scenario.plant.aircraft.braked_wheels))
     node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
-                                args.rate_hz, nodes, args.seed)
+                                args.rate_hz, nodes, args.seed, args.sched_fifo_priority)
+    def progress(t_s: float, speed_mps: float) -> None:
+        print(f"emulator: t = {t_s:6.1f} s  v = {speed_mps:5.1f} m/s", file=sys.stderr,
+              flush=True)
+
     try:
-        result = node.run()
+        result = node.run(progress=None if args.quiet else progress)
     finally:
         close()
     text = json.dumps(result.as_dict(), indent=2)
@@ -265,7 +271,11 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--rate-hz", type=float, default=500.0,
                      help="tick rate: CAN status and wheel distance per tick (default 500)")
     emu.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    emu.add_argument("--sched-fifo-priority", type=int, default=0, metavar="1..99",
+                     help="run the emulator loop SCHED_FIFO (needs CAP_SYS_NICE; default off)")
     emu.add_argument("--result", help="also write the JSON result to this file")
+    emu.add_argument("--quiet", action="store_true",
+                     help="no progress line per simulated second on stderr")
     emu.set_defaults(func=_cmd_emulator)
 
     demo = sub.add_parser(
@@ -283,6 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out", help="output folder (default: out/)")
     demo.add_argument("--config", help="service TOML (default: configs/service.toml)")
     demo.set_defaults(func=_cmd_demo)
+
+    from service.analysis import add_subcommands as add_analysis_subcommands
+    add_analysis_subcommands(sub)
     return parser
 
 
