@@ -10,6 +10,7 @@ times can be measured against the injector's onsets.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import threading
 import time
@@ -23,7 +24,13 @@ from plant_emulator.scenario import Scenario
 from protocols import mavlink_codec as mc
 from service.config import ServiceConfig
 from service.daemon import SWITCH_INTERVAL_S, Counters, Service, make_links
-from service.runner import EMULATOR_COMPONENT_ID, EMULATOR_SYSTEM_ID, free_udp_port, override
+from service.runner import (
+    DEMO_FIFO_PRIORITY,
+    EMULATOR_COMPONENT_ID,
+    EMULATOR_SYSTEM_ID,
+    free_udp_port,
+    override,
+)
 from service.transports import MavlinkLink, open_can_bus
 
 
@@ -67,8 +74,12 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     ``during(node, service)`` runs in its own thread while the landing goes on (faults added
     at run time)."""
     port = free_udp_port()
+    # As root both loops run SCHED_FIFO, as in ``uavbrake demo``: a loaded machine then
+    # distorts the landing far less.
+    fifo = DEMO_FIFO_PRIORITY if os.geteuid() == 0 else 0
     cfg = override(cfg, mavlink={"connection": f"udpin:127.0.0.1:{port}", "gcs_connection": ""},
-                   can={"interface": "virtual", "channel": f"uavbrake-faults-{port}"})
+                   can={"interface": "virtual", "channel": f"uavbrake-faults-{port}"},
+                   loop={"sched_fifo_priority": fifo})
     links = make_links(cfg)
     bus = open_can_bus("virtual", cfg.can.channel)
     emu_bus = open_can_bus("virtual", cfg.can.channel)
@@ -81,7 +92,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
         wrap_service(service)
     injector = FaultInjector(faults, seed)
     node = EmulatorNode(scenario, emu_link, emu_bus,
-                        EmulatorSettings(rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes),
+                        EmulatorSettings(rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes,
+                                         sched_fifo_priority=fifo),
                         seed=seed, faults=injector)
     previous_interval = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # two real-time loops share this interpreter
@@ -94,7 +106,16 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
         if during is not None:
             helper = threading.Thread(target=during, args=(node, service), daemon=True)
             helper.start()
-        result = node.run()
+        # The emulator gets a thread of its own: as root it switches that thread to SCHED_FIFO,
+        # which the caller's thread must not keep after the landing.
+        results: list[EmulatorResult] = []
+        emulator_thread = threading.Thread(target=lambda: results.append(node.run()),
+                                           name="emulator", daemon=True)
+        emulator_thread.start()
+        emulator_thread.join(timeout=scenario.max_time_s * 2 + 30.0)
+        if not results:
+            raise RuntimeError(f"the emulator did not finish {scenario.name} in time")
+        result = results[0]
     finally:
         time.sleep(0.1)
         service.stop()

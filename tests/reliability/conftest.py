@@ -6,10 +6,10 @@ from service.config import ServiceConfig, load_service_config
 from service.runner import free_udp_port, override
 
 RELIABILITY_RATE_HZ = 250.0
-"""The in-process runs use 250 Hz: two 500 Hz Python loops (emulator and service) in one
-interpreter on a loaded 2-core machine miss ~10 % of their deadlines, and then even a fault-free
-landing locks a wheel for up to 80 ms; at 250 Hz the fault-free landing is clean (see
-docs/reliability.md). The separate-process tests run the product's 500 Hz."""
+"""The in-process runs use 250 Hz: two 500 Hz Python loops (emulator and service) share one
+interpreter, and on a loaded 2-core machine a fault-free 500 Hz landing still misses up to 5 %
+of its deadlines and can lock a wheel for 30-80 ms; at 250 Hz with SCHED_FIFO (as root) it is
+clean (docs/reliability.md, "Limits"). The separate-process tests run the product's 500 Hz."""
 
 
 @pytest.fixture
