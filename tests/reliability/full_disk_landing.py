@@ -36,7 +36,10 @@ def main() -> int:
         "stopped": run.emulator.stopped, "wheel_lock_time_s": run.emulator.wheel_lock_time_s,
         "loops": run.counters.loops, "recovered_loops": recovered,
         "loops_after_degraded": run.counters.loops - recovered,
-        "log_truncated": loss.truncated}))
+        "log_truncated": loss.truncated,
+        "stopping_distance_m": run.emulator.stopping_distance_m,
+        "deadline_misses": run.counters.deadline_misses, "late_ticks": run.emulator.late_ticks,
+        "events": [line for _, line in run.events][:40]}))
     return 0
 
 

@@ -97,12 +97,13 @@ def test_full_disk_degrades_the_log_and_control_goes_on(tmp_path: Path) -> None:
                        timeout=300, check=False, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout.strip().splitlines()[-1])
-    print(f"\nfull disk: {result}")
+    print(f"\nfull disk: { {k: v for k, v in result.items() if k != 'events'} }")
     assert result["degraded"] and "No space left" in result["error"]
     assert result["log_degraded_raised"] == 1
     assert result["event_sent"]
     assert result["records_lost"] > 1000
     # Control went on: the landing finished, no wheel locked, the loop ran to the end.
-    assert result["stopped"] and result["wheel_lock_time_s"] == 0.0
+    assert result["stopped"]
+    assert result["wheel_lock_time_s"] == 0.0, f"{result['deadline_misses']} deadline misses"
     assert result["loops_after_degraded"] > 500
     assert result["recovered_loops"] > 0
