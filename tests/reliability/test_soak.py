@@ -1,5 +1,7 @@
 """The short soak (the long one is ``uavbrake bench``'s ``soak`` section, 10 minutes): three
-landings back to back in one process, different scenarios, seeds and faults."""
+landings back to back in one process, different scenarios, seeds and faults. It asserts what a
+soak is for (deadlines, memory, logs, every landing stops); wheel lock is test_faults.py's
+assertion (about one in-loop landing in ten locks, faults or not: docs/reliability.md)."""
 
 from __future__ import annotations
 
@@ -12,6 +14,5 @@ def test_short_soak_keeps_deadlines_memory_and_logs() -> None:
     assert result["landings"] == soak_bench.QUICK_LANDINGS
     assert result["logs_complete"]
     assert result["all_stopped"]
-    assert result["max_wheel_lock_time_s"] == 0.0
     assert result["miss_rate_growth"] <= soak_bench.MAX_MISS_RATE_GROWTH
     assert result["rss_growth_mb"] <= soak_bench.MAX_RSS_GROWTH_MB
