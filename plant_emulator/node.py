@@ -33,7 +33,7 @@ from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import Sensors
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
-from service.daemon import set_thread_fifo
+from service.daemon import restore_thread_scheduling, set_thread_fifo
 from service.metrics import LOCK_SLIP
 from service.transports import MavlinkLink, frame_kind
 
@@ -111,7 +111,8 @@ class EmulatorNode:
                 return
             if msg.is_error_frame or msg.is_remote_frame:
                 continue
-            if frame_kind(msg.arbitration_id) in (cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT):
+            if frame_kind(msg.arbitration_id, msg.is_extended_id) in (cc.FrameKind.STATUS,
+                                                                  cc.FrameKind.HEARTBEAT):
                 continue  # our own frames looped back (udp_multicast)
             frame = self.validator.accept(msg.arbitration_id, msg.data, now_s, now_s,
                                           is_extended_id=msg.is_extended_id)
@@ -135,8 +136,17 @@ class EmulatorNode:
     # --- the loop ------------------------------------------------------------------------
     def run(self, should_stop: Callable[[], bool] = lambda: False,
             progress: Callable[[float, float], None] | None = None) -> EmulatorResult:
+        """Land once in real time on the calling thread (SCHED_FIFO while it runs, if set)."""
+        priority = self.settings.sched_fifo_priority
+        set_thread_fifo(priority, lambda text: print(text, file=sys.stderr))
+        try:
+            return self._loop(should_stop, progress)
+        finally:
+            restore_thread_scheduling(priority)
+
+    def _loop(self, should_stop: Callable[[], bool],
+              progress: Callable[[float, float], None] | None) -> EmulatorResult:
         s, p = self.settings, self.scenario.plant
-        set_thread_fifo(s.sched_fifo_priority, lambda text: print(text, file=sys.stderr))
         period = 1.0 / s.rate_hz
         dt_plant = 1.0 / p.plant_rate_hz
         start = self.clock_s()

@@ -17,6 +17,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "protocols": ("protocols.bench", "run"),
     "analysis": ("service.analysis_bench", "run"),
     "service": ("service.service_bench", "run"),
+    "soak": ("service.soak_bench", "run"),
 }
 
 

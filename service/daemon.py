@@ -379,7 +379,7 @@ class Service:
             if msg is None or msg.is_error_frame or msg.is_remote_frame:
                 continue
             now = self.clock_s()
-            if frame_kind(msg.arbitration_id) is cc.FrameKind.COMMAND:
+            if frame_kind(msg.arbitration_id, msg.is_extended_id) is cc.FrameKind.COMMAND:
                 continue  # our own commands looped back (udp_multicast)
             frame = self.validator.accept(msg.arbitration_id, msg.data, now, now,
                                           is_extended_id=msg.is_extended_id)
@@ -695,6 +695,7 @@ class Service:
                 self.log.write_event(t_end, dialect.MAV_SEVERITY_INFO, "cpu", "cpu_s " + " ".join(
                     f"{name}={seconds:.3f}" for name, seconds in sorted(cpu.items())))
             self.log.close()
+            restore_thread_scheduling(prio)
         return self.counters
 
 
@@ -760,6 +761,14 @@ def set_thread_fifo(priority: int, warn: Callable[[str], None], native_id: int =
         os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
     except OSError as e:
         warn(f"SCHED_FIFO {priority} not permitted ({e}); running SCHED_OTHER")
+
+
+def restore_thread_scheduling(priority: int) -> None:
+    """Undo ``set_thread_fifo(priority, ...)`` on the calling thread: a thread that ran a loop
+    (a test's main thread, the demo's) must not leave SCHED_FIFO to what it runs next."""
+    if priority:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def make_links(cfg: ServiceConfig) -> list[MavlinkLink]:

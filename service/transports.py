@@ -85,9 +85,12 @@ def open_can_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
         raise ConfigError(f"cannot open CAN bus {interface}:{channel}: {e}") from None
 
 
-def frame_kind(arbitration_id: int) -> cc.FrameKind | None:
-    """The EMA frame kind of an id, None for a foreign id. udp_multicast delivers a sender's own
-    frames back to it, so each end skips the kind it sends itself before validation."""
+def frame_kind(arbitration_id: int, is_extended_id: bool = False) -> cc.FrameKind | None:
+    """The EMA frame kind of an id, None for a foreign id (extended ids never are EMA frames).
+    udp_multicast delivers a sender's own frames back to it, so each end skips the kind it
+    sends itself before validation."""
+    if is_extended_id:
+        return None
     try:
         return cc.parse_frame_id(arbitration_id)[0]
     except cc.ProtocolError:
