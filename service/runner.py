@@ -152,6 +152,10 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
                      "mavlink": [dataclasses.asdict(link.endpoint.counters) for link in links]}
     demo = DemoResult(out_dir, result, lockstep, service_stats, service.log_paths, gcs)
     write_demo_report(demo, scenario, cfg)
+    # The post-flight analysis of the service's own log: metrics, health, plots, report.html.
+    from service.analysis import analyze
+
+    analyze(service.log_paths, out_dir / "analysis")
     return demo
 
 
@@ -191,6 +195,9 @@ def write_demo_report(demo: DemoResult, scenario: Scenario, cfg: ServiceConfig) 
         f"CAN: {demo.service['can']}",
         "",
         "Log: " + ", ".join(f"`{p}`" for p in demo.log_paths),
+        "",
+        "Post-flight analysis of that log (plots, loop timing, mode timeline): "
+        "[analysis/report.html](analysis/report.html), [analysis/report.md](analysis/report.md).",
     ]
     path = demo.out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")

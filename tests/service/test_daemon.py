@@ -38,6 +38,7 @@ def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> No
     modes = {w["mode"] for m in loops for w in m.data["wheels"]}
     assert {"STANDBY", "BRAKING", "LOW_SPEED"} <= modes
     assert (demo.out_dir / "report.md").read_text().count("lockstep") >= 1
+    assert (demo.out_dir / "analysis" / "report.html").stat().st_size > 10_000
 
 
 def _gcs(cfg: ServiceConfig) -> mavutil.mavfile:
