@@ -472,8 +472,13 @@ class Service:
         protection's: locked-wheel protection releases it, so a sensor that keeps reading it
         is stuck (``STUCK_WHEEL_S``)."""
         limit = self.cfg.pipeline.lock_protection_slip
+        # Only above the cut-off: below it slip is ill-conditioned and the force hold may
+        # legitimately stop the wheel, which must not read as a stuck sensor (it would release
+        # the brakes over and over while the aircraft creeps).
+        v_ref = self.pipeline.reference.speed_mps
+        fast = v_ref is not None and v_ref > self.cfg.pipeline.cutoff_speed_mps
         for w, out in enumerate(outputs):
-            high = out.mode in (BRAKING, FAULT) and out.slip > limit
+            high = fast and out.mode in (BRAKING, FAULT) and out.slip > limit
             self._high_slip_loops[w] = self._high_slip_loops[w] + 1 if high else 0
 
     def _report_faults(self, faults: int, now: float) -> int:
