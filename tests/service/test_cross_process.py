@@ -23,6 +23,7 @@ from protocols.mcap_log import TOPIC_LOOP, read_log
 from service.config import load_service_config
 
 HERE = Path(__file__).resolve().parent
+SCENARIOS = HERE.parents[1] / "configs" / "scenarios"
 NETNS_SETUP = ("ip link set lo up && ip link set lo multicast on && "
                "ip route add 224.0.0.0/4 dev lo && ")
 
@@ -32,8 +33,8 @@ def _has_vcan() -> bool:
 
 
 def _landing(cmd_prefix: list[str], out: Path, interface: str, channel: str, rate_hz: int,
-             timeout_s: float) -> dict:
-    script = f"{sys.executable} {HERE / 'landing_processes.py'} {out} dry {interface} " \
+             timeout_s: float, scenario: str = "dry") -> dict:
+    script = f"{sys.executable} {HERE / 'landing_processes.py'} {out} {scenario} {interface} " \
              f"{channel} {rate_hz} {timeout_s - 60}"
     r = subprocess.run([*cmd_prefix, "sh", "-c", script], capture_output=True, text=True,
                        timeout=timeout_s, check=False)
@@ -67,20 +68,33 @@ def test_dry_landing_across_processes_on_udp_multicast(tmp_path: Path) -> None:
 
 @pytest.mark.vcan
 @pytest.mark.skipif(not _has_vcan(), reason="no vcan0 (no SocketCAN in this kernel)")
-def test_dry_landing_on_socketcan_vcan0(tmp_path: Path) -> None:
-    """Function, not timing: at 100 Hz over real SocketCAN the service commands every wheel,
-    every frame passes the receiver's checks, the service exits cleanly with a complete log,
-    and the aircraft stops.
+def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
+    """Function, not timing: over real SocketCAN at 100 Hz, every EMA status frame reaches the
+    service and passes its checks, the service commands every wheel, every command passes the
+    emulator's checks, and the service exits cleanly with a complete log.
 
-    Braking quality is asserted on the host (udp_multicast and in-process). In the VM, Python
-    runs 10-30x slower (a plant step takes 250 us instead of 8), the emulator makes up late
-    ticks in bursts and the service's staleness checks fire, so efficiency and lock time there
-    measure the VM, not the controller (two runs: 0.64 s of lock; efficiency 0.21)."""
-    result = _landing([], tmp_path, "socketcan", "vcan0", 100, 540)
+    Braking quality and the stop are asserted on the host (udp_multicast and in-process), not
+    here. The VM is software-emulated: Python runs 10-30x slower (a plant step takes 250 us
+    instead of 8), the emulator falls behind real time and makes up late ticks in bursts, and
+    the service's staleness checks fire. Outcomes there measure the VM: runs on two machines
+    gave efficiency 0.21 with 0.64 s of lock, and no stop in 120 s with 92 % of ticks late. The
+    landing is therefore cut at 15 s of simulated time to bound the run."""
+    scenario = tmp_path / "dry-15s.toml"
+    scenario.write_text(f'extends = "{SCENARIOS / "dry.toml"}"\nname = "dry-15s"\n'
+                        "max_time_s = 15.0\n")
+    result = _landing([], tmp_path, "socketcan", "vcan0", 100, 420, scenario=str(scenario))
     e = result["emulator"]
-    assert e["stopped"], f"{e}\n{result['service_stderr']}"
-    assert e["commands_accepted"] > 200
+    assert e["commands_accepted"] > 200, e
     assert sum(e["command_rejects"].values()) == 0, e["command_rejects"]
     (log,) = result["logs"]
     msgs, loss = read_log(log)
     assert loss.complete and len(msgs[TOPIC_LOOP]) > 100
+    records = [m.data for m in msgs[TOPIC_LOOP]]
+    n_wheels = len(records[0]["wheels"])
+    for w in range(n_wheels):
+        wheel = [r["wheels"][w] for r in records]
+        fresh = [x for x in wheel if x["ema_age_s"] is not None and x["ema_age_s"] < 0.05]
+        assert len(fresh) > 100, f"wheel {w}: {len(fresh)} loops with a fresh EMA status"
+        assert any(x["clamp_force_n"] is not None for x in fresh)
+        assert any(x["current_cmd_a"] is not None and x["current_cmd_a"] > 0.0 for x in wheel), \
+            f"wheel {w} was never commanded to brake"
