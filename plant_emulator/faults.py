@@ -30,9 +30,13 @@ Kinds (``wheel`` is the wheel index where it matters, ``magnitude`` is per kind)
 | ``can_replay`` | each status followed by a copy of that wheel's frame from 1 s ago | |
 | ``can_wrong_dlc`` | status frame cut to 7 bytes | |
 | ``can_foreign_node`` | an extra valid status frame from node 3 (not configured) | |
+| ``can_error_frames`` | a bus-error error frame (protocol violation, RX warning) every tick | |
+| ``can_bus_off`` | a bus-off error frame, then no frame either way; a restart frame after | |
 | ``mavlink_garbage`` | random bytes on the link every tick | bytes per tick |
 | ``mavlink_bad_crc`` | every MAVLink frame's checksum corrupted | |
 | ``mavlink_flood`` | extra HEARTBEATs every tick | messages per tick |
+| ``mavlink_unsigned_command`` | an unsigned brake release (BRAKE_COMMAND demand 0) every tick | |
+| ``mavlink_forged_command`` | the same release signed with a wrong key every tick | |
 | ``current_limit`` | EMA current limit lowered (both wheels) | limit [A] |
 | ``motor_stall`` | the drive trips: no current, status reports overcurrent | |
 | ``force_bias`` | clamp-force sensor offset | bias [N] |
@@ -49,10 +53,12 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from plant_emulator.plant import Plant
 from plant_emulator.sensors import GroundSpeedSample, SensorFrame
 from protocols import can_codec as cc
+from protocols import mavlink_codec as mc
 from protocols.generated import uavbrake as dialect
 from service.controllers.base import ConfigError
 
@@ -61,7 +67,8 @@ KINDS = frozenset({
     "wheel_speed_lost", "wheel_speed_frozen", "wheel_speed_nan", "wheel_speed_negative",
     "accel_nan", "ema_status_lost", "ema_dead", "can_out_of_range",
     "can_bad_crc", "can_repeated_counter", "can_counter_jump", "can_replay", "can_wrong_dlc",
-    "can_foreign_node", "mavlink_garbage", "mavlink_bad_crc", "mavlink_flood",
+    "can_foreign_node", "can_error_frames", "can_bus_off", "mavlink_garbage", "mavlink_bad_crc",
+    "mavlink_flood", "mavlink_unsigned_command", "mavlink_forged_command",
     "current_limit", "motor_stall", "force_bias"})
 MAX_GROUND_SPEED_EXTRA_LATENCY_S = 0.5
 """``ground_speed_late`` accepts at most this extra latency [s] (the issue's bound)."""
@@ -69,6 +76,15 @@ REPLAY_AGE_S = 1.0
 """``can_replay`` resends the frame sent this long ago [s]."""
 FOREIGN_NODE = 3
 """Node id of ``can_foreign_node`` frames: valid EMA ids the service is not configured for."""
+BUS_ERROR = cc.CanBusError(cc.CanErrorClass.PROTOCOL | cc.CanErrorClass.BUS_ERROR
+                           | cc.CanErrorClass.CONTROLLER, cc.CanControllerStatus.RX_WARNING,
+                           12, 96)
+"""The error frame of ``can_error_frames``: what a controller reports on a noisy bus."""
+BUS_OFF = cc.CanBusError(cc.CanErrorClass.BUS_OFF | cc.CanErrorClass.CONTROLLER,
+                         cc.CanControllerStatus.TX_PASSIVE, 255, 0)
+FORGED_KEY = bytes(range(32))
+"""The key ``mavlink_forged_command`` signs with: anyone's but the configured one."""
+BUS_RESTARTED = cc.CanBusError(cc.CanErrorClass.RESTARTED, cc.CanControllerStatus.ACTIVE, 0, 0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,6 +150,9 @@ class FaultInjector:
         self._sent: list[deque[tuple[float, int, bytes]]] = []
         self._counter_back: dict[int, int] = {}
         self._saved_limit_a: float | None = None
+        self._bus_off_sent: set[int] = set()
+        self._restart_sent: set[int] = set()
+        self._forgers: dict[str, mc.MavlinkEndpoint] = {}
 
     def add(self, fault: Fault) -> int:
         """Add a fault while the node runs; returns its index in ``faults``."""
@@ -260,6 +279,26 @@ class FaultInjector:
             frames.append(cc.encode_status(FOREIGN_NODE, status, counter, check_range=False))
         return frames
 
+    def bus_off(self, t_s: float) -> bool:
+        """True while the bus is off (``can_bus_off``): no frame is sent or received."""
+        return self._active("can_bus_off", t_s) is not None
+
+    def error_frames(self, t_s: float) -> list[tuple[int, bytes]]:
+        """The SocketCAN error frames (error class id, data) the bus shows this tick."""
+        out = []
+        if self._active("can_error_frames", t_s):
+            out.append(cc.encode_error_frame(BUS_ERROR))
+        for i, f in enumerate(self.faults):
+            if f.kind != "can_bus_off":
+                continue
+            if f.active(t_s) and i not in self._bus_off_sent:
+                self._bus_off_sent.add(i)
+                out.append(cc.encode_error_frame(BUS_OFF))
+            elif not f.active(t_s) and i in self._bus_off_sent and i not in self._restart_sent:
+                self._restart_sent.add(i)
+                out.append(cc.encode_error_frame(BUS_RESTARTED))
+        return out
+
     # --- MAVLink ----------------------------------------------------------------------------
     def mavlink_bytes(self, data: bytes, t_s: float) -> bytes:
         """One packed MAVLink frame as sent (its checksum broken by ``mavlink_bad_crc``)."""
@@ -274,6 +313,24 @@ class FaultInjector:
         flood = self._active("mavlink_flood", t_s)
         junk = self._rng.randbytes(int(garbage.magnitude)) if garbage else b""
         return junk, int(flood.magnitude) if flood else 0
+
+
+    def forged_commands(self, release: Callable[[], Any], system_id: int, component_id: int,
+                        t_s: float) -> list[bytes]:
+        """The message ``release()`` builds (a brake-release BRAKE_COMMAND) packed as an
+        attacker would send it this tick, with the autopilot's ids: unsigned, or signed with
+        ``FORGED_KEY``."""
+        out = []
+        for kind, key in (("mavlink_unsigned_command", None),
+                          ("mavlink_forged_command", FORGED_KEY)):
+            if self._active(kind, t_s) is None:
+                continue
+            if kind not in self._forgers:
+                signing = None if key is None else mc.SigningConfig(
+                    secret_key=key, initial_timestamp=mc.signing_timestamp(time.time()))
+                self._forgers[kind] = mc.MavlinkEndpoint(system_id, component_id, signing)
+            out.append(self._forgers[kind].pack(release()))
+        return out
 
 
 _RAW = dialect.MAVLink(None)  # the encoders only; the codec's builders refuse NaN, on purpose

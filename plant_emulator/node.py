@@ -9,8 +9,9 @@ Timeline: ``pre_roll_s`` in the air (IN_AIR, ground speed sent, plant frozen), t
 plant time 0, brake demand from the scenario's brake onset, stop at v <= 0.5 m/s, then
 ``post_stop_s`` more before it reports.
 
-Faults (``plant_emulator/faults.py``) enter through ``self.faults`` at five hooks: commands in,
-currents to the plant, the sensor frame, each EMA status frame, each MAVLink frame's bytes.
+Faults (``plant_emulator/faults.py``) enter through ``self.faults`` at six hooks: commands in,
+currents to the plant, the sensor frame, each EMA status frame, the bus's error frames and
+bus-off, each MAVLink frame's bytes.
 """
 
 from __future__ import annotations
@@ -114,6 +115,8 @@ class EmulatorNode:
             if frame_kind(msg.arbitration_id, msg.is_extended_id) in (cc.FrameKind.STATUS,
                                                                   cc.FrameKind.HEARTBEAT):
                 continue  # our own frames looped back (udp_multicast)
+            if self.faults.bus_off(self.plant.t_s):
+                continue  # nothing crosses a bus that is off
             frame = self.validator.accept(msg.arbitration_id, msg.data, now_s, now_s,
                                           is_extended_id=msg.is_extended_id)
             if frame is None or frame.node not in self.settings.nodes:
@@ -127,11 +130,12 @@ class EmulatorNode:
                                 else -1.0 if cmd.mode is cc.EmaMode.RELEASE else 0.0)
             self.command_rx_s[w] = now_s
 
-    def _send_can(self, arbitration_id: int, data: bytes) -> None:
+    def _send_can(self, arbitration_id: int, data: bytes, *, error_frame: bool = False) -> None:
         # A full TX queue drops a status frame; the service's staleness check sees it.
         with contextlib.suppress(can.CanError):
             self.bus.send(can.Message(arbitration_id=arbitration_id, data=data,
-                                      is_extended_id=False), timeout=0.001)
+                                      is_extended_id=error_frame, is_error_frame=error_frame),
+                          timeout=0.001)
 
     # --- the loop ------------------------------------------------------------------------
     def run(self, should_stop: Callable[[], bool] = lambda: False,
@@ -211,6 +215,9 @@ class EmulatorNode:
         # The sender clock counts ticks, in the air and on the ground alike, so every timestamp
         # (wheel distance, IMU, ground-speed measurement time) is on one clock.
         t_us = round(tick * 1e6 / s.rate_hz)
+        for arb, data in faults.error_frames(pl.t_s):
+            self._send_can(arb, data, error_frame=True)
+        bus_off = faults.bus_off(pl.t_s)
         for w, node in enumerate(s.nodes):
             status = cc.EmaStatus(
                 motor_current_a=frame.motor_current_a[w], clamp_force_n=frame.clamp_force_n[w],
@@ -218,12 +225,12 @@ class EmulatorNode:
             try:
                 frames = faults.status_frames(node, w, status, self.counters[w], pl.t_s)
             except cc.ProtocolError:
-                continue  # an unrepresentable reading is not sent: the service times out
-            for arb, data in frames:
+                frames = []  # an unrepresentable reading is not sent: the service times out
+            for arb, data in frames if not bus_off else ():
                 self._send_can(arb, data)
             self.counters[w] = (self.counters[w] + 1) % cc.COUNTER_MODULO
         if tick % max(1, round(self.settings.rate_hz / 10)) == 0:
-            for node in s.nodes:
+            for node in s.nodes if not bus_off else ():
                 self._send_can(*cc.encode_heartbeat(node, cc.EmaHeartbeat(
                     cc.EmaState.OPERATIONAL, cc.EmaFault(0), self.heartbeat_seq)))
             self.heartbeat_seq = (self.heartbeat_seq + 1) % 256
@@ -253,6 +260,14 @@ class EmulatorNode:
         junk, flood = faults.mavlink_extra(pl.t_s)
         if junk:
             self._write_mav(junk)
+        def release() -> Any:
+            return mc.build_brake_command(mc.BrakeCommand(
+                target_system=0, target_component=0, time_boot_ms=t_us // 1000, demand=0.0,
+                armed=True))
+
+        for data in faults.forged_commands(release, self.mav.endpoint.source_system,
+                                           self.mav.endpoint.source_component, pl.t_s):
+            self._write_mav(data)
         for _ in range(flood):
             self._send_mav(mc.build_heartbeat())
 

@@ -478,6 +478,99 @@ def bus_load(control_rate_hz: float, wheels: int, bitrate_bps: float,
     return bits_per_s / bitrate_bps
 
 
+class CanErrorClass(enum.IntFlag):
+    """Error classes of a Linux SocketCAN error frame: bits of its CAN id
+    (``include/uapi/linux/can/error.h``, ``CAN_ERR_*``)."""
+
+    TX_TIMEOUT = 0x001
+    LOST_ARBITRATION = 0x002
+    CONTROLLER = 0x004
+    """Controller state changed or its buffers overflowed: see ``CanControllerStatus``."""
+    PROTOCOL = 0x008
+    """Protocol violation (form, stuff, bit errors)."""
+    TRANSCEIVER = 0x010
+    NO_ACK = 0x020
+    """Nobody acknowledged a sent frame: the other nodes are gone (or the bus is cut)."""
+    BUS_OFF = 0x040
+    BUS_ERROR = 0x080
+    RESTARTED = 0x100
+    """The controller came back from bus-off."""
+    ERROR_COUNTERS = 0x200
+    """Bytes 6 and 7 carry the TX and RX error counters (Linux 5.19 and later)."""
+
+
+class CanControllerStatus(enum.IntFlag):
+    """Byte 1 of an error frame with ``CanErrorClass.CONTROLLER`` (``CAN_ERR_CRTL_*``)."""
+
+    RX_OVERFLOW = 0x01
+    TX_OVERFLOW = 0x02
+    RX_WARNING = 0x04
+    TX_WARNING = 0x08
+    RX_PASSIVE = 0x10
+    TX_PASSIVE = 0x20
+    ACTIVE = 0x40
+    """Back to error-active."""
+
+
+@dataclass(frozen=True, slots=True)
+class CanBusError:
+    """One decoded SocketCAN error frame."""
+
+    classes: CanErrorClass
+    controller: CanControllerStatus
+    tx_error_count: int | None
+    rx_error_count: int | None
+    """The controller's error counters, where the frame carries them."""
+
+    @property
+    def bus_off(self) -> bool:
+        return bool(self.classes & CanErrorClass.BUS_OFF)
+
+    @property
+    def restarted(self) -> bool:
+        return bool(self.classes & CanErrorClass.RESTARTED)
+
+    def describe(self) -> str:
+        """``"BUS_OFF"``, ``"CONTROLLER(TX_PASSIVE)|NO_ACK"``...: for events and logs."""
+        names = []
+        for flag in CanErrorClass:
+            if self.classes & flag and flag is not CanErrorClass.ERROR_COUNTERS:
+                name = flag.name or hex(flag.value)
+                if flag is CanErrorClass.CONTROLLER and self.controller:
+                    name += "(" + "|".join(c.name or "" for c in CanControllerStatus
+                                           if self.controller & c) + ")"
+                names.append(name)
+        unknown = int(self.classes) & ~sum(int(f) for f in CanErrorClass)
+        if unknown:
+            names.append(f"0x{unknown:x}")
+        if self.tx_error_count is not None:
+            names.append(f"tec={self.tx_error_count} rec={self.rx_error_count}")
+        return "|".join(names) or "no class"
+
+
+def decode_error_frame(arbitration_id: int, data: bytes | bytearray) -> CanBusError:
+    """Decode a SocketCAN error frame (python-can ``Message.is_error_frame``): the error class
+    is the id (without ``CAN_ERR_FLAG``), the details are in the 8 data bytes. Never raises:
+    bits this version does not know are kept in ``classes``, short data reads as zeros."""
+    payload = bytes(data[:8]).ljust(8, b"\0")
+    classes = CanErrorClass(arbitration_id & 0x1FFFFFFF)
+    counters = bool(classes & CanErrorClass.ERROR_COUNTERS)
+    return CanBusError(CanErrorClass(int(classes) & ~int(CanErrorClass.ERROR_COUNTERS)),
+                       CanControllerStatus(payload[1] & 0x7F),
+                       payload[6] if counters else None, payload[7] if counters else None)
+
+
+def encode_error_frame(error: CanBusError) -> tuple[int, bytes]:
+    """(error class id, 8 data bytes) of ``error``: what the emulator injects as bus trouble."""
+    classes = error.classes
+    payload = bytearray(8)
+    payload[1] = int(error.controller)
+    if error.tx_error_count is not None:
+        classes |= CanErrorClass.ERROR_COUNTERS
+        payload[6], payload[7] = error.tx_error_count, error.rx_error_count or 0
+    return int(classes), bytes(payload)
+
+
 @dataclass(frozen=True, slots=True)
 class RawFrame:
     """One CAN frame as seen on the bus, for logs."""

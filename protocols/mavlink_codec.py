@@ -62,6 +62,7 @@ class BrakeFault(enum.IntFlag):
     IMPLAUSIBLE_INPUT = dialect.UAVBRAKE_FAULT_IMPLAUSIBLE_INPUT
     LOG_DEGRADED = dialect.UAVBRAKE_FAULT_LOG_DEGRADED
     DEADLINE_MISS = dialect.UAVBRAKE_FAULT_DEADLINE_MISS
+    CAN_BUS_ERROR = dialect.UAVBRAKE_FAULT_CAN_BUS_ERROR
 
 
 class LandedState(enum.IntEnum):
@@ -487,6 +488,14 @@ class MavlinkEndpoint:
             self._mav.signing.sign_outgoing = signing.sign_outgoing
             self._mav.signing.allow_unsigned_callback = (
                 lambda _mav, msg_id: msg_id in allowed)
+
+    @property
+    def source_system(self) -> int:
+        return int(self._mav.srcSystem)
+
+    @property
+    def source_component(self) -> int:
+        return int(self._mav.srcComponent)
 
     @property
     def signing_timestamp(self) -> int:

@@ -37,6 +37,7 @@
       <entry value="64" name="UAVBRAKE_FAULT_IMPLAUSIBLE_INPUT"/>
       <entry value="128" name="UAVBRAKE_FAULT_LOG_DEGRADED"/>
       <entry value="256" name="UAVBRAKE_FAULT_DEADLINE_MISS"/>
+      <entry value="512" name="UAVBRAKE_FAULT_CAN_BUS_ERROR"/>
     </enum>
     <enum name="UAVBRAKE_ARM">
       <description>BRAKE_COMMAND arm field.</description>

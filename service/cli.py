@@ -139,13 +139,18 @@ def _cmd_service(args: argparse.Namespace) -> int:
 
 
 def _cmd_emulator(args: argparse.Namespace) -> int:
+    from plant_emulator.faults import FaultInjector, load_faults
     from plant_emulator.scenario import load_scenario
+    from service.daemon import read_signing_key
     from service.runner import emulator_node
 
     scenario = load_scenario(args.scenario)
+    faults = FaultInjector(load_faults(args.faults) if args.faults else (), args.seed)
+    key = read_signing_key(args.signing_key_file) if args.signing_key_file else None
     nodes = tuple(range(scenario.plant.aircraft.braked_wheels))
     node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
-                                args.rate_hz, nodes, args.seed, args.sched_fifo_priority)
+                                args.rate_hz, nodes, args.seed, args.sched_fifo_priority, key,
+                                faults)
     def progress(t_s: float, speed_mps: float) -> None:
         print(f"emulator: t = {t_s:6.1f} s  v = {speed_mps:5.1f} m/s", file=sys.stderr,
               flush=True)
@@ -260,9 +265,19 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example (two shells, or two network namespaces):\n"
                "  uavbrake emulator --scenario dry --mavlink udpout:127.0.0.1:14550 \\\n"
                "      --can-interface udp_multicast --can-channel 239.74.163.2\n"
-               "  uavbrake service --config my-udp-multicast.toml",
+               "  uavbrake service --config my-udp-multicast.toml\n\n"
+               "faults: a TOML file of [[fault]] tables (kind, start_s after touchdown,\n"
+               "duration_s, wheel, magnitude); the kinds are listed in plant_emulator/faults.py\n"
+               "and docs/reliability.md, e.g.\n"
+               "  [[fault]]\n  kind = \"ema_status_lost\"\n  start_s = 2.0\n  duration_s = 0.3\n"
+               "  wheel = 1",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     emu.add_argument("--scenario", default="dry", help="scenario name or path (default: dry)")
+    emu.add_argument("--faults", metavar="FILE",
+                     help="inject the faults of this TOML file (see below; default: none)")
+    emu.add_argument("--signing-key-file", metavar="FILE",
+                     help="sign MAVLink with this key (the service's signing_key_file) when the "
+                          "service requires signing")
     emu.add_argument("--mavlink", default="udpout:127.0.0.1:14550",
                      help="pymavlink connection string towards the service")
     emu.add_argument("--can-interface", default="socketcan",

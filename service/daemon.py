@@ -153,6 +153,12 @@ class Counters:
     max_lateness_us: float = 0.0
     mavlink_implausible: int = 0
     param_rejects: int = 0
+    can_error_frames: int = 0
+    """SocketCAN error frames received (bus errors, controller state changes, bus-off)."""
+    can_send_errors: int = 0
+    """Command frames the CAN interface refused (a full TX queue, a bus-off controller)."""
+    can_bus_off: int = 0
+    """Times the controller reported bus-off."""
     transitions: int = 0
     fault_onsets: dict[str, int] = dataclasses.field(default_factory=dict)
     """Times each fault (a BRAKE_STATUS fault bit, or MAVLINK_REJECTS) was raised."""
@@ -243,6 +249,10 @@ class Service:
         self._ground_seq_used = -1
         self._faults_seen_s: dict[str, float] = {}
         self._rejects_seen = (0, 0)
+        self._can_errors_seen = 0
+        self._bus_off = False
+        """Set by a bus-off error frame; cleared by a restart frame or an accepted frame."""
+        self._last_can_error: cc.CanBusError | None = None
         self._high_slip_loops = [0] * n
         self._gs_repeats = (math.nan, 0)
         self._gs_frozen_since_s = 0.0
@@ -376,7 +386,10 @@ class Service:
                 msg = self.bus.recv(timeout=0.05)
             except can.CanError:
                 continue
-            if msg is None or msg.is_error_frame or msg.is_remote_frame:
+            if msg is None or msg.is_remote_frame:
+                continue
+            if msg.is_error_frame:
+                self._on_can_error(cc.decode_error_frame(msg.arbitration_id, msg.data))
                 continue
             now = self.clock_s()
             if frame_kind(msg.arbitration_id, msg.is_extended_id) is cc.FrameKind.COMMAND:
@@ -388,6 +401,17 @@ class Service:
             w = self.cfg.can.nodes.index(frame.node)
             self._seq += 1
             self.inputs.ema[w] = Stamped(frame.value, now, self._seq)
+            self._bus_off = False  # a frame came through: the bus is on again
+
+    def _on_can_error(self, error: cc.CanBusError) -> None:
+        """Count a SocketCAN error frame; bus-off holds until a restart or a good frame. The
+        control thread reports it (CAN_BUS_ERROR); the response is the staleness checks'."""
+        self.counters.can_error_frames += 1
+        self._last_can_error = error
+        if error.bus_off and not self._bus_off:
+            self.counters.can_bus_off += 1
+        if error.bus_off or error.restarted:
+            self._bus_off = error.bus_off
 
     # --- the control loop ------------------------------------------------------------------
     def _validate(self, now: float) -> tuple[list[WheelSensors], list[bool], float, bool,
@@ -484,7 +508,9 @@ class Service:
     def _report_faults(self, faults: int, now: float) -> int:
         """Raise (event, STATUSTEXT, counter) each fault when it appears, and clear it after
         ``FAULT_HOLD_S`` without it. CAN and MAVLink rejects count as present in a loop in
-        which their counters grew. Returns ``faults`` with CAN_REJECTS while it is raised."""
+        which their counters grew, CAN bus errors in a loop with a new error frame or refused
+        send, or while the bus is off. Returns ``faults`` with CAN_REJECTS and CAN_BUS_ERROR
+        while they are raised."""
         can_rejects = sum(v for k, v in self.validator.counts().items()
                           if k not in ("accepted", "lost_frames"))
         mav_rejects = self.counters.mavlink_implausible + sum(
@@ -495,19 +521,31 @@ class Service:
             present.append(mc.BrakeFault.CAN_REJECTS.name)
         if mav_rejects > self._rejects_seen[1]:
             present.append(MAVLINK_REJECTS)
+        c = self.counters
+        can_errors = c.can_error_frames + c.can_send_errors
+        if can_errors > self._can_errors_seen or self._bus_off:
+            present.append(mc.BrakeFault.CAN_BUS_ERROR.name)
+        self._can_errors_seen = can_errors
         for name in present:
             if name not in self._faults_seen_s:
                 self.counters.fault_onsets[name] = self.counters.fault_onsets.get(name, 0) + 1
-                self.event(dialect.MAV_SEVERITY_WARNING, f"fault {name} (can {can_rejects} "
-                           f"mavlink {mav_rejects} rejects)", "fault")
+                if name == mc.BrakeFault.CAN_BUS_ERROR.name:
+                    last = self._last_can_error
+                    detail = (f"{last.describe() if last else 'send refused'}; "
+                              f"{c.can_error_frames} error frames, {c.can_send_errors} refused "
+                              f"sends, bus-off {c.can_bus_off}x")
+                else:
+                    detail = f"can {can_rejects} mavlink {mav_rejects} rejects"
+                self.event(dialect.MAV_SEVERITY_WARNING, f"fault {name} ({detail})", "fault")
             self._faults_seen_s[name] = now
         for name, seen_s in list(self._faults_seen_s.items()):
             if now - seen_s > FAULT_HOLD_S:
                 del self._faults_seen_s[name]
                 self.event(dialect.MAV_SEVERITY_INFO, f"fault {name} cleared", "fault")
         self._rejects_seen = (can_rejects, mav_rejects)
-        if mc.BrakeFault.CAN_REJECTS.name in self._faults_seen_s:
-            faults |= int(mc.BrakeFault.CAN_REJECTS)
+        for held in (mc.BrakeFault.CAN_REJECTS, mc.BrakeFault.CAN_BUS_ERROR):
+            if held.name in self._faults_seen_s:
+                faults |= int(held)
         return faults
 
     def _send_commands(self, outputs: list[WheelOutput]) -> None:
@@ -523,9 +561,11 @@ class Service:
         arb, data = cc.encode_command(node, cmd, self._cmd_counter[w])
         self._cmd_counter[w] = (self._cmd_counter[w] + 1) % cc.COUNTER_MODULO
         # A refused send is not retried: the EMA's own command timeout releases if it persists.
-        with contextlib.suppress(can.CanError):
+        try:
             self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False),
                           timeout=0.0005)
+        except can.CanError:
+            self.counters.can_send_errors += 1
 
     def release_all(self) -> None:
         for _ in range(RELEASE_REPEATS):
@@ -690,7 +730,10 @@ class Service:
             self.log.write_event(t_end, dialect.MAV_SEVERITY_INFO, "counters",
                                  f"loops={c.loops} deadline_misses={c.deadline_misses} "
                                  f"overruns={c.overruns} param_rejects={c.param_rejects} "
-                                 f"mavlink_implausible={c.mavlink_implausible} " + " ".join(
+                                 f"mavlink_implausible={c.mavlink_implausible} "
+                                 f"can_error_frames={c.can_error_frames} "
+                                 f"can_send_errors={c.can_send_errors} "
+                                 f"can_bus_off={c.can_bus_off} " + " ".join(
                                      f"can_{k}={v}" for k, v in self.validator.counts().items()))
             for link in self.links:
                 self.log.write_event(t_end, dialect.MAV_SEVERITY_INFO,

@@ -23,14 +23,8 @@ from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario
 from protocols import mavlink_codec as mc
 from service.config import ServiceConfig
-from service.daemon import SWITCH_INTERVAL_S, Counters, Service, make_links
-from service.runner import (
-    DEMO_FIFO_PRIORITY,
-    EMULATOR_COMPONENT_ID,
-    EMULATOR_SYSTEM_ID,
-    free_udp_port,
-    override,
-)
+from service.daemon import SWITCH_INTERVAL_S, Counters, Service, make_links, read_signing_key
+from service.runner import DEMO_FIFO_PRIORITY, emulator_endpoint, free_udp_port, override
 from service.transports import MavlinkLink, open_can_bus
 
 
@@ -83,8 +77,9 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     links = make_links(cfg)
     bus = open_can_bus("virtual", cfg.can.channel)
     emu_bus = open_can_bus("virtual", cfg.can.channel)
-    emu_link = MavlinkLink(f"udpout:127.0.0.1:{port}",
-                           mc.MavlinkEndpoint(EMULATOR_SYSTEM_ID, EMULATOR_COMPONENT_ID))
+    key = read_signing_key(cfg.mavlink.signing_key_file) if cfg.mavlink.signing_key_file \
+        else None
+    emu_link = MavlinkLink(f"udpout:127.0.0.1:{port}", emulator_endpoint(key))
     events: list[tuple[float, str]] = []
     service = Service(cfg, links, bus, log_dir,
                       status=lambda line: events.append((time.monotonic(), line)))

@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from plant_emulator.faults import FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario, load_scenario
 from protocols import mavlink_codec as mc
@@ -66,13 +67,23 @@ def run_service(cfg: ServiceConfig, log_dir: Path) -> int:
     return 0
 
 
+def emulator_endpoint(signing_key: bytes | None) -> mc.MavlinkEndpoint:
+    """The emulator's MAVLink codec (it plays the autopilot): signed with ``signing_key``, the
+    service's key, when the service requires signing."""
+    signing = None if signing_key is None else mc.SigningConfig(
+        secret_key=signing_key, initial_timestamp=mc.signing_timestamp(time.time()))
+    return mc.MavlinkEndpoint(EMULATOR_SYSTEM_ID, EMULATOR_COMPONENT_ID, signing)
+
+
 def emulator_node(scenario: Scenario, mavlink: str, can_interface: str, can_channel: str,
-                  rate_hz: float, nodes: tuple[int, ...], seed: int, sched_fifo_priority: int = 0
+                  rate_hz: float, nodes: tuple[int, ...], seed: int, sched_fifo_priority: int = 0,
+                  signing_key: bytes | None = None, faults: FaultInjector | None = None
                   ) -> tuple[EmulatorNode, Callable[[], None]]:
-    link = MavlinkLink(mavlink, mc.MavlinkEndpoint(EMULATOR_SYSTEM_ID, EMULATOR_COMPONENT_ID))
+    link = MavlinkLink(mavlink, emulator_endpoint(signing_key))
     bus = open_can_bus(can_interface, can_channel)
     node = EmulatorNode(scenario, link, bus, EmulatorSettings(
-        rate_hz=rate_hz, nodes=nodes, sched_fifo_priority=sched_fifo_priority), seed=seed)
+        rate_hz=rate_hz, nodes=nodes, sched_fifo_priority=sched_fifo_priority), seed=seed,
+        faults=faults)
 
     def close() -> None:
         bus.shutdown()

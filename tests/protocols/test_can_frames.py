@@ -17,6 +17,9 @@ from protocols import ProtocolError
 from protocols.can_codec import (
     CRC8H2F_POLY,
     DATABASE,
+    CanBusError,
+    CanControllerStatus,
+    CanErrorClass,
     EmaCommand,
     EmaFault,
     EmaHeartbeat,
@@ -29,8 +32,10 @@ from protocols.can_codec import (
     RejectCause,
     bus_load,
     crc8_h2f,
+    decode_error_frame,
     decode_frame,
     encode_command,
+    encode_error_frame,
     encode_heartbeat,
     encode_status,
     frame_bits_worst_case,
@@ -266,3 +271,35 @@ def test_cantools_command_line_decodes_the_candump_log(tmp_path) -> None:
         [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
         input=path.read_text(), capture_output=True, text=True, timeout=60, check=True)
     assert "EMA1_STATUS(" in result.stdout and "ClampForce: 12000 N" in result.stdout
+
+
+# --- SocketCAN error frames ---------------------------------------------------------------------
+error_classes = st.builds(CanErrorClass, st.integers(0, 0x1FF))  # 0x200: the counters' flag
+controller_states = st.builds(CanControllerStatus, st.integers(0, 0x7F))
+bus_errors = (st.builds(CanBusError, error_classes, controller_states, st.none(), st.none())
+              | st.builds(CanBusError, error_classes, controller_states, st.integers(0, 255),
+                          st.integers(0, 255)))
+
+
+@given(bus_errors)
+def test_error_frame_round_trip(error: CanBusError) -> None:
+    assert decode_error_frame(*encode_error_frame(error)) == error
+
+
+@given(st.integers(0, 0x1FFFFFFF), st.binary(max_size=8))
+def test_any_error_frame_decodes_and_describes(arbitration_id: int, data: bytes) -> None:
+    error = decode_error_frame(arbitration_id, data)
+    assert error.describe()
+    assert error.bus_off == bool(arbitration_id & 0x40)
+
+
+def test_error_frame_as_the_linux_kernel_sends_it() -> None:
+    """A controller going bus-off after TX errors (can/error.h: CAN_ERR_BUSOFF | CAN_ERR_CRTL,
+    data[1] = CAN_ERR_CRTL_TX_PASSIVE, counters in data[6..7] with CAN_ERR_CNT)."""
+    error = decode_error_frame(0x244, bytes([0, 0x20, 0, 0, 0, 0, 0xFF, 0x03]))
+    assert error.bus_off and not error.restarted
+    assert error.controller == CanControllerStatus.TX_PASSIVE
+    assert (error.tx_error_count, error.rx_error_count) == (255, 3)
+    assert error.describe() == "CONTROLLER(TX_PASSIVE)|BUS_OFF|tec=255 rec=3"
+    assert decode_error_frame(0x100, b"").restarted
+    assert decode_error_frame(0x4000, b"").describe() == "0x4000"

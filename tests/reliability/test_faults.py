@@ -9,6 +9,7 @@ Print the measured table: ``pytest -s tests/reliability/test_faults.py`` (docs/r
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,7 @@ from protocols.mcap_log import TOPIC_LOOP, read_log
 from service.config import ServiceConfig, load_service_config
 from service.daemon import MAVLINK_REJECTS, Service
 from service.fault_landing import LandingRun, run_landing
+from service.runner import override
 from tests.reliability.conftest import RELIABILITY_RATE_HZ
 from tests.reliability.support import check_controllers
 
@@ -86,10 +88,23 @@ CASES: dict[str, list[Expect]] = {
         Expect(Fault("can_out_of_range", 4.5, 0.3, wheel=1, magnitude=62000.0),
                "CAN_REJECTS", 0.01),
     ],
+    "can_error_frames_and_bus_off": [
+        # Error frames on a bus that still carries the data: reported, control goes on.
+        Expect(Fault("can_error_frames", 1.0, 0.5), "CAN_BUS_ERROR", 0.01),
+        # Bus-off: the bus-off frame is reported at once; no frame crosses for 0.3 s, so the
+        # EMA statuses go stale (the wheels release) and the EMAs time out their commands.
+        Expect(Fault("can_bus_off", 3.0, 0.3), "CAN_BUS_ERROR", 0.01),
+    ],
     "mavlink_garbage_crc_flood": [
         Expect(Fault("mavlink_garbage", 1.0, 1.0, magnitude=200.0), MAVLINK_REJECTS, 0.01),
         Expect(Fault("mavlink_bad_crc", 2.5, 0.3), "WHEEL_SPEED_STALE", WHEEL_AGE_S),
         Expect(Fault("mavlink_flood", 3.5, 1.0, magnitude=20.0), None),
+    ],
+    "mavlink_unsigned_and_forged_commands": [
+        # With signing required, a brake release that is unsigned or signed with another key
+        # is dropped and counted: the brakes stay on.
+        Expect(Fault("mavlink_unsigned_command", 1.0, 1.0), MAVLINK_REJECTS, 0.01),
+        Expect(Fault("mavlink_forged_command", 3.5, 1.0), MAVLINK_REJECTS, 0.01),
     ],
     "actuator_stall_bias": [
         Expect(Fault("motor_stall", 1.0, 0.5, wheel=0), "EMA_FAULT", EMA_AGE_S),
@@ -104,11 +119,15 @@ CASES: dict[str, list[Expect]] = {
 }
 
 
-MAX_LOCK_S = {"ema_stops_answering": EmulatorSettings(1.0, (0,)).command_timeout_s}
-"""Cases that may lock a wheel, and for how long [s]. An EMA that stops listening holds its
-last current until its own command timeout (50 ms): the service sees it in 10 loops but cannot
-command it. Near the friction peak 50 ms at up to 40 A locks the wheel for ~10 ms (measured
-8-12 ms); only a shorter EMA timeout would prevent it (docs/reliability.md)."""
+SIGNED_CASES = frozenset({"mavlink_unsigned_and_forged_commands"})
+"""Cases run with MAVLink signing required (a fresh key; the emulator signs with it too)."""
+EMA_TIMEOUT_S = EmulatorSettings(1.0, (0,)).command_timeout_s
+MAX_LOCK_S = {"ema_stops_answering": EMA_TIMEOUT_S, "can_error_frames_and_bus_off": EMA_TIMEOUT_S}
+"""Cases that may lock a wheel, and for how long [s]. An EMA that stops listening (or a bus
+that is off) holds its last current until its own command timeout (50 ms): the service sees
+it in 10 loops but cannot command it. Near the friction peak 50 ms at up to 40 A locks the
+wheel for ~10 ms (measured 8-12 ms); only a shorter EMA timeout would prevent it
+(docs/reliability.md)."""
 
 
 def _first_loop_with(run: LandingRun, loops: list, name: str, onset_s: float) -> float | None:
@@ -134,7 +153,13 @@ def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
         reliability_config: ServiceConfig) -> None:
     expects = CASES[case]
     checked = []
-    run = run_landing(load_scenario("dry"), reliability_config, tmp_path,
+    cfg = reliability_config
+    if case in SIGNED_CASES:
+        key = tmp_path / "signing.key"
+        key.write_bytes(os.urandom(32))
+        key.chmod(0o600)
+        cfg = override(cfg, mavlink={"signing_key_file": str(key)})
+    run = run_landing(load_scenario("dry"), cfg, tmp_path,
                       [e.fault for e in expects], seed=len(case),
                       wrap_service=lambda s: checked.extend(check_controllers(s)))
     e = run.emulator
@@ -166,6 +191,11 @@ def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
           + "; ".join(lines))
     assert e.stopped
     assert e.wheel_lock_time_s <= MAX_LOCK_S.get(case, 0.0)
+    if case in SIGNED_CASES:
+        (link,) = run.mavlink
+        assert link.unsigned_rejected > 0 and link.bad_signature > 0, link
+        released = [line for _, line in run.events if "BRAKING -> STANDBY" in line]
+        assert released == [], "a forged release reached the brakes"
     assert all(c.steps > 0 for c in checked)
     assert [v for c in checked for v in c.violations] == []
 

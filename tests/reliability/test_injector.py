@@ -68,3 +68,18 @@ def test_wheel_distance_hooks() -> None:
     assert inj.wheel_distances([11.0, 11.0], 1.1) == [10.0, 9.0]
     assert inj.wheel_distances([12.0, 12.0], 2.5) == [12.0, 12.0]
     assert inj.wheel_distances([13.0, 13.0], 3.5) is None
+
+
+def test_bus_error_hooks_send_error_frames_and_bus_off_once() -> None:
+    inj = FaultInjector([Fault("can_error_frames", 1.0, 0.1), Fault("can_bus_off", 2.0, 0.3)])
+    assert inj.error_frames(0.5) == [] and not inj.bus_off(0.5)
+    (frame,) = inj.error_frames(1.05)
+    error = cc.decode_error_frame(*frame)
+    assert error.classes & cc.CanErrorClass.BUS_ERROR and not error.bus_off
+    (frame,) = inj.error_frames(2.0)
+    assert cc.decode_error_frame(*frame).bus_off and inj.bus_off(2.0)
+    assert inj.error_frames(2.1) == [] and inj.bus_off(2.29)
+    (frame,) = inj.error_frames(2.31)
+    assert cc.decode_error_frame(*frame).restarted and not inj.bus_off(2.31)
+    assert inj.error_frames(2.5) == []
+    assert sorted(inj.onsets_s) == [0, 1]
