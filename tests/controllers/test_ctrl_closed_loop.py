@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from plant_emulator.friction import SURFACES
+from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import SimResult, simulate
 from service.controllers.base import SlipReference
@@ -107,6 +108,38 @@ def test_auto_efficiency_and_no_lock(scenario: str, minimum: float) -> None:
         # Physically forced (docs/derivation.md section 6): at 44 kN on dry the wheel meets
         # ice with 7 kNm of excess brake torque and stops in ~25 ms, while the EMA at full
         # reverse current needs ~40 ms to release; ice then spins it up at only ~350 rad/s^2.
-        assert lock < 0.35, lock
+        # Measured against an oracle that knows where the ice is (below).
+        oracle = _oracle_release_lock_s(m_res, ICE_START_M, ICE_END_M)
+        assert oracle > 0.25, oracle
+        assert lock <= oracle + 0.01, (lock, oracle)
     else:
         assert lock == 0.0, lock
+
+
+ICE_START_M, ICE_END_M = 80.0, 140.0
+"""The ice patch of configs/scenarios/dry-ice-patch.toml [m]."""
+
+
+def _oracle_release_lock_s(result: SimResult, from_m: float, to_m: float) -> float:
+    """Wheel-lock time [s] on [from_m, to_m) of the best any controller of this EMA can do:
+    the same landing (the logged currents, replayed into a fresh plant, which is
+    deterministic) up to the plant step that first touches ``from_m``, and from there full
+    release on every wheel (what the EMA's RELEASE mode drives) with no delay at all. Lock as
+    the emulator counts it: true slip above 0.5 with the aircraft above the 5 m/s cut-off."""
+    plant = Plant(result.plant.params)
+    n_sub = round(plant.params.plant_rate_hz / load_scenario("dry-ice-patch").controller_rate_hz)
+    dt_s = 1.0 / plant.params.plant_rate_hz
+    tr = result.trace
+    released, lock_s = False, 0.0
+    for k, commands in enumerate(tr["current_cmd_a"]):
+        if not released:
+            assert plant.position_m == tr["position_m"][k]  # the replay is exact
+        for _ in range(n_sub):
+            released = released or plant.position_m >= from_m
+            plant.step([plant.release_current_a(w) if released or c < 0.0 else float(c)
+                        for w, c in enumerate(commands)], dt_s)
+            if released and plant.speed_mps > 5.0 and max(plant.slip) > 0.5:
+                lock_s += dt_s
+        if plant.position_m >= to_m:
+            return lock_s
+    raise AssertionError("the landing stopped before the end of the patch")
