@@ -130,11 +130,14 @@ def _cmd_service(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from service.config import load_service_config
-    from service.runner import override, run_service
+    from service.runner import run_service
 
-    cfg = load_service_config(args.config)
-    cfg = override(cfg, loop={"rate_hz": args.rate_hz} if args.rate_hz else {},
-                   controller={"name": args.controller} if args.controller else {})
+    settings = list(args.set)
+    if args.rate_hz:
+        settings.append(f"loop.rate_hz={args.rate_hz}")
+    if args.controller:
+        settings.append(f'controller.name="{args.controller}"')
+    cfg = load_service_config(args.config, settings)
     return run_service(cfg, Path(args.log_dir or cfg.log.directory))
 
 
@@ -252,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     svc.add_argument("--config", help="service TOML (default: $UAVBRAKE_CONFIG, then "
                                       "configs/service.toml)")
+    svc.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override one config value, checked like the file (repeatable), e.g. "
+                          "--set can.channel=can1 --set loop.sched_fifo_priority=50")
     svc.add_argument("--log-dir", help="override [log] directory")
     svc.add_argument("--rate-hz", type=float, help="override [loop] rate_hz")
     svc.add_argument("--controller", choices=controllers.names(),

@@ -1,8 +1,9 @@
 """The service's typed configuration, loaded from ``configs/service.toml``.
 
-Precedence (python-can's ``util.load_config`` order): command-line arguments, then the
-environment (``UAVBRAKE_CONFIG`` names the file), then the file. Every field is set in the file;
-the dataclasses have no defaults, so ``configs/service.toml`` is the one place the values live.
+Precedence (python-can's ``util.load_config`` order): command-line arguments (``--set
+SECTION.KEY=VALUE``), then the environment (``UAVBRAKE_CONFIG`` names the file), then the
+file. Every field is set in the file; the dataclasses have no defaults, so
+``configs/service.toml`` is the one place the values live.
 """
 
 from __future__ import annotations
@@ -152,9 +153,42 @@ def _section(cls: type, data: dict[str, Any], name: str, path: Path) -> Any:
     return cls(**values)
 
 
-def load_service_config(path: str | Path | None = None) -> ServiceConfig:
+def override(cfg: ServiceConfig, **sections: dict[str, Any]) -> ServiceConfig:
+    """A copy of ``cfg`` with fields of its sections replaced, for code and tests:
+    ``override(cfg, can={"channel": "can1"})``. Unchecked: users go through ``--set``."""
+    changes = {name: dataclasses.replace(getattr(cfg, name), **fields)
+               for name, fields in sections.items() if fields}
+    return dataclasses.replace(cfg, **changes)
+
+
+SECTIONS = ("loop", "controller", "mavlink", "can", "log", "pipeline", "model")
+"""The tables of the service TOML, in file order."""
+
+
+def parse_setting(item: str) -> tuple[str, str, Any]:
+    """``SECTION.KEY=VALUE`` -> (section, key, value). VALUE is read as a TOML value
+    (``500``, ``true``, ``[1, 2]``, ``"can1"``); anything that is not one is a string, so
+    ``can.channel=can1`` works unquoted."""
+    key, sep, raw = item.partition("=")
+    section, dot, name = key.strip().partition(".")
+    if not sep or not dot or not name:
+        raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. can.channel=can1")
+    if section not in SECTIONS:
+        raise ConfigError(f"--set {item!r}: unknown table [{section}]; known: "
+                          f"{', '.join(SECTIONS)}")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return section, name, value
+
+
+def load_service_config(path: str | Path | None = None,
+                        settings: list[str] | tuple[str, ...] = ()) -> ServiceConfig:
     """Load and check the service configuration (argument, then $UAVBRAKE_CONFIG, then the
-    repository's ``configs/service.toml``)."""
+    repository's ``configs/service.toml``), with ``settings`` (``SECTION.KEY=VALUE``, see
+    ``parse_setting``) applied over the file's values before the checks, so a setting is
+    checked exactly like the file: an unknown key or a wrong type names the setting."""
     p = Path(path or os.environ.get("UAVBRAKE_CONFIG") or DEFAULT_CONFIG)
     try:
         with p.open("rb") as f:
@@ -163,13 +197,26 @@ def load_service_config(path: str | Path | None = None) -> ServiceConfig:
         raise ConfigError(f"cannot read config {p}: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config {p}: {e}") from None
+    for item in settings:
+        section, name, value = parse_setting(item)
+        table = data.get(section)
+        if not isinstance(table, dict) or name not in table:
+            known = ", ".join(sorted(table)) if isinstance(table, dict) else "none"
+            raise ConfigError(f"--set {item!r}: {p} [{section}] has no key {name!r}; "
+                              f"known: {known}")
+        old = table[name]
+        numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (old, value))
+        if type(value) is not type(old) and not numbers:
+            raise ConfigError(f"--set {item!r}: expected a {type(old).__name__} like the "
+                              f"file's {old!r}")
+        table[name] = value
     cfg = ServiceConfig(
         loop=_section(LoopConfig, data, "loop", p),
         controller=_section(ControllerConfig, data, "controller", p),
         mavlink=_section(MavlinkConfig, data, "mavlink", p),
         can=_section(CanConfig, data, "can", p),
         log=_section(LogConfig, data, "log", p),
-        pipeline=PipelineConfig.load(p),
+        pipeline=PipelineConfig.from_table(data.get("pipeline", {}), p),
         model=_section(NominalModel, data, "model", p),
         path=p,
     )

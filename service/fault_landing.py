@@ -22,9 +22,9 @@ from plant_emulator.faults import Fault, FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario
 from protocols import mavlink_codec as mc
-from service.config import ServiceConfig
+from service.config import ServiceConfig, override
 from service.daemon import SWITCH_INTERVAL_S, Counters, Service, make_links, read_signing_key
-from service.runner import DEMO_FIFO_PRIORITY, emulator_endpoint, free_udp_port, override
+from service.runner import DEMO_FIFO_PRIORITY, emulator_endpoint, free_udp_port
 from service.transports import MavlinkLink, open_can_bus
 
 

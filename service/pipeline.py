@@ -26,6 +26,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from service.controllers.base import (
     ConfigError,
@@ -64,6 +65,7 @@ class PipelineConfig:
 
     @classmethod
     def load(cls, path: Path) -> PipelineConfig:
+        """The ``[pipeline]`` table of the TOML file ``path``."""
         try:
             with path.open("rb") as f:
                 table = tomllib.load(f).get("pipeline", {})
@@ -71,6 +73,11 @@ class PipelineConfig:
             raise ConfigError(f"cannot read {path}: {e.strerror}") from None
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: {e}") from None
+        return cls.from_table(table, path)
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], path: Path) -> PipelineConfig:
+        """From a parsed ``[pipeline]`` table; ``path`` names it in errors."""
         names = [f.name for f in fields(cls)]
         missing = [n for n in names if n not in table]
         unknown = [k for k in table if k not in names]

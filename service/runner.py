@@ -19,7 +19,7 @@ from plant_emulator.faults import FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario, load_scenario
 from protocols import mavlink_codec as mc
-from service.config import ServiceConfig, load_service_config
+from service.config import ServiceConfig, load_service_config, override
 from service.controllers.base import ConfigError
 from service.daemon import (
     SWITCH_INTERVAL_S,
@@ -39,13 +39,6 @@ DEMO_FIFO_PRIORITY = 40
 
 def _err(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
-
-
-def override(cfg: ServiceConfig, **sections: dict[str, Any]) -> ServiceConfig:
-    """A copy of ``cfg`` with fields of its sections replaced: ``override(cfg, can={...})``."""
-    changes = {name: dataclasses.replace(getattr(cfg, name), **fields)
-               for name, fields in sections.items() if fields}
-    return dataclasses.replace(cfg, **changes)
 
 
 def run_service(cfg: ServiceConfig, log_dir: Path) -> int:

@@ -48,16 +48,9 @@ def _one_run(work: Path, scenario: str, rate_hz: float, fifo: int) -> dict[str, 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = (ROOT / "configs/service.toml").read_text()
-    for old, new in ((r'connection = "udpin:127.0.0.1:14550"',
-                      f'connection = "udpin:127.0.0.1:{port}"'),
-                     ('interface = "virtual"', 'interface = "udp_multicast"'),
-                     ('channel = "uavbrake"', f'channel = "{GROUP}"'),
-                     ("rate_hz = 500.0", f"rate_hz = {rate_hz}"),
-                     ("sched_fifo_priority = 0", f"sched_fifo_priority = {fifo}")):
-        cfg = cfg.replace(old, new)
-    cfg_path = work / "service.toml"
-    cfg_path.write_text(cfg)
+    settings = [f"mavlink.connection=udpin:127.0.0.1:{port}", "can.interface=udp_multicast",
+                f"can.channel={GROUP}", f"loop.rate_hz={rate_hz}",
+                f"loop.sched_fifo_priority={fifo}"]
     notify = work / "notify"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(notify))
@@ -66,7 +59,8 @@ def _one_run(work: Path, scenario: str, rate_hz: float, fifo: int) -> dict[str, 
     t0 = time.monotonic()
     with (work / "service.err").open("w") as err:
         service = subprocess.Popen(
-            [*exe, "service", "--config", str(cfg_path), "--log-dir", str(work / "logs")],
+            [*exe, "service", "--config", str(ROOT / "configs/service.toml"),
+             *(a for item in settings for a in ("--set", item)), "--log-dir", str(work / "logs")],
             env={**os.environ, "NOTIFY_SOCKET": str(notify)}, stderr=err, cwd=ROOT)
     while b"READY=1" not in sock.recv(256):
         pass

@@ -30,9 +30,8 @@ from typing import Any
 from plant_emulator.faults import Fault
 from plant_emulator.scenario import load_scenario
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.config import ServiceConfig, load_service_config
+from service.config import ServiceConfig, load_service_config, override
 from service.fault_landing import run_landing
-from service.runner import override
 
 SOAK_S = 600.0
 """Wall time of the full soak [s]."""

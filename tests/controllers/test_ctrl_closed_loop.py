@@ -143,3 +143,27 @@ def _oracle_release_lock_s(result: SimResult, from_m: float, to_m: float) -> flo
         if plant.position_m >= to_m:
             return lock_s
     raise AssertionError("the landing stopped before the end of the patch")
+
+
+def _true_optimal_slip(surface: str) -> float:
+    """Burckhardt's peak, d mu / d lambda = 0: ln(c1 c2 / c3) / c2 (the speed factor
+    exp(-c4 v) scales mu and leaves the peak where it is)."""
+    c1, c2, c3 = SURFACES[surface]
+    return float(np.log(c1 * c2 / c3) / c2)
+
+
+def test_optimal_slip_follows_a_runway_change_wet_to_dry() -> None:
+    """wet-to-dry (dry from 150 m): the estimated optimal slip sits at the wet truth before the
+    change and at the dry truth 1 s after it, on both wheels, because the change was
+    detected (G, Q reset and re-identified) rather than absorbed into a bigger load."""
+    tr = simulate(load_scenario("wet-to-dry"), "adaptive-optimal", AUTO).trace
+    k_change = int(np.argmax(tr["position_m"] >= 150.0))
+    t_change = tr["t_s"][k_change]
+    before = int(np.argmax(tr["t_s"] >= t_change - 0.05))
+    after = int(np.argmax(tr["t_s"] >= t_change + 1.0))
+    assert tr["speed_mps"][after] > HOLD_SPEED_MPS  # still under slip control
+    estimate = tr["state.optimal_slip"]
+    wet, dry = _true_optimal_slip("wet-asphalt"), _true_optimal_slip("dry-asphalt")
+    assert np.all(np.abs(estimate[before] - wet) < 0.015), (estimate[before], wet)
+    assert np.all(np.abs(estimate[after] - dry) < 0.015), (estimate[after], dry)
+    assert np.all(tr["state.runway_changes"][after] >= 1)

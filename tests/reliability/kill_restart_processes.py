@@ -22,12 +22,13 @@ ROOT = Path(__file__).resolve().parents[2]
 CHANNEL = "239.74.163.7"
 
 
-def _start_service(exe: list[str], cfg_path: Path, out: Path, notify: socket.socket,
+def _start_service(exe: list[str], settings: list[str], out: Path, notify: socket.socket,
                    name: str) -> tuple[subprocess.Popen[bytes], float]:
     """Start one service process; returns it and the wall time [s] READY=1 arrived."""
     err = (out / f"{name}.err").open("w")
-    proc = subprocess.Popen([*exe, "service", "--config", str(cfg_path), "--log-dir",
-                             str(out / name)],
+    proc = subprocess.Popen([*exe, "service", "--config", str(ROOT / "configs/service.toml"),
+                             *(a for item in settings for a in ("--set", item)),
+                             "--log-dir", str(out / name)],
                             env={**os.environ, "NOTIFY_SOCKET": notify.getsockname()},
                             stderr=err, cwd=ROOT)
     while b"READY=1" not in notify.recv(256):
@@ -41,18 +42,13 @@ def main() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = (ROOT / "configs/service.toml").read_text()
-    cfg = cfg.replace('connection = "udpin:127.0.0.1:14550"',
-                      f'connection = "udpin:127.0.0.1:{port}"')
-    cfg = cfg.replace('interface = "virtual"', 'interface = "udp_multicast"')
-    cfg = cfg.replace('channel = "uavbrake"', f'channel = "{CHANNEL}"')
-    cfg_path = out / "service.toml"
-    cfg_path.write_text(cfg)
+    settings = [f"mavlink.connection=udpin:127.0.0.1:{port}", "can.interface=udp_multicast",
+                f"can.channel={CHANNEL}"]
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(out / "notify"))
     notify.settimeout(60.0)
     exe = [sys.executable, "-m", "service.cli"]
-    first, _ = _start_service(exe, cfg_path, out, notify, "first")
+    first, _ = _start_service(exe, settings, out, notify, "first")
     emulator = subprocess.Popen(
         [*exe, "emulator", "--scenario", "dry", "--mavlink", f"udpout:127.0.0.1:{port}",
          "--can-interface", "udp_multicast", "--can-channel", CHANNEL, "--rate-hz", "500",
@@ -64,7 +60,7 @@ def main() -> int:
         kill_s = time.time()
         first.send_signal(signal.SIGKILL)
         first.wait(timeout=10)
-        second, ready_s = _start_service(exe, cfg_path, out, notify, "second")
+        second, ready_s = _start_service(exe, settings, out, notify, "second")
         _, emulator_err = emulator.communicate(timeout=120)
     finally:
         for proc in (first, second):

@@ -22,10 +22,9 @@ from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import simulate
 from protocols import mavlink_codec as mc
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.config import ServiceConfig, load_service_config
+from service.config import ServiceConfig, load_service_config, override
 from service.daemon import MAVLINK_REJECTS, Service
 from service.fault_landing import LandingRun, run_landing
-from service.runner import override
 from tests.reliability.conftest import RELIABILITY_RATE_HZ
 from tests.reliability.support import check_controllers
 

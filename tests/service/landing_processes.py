@@ -28,18 +28,12 @@ def main() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = (ROOT / "configs/service.toml").read_text()
-    cfg = cfg.replace('connection = "udpin:127.0.0.1:14550"',
-                      f'connection = "udpin:127.0.0.1:{port}"')
-    cfg = cfg.replace('interface = "virtual"', f'interface = "{interface}"')
-    cfg = cfg.replace('channel = "uavbrake"', f'channel = "{channel}"')
-    cfg = cfg.replace("rate_hz = 500.0", f"rate_hz = {float(rate)}")
     # As root both loops run SCHED_FIFO, as on the aircraft: a loaded CI machine then cannot
     # starve them.
     fifo = 40 if os.geteuid() == 0 else 0
-    cfg = cfg.replace("sched_fifo_priority = 0", f"sched_fifo_priority = {fifo}")
-    cfg_path = out / "service.toml"
-    cfg_path.write_text(cfg)
+    settings = [f"mavlink.connection=udpin:127.0.0.1:{port}", f"can.interface={interface}",
+                f"can.channel={channel}", f"loop.rate_hz={float(rate)}",
+                f"loop.sched_fifo_priority={fifo}"]
     notify = out / "notify"
     ready = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     ready.bind(str(notify))
@@ -47,7 +41,8 @@ def main() -> int:
     exe = [sys.executable, "-m", "service.cli"]
     with (out / "service.err").open("w") as service_err:
         service = subprocess.Popen(
-            [*exe, "service", "--config", str(cfg_path), "--log-dir", str(out / "logs")],
+            [*exe, "service", "--config", str(ROOT / "configs/service.toml"),
+             *(a for item in settings for a in ("--set", item)), "--log-dir", str(out / "logs")],
             env={**os.environ, "NOTIFY_SOCKET": str(notify)}, stderr=service_err, cwd=ROOT)
     try:
         while b"READY=1" not in ready.recv(256):

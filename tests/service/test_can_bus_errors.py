@@ -13,8 +13,7 @@ import can
 import pytest
 
 from protocols import can_codec as cc
-from service.config import ServiceConfig
-from service.runner import override
+from service.config import ServiceConfig, override
 from tests.service.support import RunningService
 
 BUS_OFF = cc.CanBusError(cc.CanErrorClass.BUS_OFF | cc.CanErrorClass.CONTROLLER,

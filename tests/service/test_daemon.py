@@ -213,7 +213,7 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
 
 def test_log_rotates_past_max_file_bytes_and_every_file_is_complete(
         service_config: ServiceConfig, tmp_path: Path) -> None:
-    from service.runner import override
+    from service.config import override
 
     cfg = override(service_config, log={"max_file_bytes": 20_000, "chunk_age_s": 0.1})
     rs = RunningService(cfg, tmp_path).start()
