@@ -4,6 +4,7 @@ ground station, systemd's notify socket, signing keys and SIGTERM."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -15,7 +16,7 @@ import pytest
 from pymavlink import mavutil
 
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
-from service.config import ServiceConfig
+from service.config import ServiceConfig, load_service_config
 from service.controllers.base import ConfigError
 from service.daemon import SdNotify, read_signing_key
 from service.runner import free_udp_port, run_demo
@@ -177,19 +178,34 @@ def test_config_errors_are_clear_and_exit_2(tmp_path: Path) -> None:
     assert r.returncode == 2 and "cannot read config" in r.stderr
 
 
+def test_settings_override_the_file_and_are_checked_like_it() -> None:
+    cfg = load_service_config(None, ["can.channel=can1", "loop.rate_hz=1000",
+                                     "can.nodes=[2, 3]", 'controller.name="pid"'])
+    assert (cfg.can.channel, cfg.loop.rate_hz, cfg.can.nodes) == ("can1", 1000.0, (2, 3))
+    assert cfg.controller.name == "pid"
+    for setting, message in (("can.chanel=x", "has no key 'chanel'; known: channel"),
+                             ("loop.rate_hz=fast", "expected a float like the file's 500.0"),
+                             ("loop.rate_hz=5", "rate_hz = 5: must lie in 50..2000"),
+                             ("wheels.x=1", "unknown table [wheels]"),
+                             ("rate_hz", "expected SECTION.KEY=VALUE")):
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            load_service_config(None, [setting])
+    r = subprocess.run([sys.executable, "-m", "service.cli", "service", "--set",
+                        "loop.mlockall=maybe"], capture_output=True, text=True, timeout=60,
+                       check=False)
+    assert r.returncode == 2 and "expected a bool" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
-    cfg_path = tmp_path / "service.toml"
     port = free_udp_port()
-    text = (ROOT / "configs/service.toml").read_text().replace(
-        'connection = "udpin:127.0.0.1:14550"', f'connection = "udpin:127.0.0.1:{port}"')
-    cfg_path.write_text(text)
     sock_path = str(tmp_path / "notify")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(sock_path)
     sock.settimeout(30.0)
     env = {**os.environ, "NOTIFY_SOCKET": sock_path}
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "service", "--config",
-                             str(cfg_path), "--log-dir", str(tmp_path / "logs")],
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "service", "--set",
+                             f"mavlink.connection=udpin:127.0.0.1:{port}", "--log-dir",
+                             str(tmp_path / "logs")],
                             env=env, stderr=subprocess.PIPE, text=True)
     try:
         assert b"READY=1" in sock.recv(256)
