@@ -118,6 +118,9 @@ CASES: dict[str, list[Expect]] = {
 }
 
 
+MAX_MISS_FRACTION = 0.02
+"""Deadline misses allowed in a fault landing, as a fraction of its loops [-]: a loaded
+2-core machine, not the faults, costs a few (the soak's worst third: 0.9 % without SCHED_FIFO)."""
 SIGNED_CASES = frozenset({"mavlink_unsigned_and_forged_commands"})
 """Cases run with MAVLink signing required (a fresh key; the emulator signs with it too)."""
 EMA_TIMEOUT_S = EmulatorSettings(1.0, (0,)).command_timeout_s
@@ -190,6 +193,8 @@ def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
           + "; ".join(lines))
     assert e.stopped
     assert e.wheel_lock_time_s <= MAX_LOCK_S.get(case, 0.0)
+    # The loop keeps its deadlines while the faults arrive (measured: 0 misses in most runs).
+    assert run.counters.deadline_misses <= MAX_MISS_FRACTION * run.counters.loops
     if case in SIGNED_CASES:
         (link,) = run.mavlink
         assert link.unsigned_rejected > 0 and link.bad_signature > 0, link
