@@ -105,11 +105,17 @@ class EmulatorNode:
         self.faults = faults if faults is not None else FaultInjector()
 
     # --- bus I/O -------------------------------------------------------------------------
-    def _drain_commands(self, now_s: float) -> None:
+    def _drain_commands(self, now_s: float) -> list[tuple[float, int, float]]:
+        """Every valid command waiting on the bus, as (receive time on our clock [s], wheel,
+        current [A], -1 for RELEASE), oldest first. The receive time is the bus's timestamp
+        (python-can stamps every frame with wall-clock time), clamped to the last second: a
+        late tick must apply each command when it arrived, not when the tick got round to it."""
+        out: list[tuple[float, int, float]] = []
+        wall_now = time.time()
         while True:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
-                return
+                return sorted(out)
             if msg.is_error_frame or msg.is_remote_frame:
                 continue
             if frame_kind(msg.arbitration_id, msg.is_extended_id) in (cc.FrameKind.STATUS,
@@ -117,7 +123,9 @@ class EmulatorNode:
                 continue  # our own frames looped back (udp_multicast)
             if self.faults.bus_off(self.plant.t_s):
                 continue  # nothing crosses a bus that is off
-            frame = self.validator.accept(msg.arbitration_id, msg.data, now_s, now_s,
+            age_s = min(max(wall_now - msg.timestamp, 0.0), 1.0) if msg.timestamp else 0.0
+            rx_s = now_s - age_s
+            frame = self.validator.accept(msg.arbitration_id, msg.data, rx_s, now_s,
                                           is_extended_id=msg.is_extended_id)
             if frame is None or frame.node not in self.settings.nodes:
                 continue
@@ -126,9 +134,35 @@ class EmulatorNode:
                 continue
             cmd = frame.value
             assert isinstance(cmd, cc.EmaCommand)
-            self.commands[w] = (cmd.current_setpoint_a if cmd.mode is cc.EmaMode.CURRENT
-                                else -1.0 if cmd.mode is cc.EmaMode.RELEASE else 0.0)
-            self.command_rx_s[w] = now_s
+            out.append((rx_s, w, cmd.current_setpoint_a if cmd.mode is cc.EmaMode.CURRENT
+                        else -1.0 if cmd.mode is cc.EmaMode.RELEASE else 0.0))
+
+    def _step_ticks(self, pending: list[tuple[float, int, float]], due_s: list[float],
+                    airborne: bool) -> None:
+        """Step the plant one tick for each time in ``due_s`` (the ticks made up late, then
+        this one), each with the commands of ``pending`` that had arrived by then and the
+        EMA's own timeout: a stalled emulator must not hold a command longer than a real EMA
+        would (it used to, for up to MAX_CATCH_UP_TICKS ticks). Every command in ``pending``
+        arrived by the last time (receive times are never later than now)."""
+        dt_plant = 1.0 / self.scenario.plant.plant_rate_hz
+        for t_s in due_s:
+            while pending and pending[0][0] <= t_s:
+                rx, w, current = pending.pop(0)
+                self.commands[w], self.command_rx_s[w] = current, rx
+            if airborne:
+                continue
+            currents = self._ema_currents(t_s)
+            for _ in range(self.n_sub):
+                self.plant.step(currents, dt_plant)
+
+    def _ema_currents(self, t_s: float) -> list[float]:
+        """What each EMA drives at time ``t_s``: its last command, or its own RELEASE when
+        that command is older than ``command_timeout_s`` (EmaState.SAFE) or says release."""
+        timeout_s = self.settings.command_timeout_s
+        currents = [self.plant.release_current_a(w) if t_s - rx > timeout_s or c < 0.0 else c
+                    for w, (c, rx) in enumerate(zip(self.commands, self.command_rx_s,
+                                                    strict=True))]
+        return self.faults.currents(self.plant, currents, self.plant.t_s)
 
     def _send_can(self, arbitration_id: int, data: bytes, *, error_frame: bool = False) -> None:
         # A full TX queue drops a status frame; the service's staleness check sees it.
@@ -152,7 +186,6 @@ class EmulatorNode:
               progress: Callable[[float, float], None] | None) -> EmulatorResult:
         s, p = self.settings, self.scenario.plant
         period = 1.0 / s.rate_hz
-        dt_plant = 1.0 / p.plant_rate_hz
         start = self.clock_s()
         tick = late = 0
         onset_state: tuple[float, float, float] | None = None
@@ -168,17 +201,9 @@ class EmulatorNode:
             steps = min(max(int((now - start) / period) + 1 - tick, 1), MAX_CATCH_UP_TICKS)
             late += steps - 1
             mission_s = now - start - s.pre_roll_s  # < 0: still in the air
-            self._drain_commands(now)
             airborne = mission_s < 0.0
-            if not airborne:
-                # No valid command in time: the EMA releases on its own (EmaState.SAFE).
-                currents = [self.plant.release_current_a(w)
-                            if now - rx > s.command_timeout_s or c < 0.0 else c
-                            for w, (c, rx) in enumerate(zip(self.commands, self.command_rx_s,
-                                                            strict=True))]
-                currents = self.faults.currents(self.plant, currents, self.plant.t_s)
-                for _ in range(self.n_sub * steps):
-                    self.plant.step(currents, dt_plant)
+            due_s = [start + (tick + k) * period for k in range(steps - 1)] + [now]
+            self._step_ticks(self._drain_commands(now), due_s, airborne)
             tick += steps - 1
             self._publish(tick, airborne)
             pl = self.plant

@@ -189,7 +189,8 @@ def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
                      f"(bound {ex.bound_s * 1e3:.0f} ms)")
     print(f"\n{case}: stop {e.stopping_distance_m:.1f} m ({extra_m:+.1f} m vs lockstep "
           f"{nominal_distance_m:.1f} m), lock {e.wheel_lock_time_s:.3f} s, "
-          f"{run.counters.deadline_misses} misses / {run.counters.loops} loops; "
+          f"{run.counters.deadline_misses} misses / {run.counters.loops} loops, emulator "
+          f"{e.late_ticks} late ticks; "
           + "; ".join(lines))
     assert e.stopped
     assert e.wheel_lock_time_s <= MAX_LOCK_S.get(case, 0.0)
