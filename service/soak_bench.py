@@ -12,8 +12,9 @@ Reported, with the pass criteria the test applies:
   Bound ``MAX_MISS_RATE_GROWTH``.
 - ``rss_growth_mb``: resident set after the last landing minus after the first [MB], bound
   ``MAX_RSS_GROWTH_MB``; it includes the warm-up of every scenario's and fault's code path
-  (about 25 MB over the first cycle). ``rss_growth_after_warmup_mb``: the same from the end
-  of the first cycle (full run only), bound ``MAX_RSS_GROWTH_AFTER_WARMUP_MB``: a leak.
+  (most of it by landing 20). ``rss_slope_second_half_mb_per_landing``: the least-squares
+  slope over the second half (full run only), bound ``MAX_RSS_SLOPE_MB_PER_LANDING``: a leak.
+- ``max_wheel_lock_time_s``: the longest wheel lock of any landing [s].
 - ``logs_complete``: every landing's MCAP reads back complete with one loop record per loop.
 - per landing: scenario, seed, faults, stopped, distance, lock time, misses, loops, RSS.
 """
@@ -42,12 +43,13 @@ RATE_HZ = 250.0
 docs/reliability.md for why not the product's 500 Hz in one process)."""
 MAX_MISS_RATE_GROWTH = 0.05
 """Allowed rise of the deadline-miss rate from the first to the last third [-]."""
-MAX_RSS_GROWTH_MB = 40.0
-"""Allowed resident-set growth over the soak, warm-up included [MB] (measured: 33 MB over 66
-landings, 24 MB of it by the second landing)."""
-MAX_RSS_GROWTH_AFTER_WARMUP_MB = 15.0
-"""Allowed growth from the end of the first cycle to the end [MB] (measured: 10 MB over 58
-landings, flattening: 2.5 MB over the last 45)."""
+MAX_RSS_GROWTH_MB = 50.0
+"""Allowed resident-set growth over the soak, warm-up included [MB] (measured: 33, 39 and 43 MB
+over 66-68 landings, most of it by landing 20; it depends on the first landing's RSS, which
+varied from 85 to 132 MB between runs)."""
+MAX_RSS_SLOPE_MB_PER_LANDING = 0.1
+"""Allowed RSS growth per landing over the second half of the soak, a least-squares slope
+[MB/landing]: the leak criterion, free of the warm-up (measured: 0.05)."""
 CYCLE: tuple[tuple[str, tuple[Fault, ...]], ...] = (
     ("dry", ()),
     ("wet", (Fault("ground_speed_lost", 1.0, 1.0),)),
@@ -71,6 +73,15 @@ def _third_rate(landings: list[dict[str, Any]], which: str) -> float:
     n = max(1, len(landings) // 3)
     part = landings[:n] if which == "first" else landings[-n:]
     return statistics.fmean(d["deadline_misses"] / max(d["loops"], 1) for d in part)
+
+
+def _second_half_slope(landings: list[dict[str, Any]]) -> float | None:
+    """Least-squares RSS slope over the second half of the landings [MB/landing]; None for
+    fewer than 6 landings."""
+    half = landings[len(landings) // 2:]
+    if len(half) < 3:
+        return None
+    return statistics.linear_regression(range(len(half)), [d["rss_mb"] for d in half]).slope
 
 
 def soak(cfg: ServiceConfig, landings_min: int, wall_s: float, log_root: Path
@@ -102,14 +113,13 @@ def soak(cfg: ServiceConfig, landings_min: int, wall_s: float, log_root: Path
         "miss_rate_last_third": _third_rate(out, "last"),
         "miss_rate_growth": _third_rate(out, "last") - _third_rate(out, "first"),
         "rss_growth_mb": out[-1]["rss_mb"] - out[0]["rss_mb"],
-        "rss_growth_after_warmup_mb": (out[-1]["rss_mb"] - out[len(CYCLE) - 1]["rss_mb"]
-                                       if len(out) > len(CYCLE) else None),
+        "rss_slope_second_half_mb_per_landing": _second_half_slope(out),
         "logs_complete": all(d["log_complete"] for d in out),
         "all_stopped": all(d["stopped"] for d in out),
         "max_wheel_lock_time_s": max(d["wheel_lock_time_s"] for d in out),
         "bounds": {"max_miss_rate_growth": MAX_MISS_RATE_GROWTH,
                    "max_rss_growth_mb": MAX_RSS_GROWTH_MB,
-                   "max_rss_growth_after_warmup_mb": MAX_RSS_GROWTH_AFTER_WARMUP_MB},
+                   "max_rss_slope_mb_per_landing": MAX_RSS_SLOPE_MB_PER_LANDING},
         "per_landing": out,
     }
 
