@@ -52,8 +52,11 @@ class EmulatorSettings:
     """Time in the air before touchdown [s]."""
     post_stop_s: float = 0.5
     """Time after the stop before the result is reported [s]."""
-    command_timeout_s: float = 0.05
-    """The EMA releases when no valid command arrived for this long [s]."""
+    command_timeout_s: float = 0.02
+    """The EMA releases when no valid command arrived for this long [s]: 10 loops at 500 Hz.
+    It was 50 ms; a held command locks a wheel at the friction peak after about 40 ms (lockstep:
+    a 50 ms hold locked 34 ms, 30 ms did not), so 20 ms is the requirement this project puts
+    to the EMA (docs/reliability.md)."""
     cutoff_speed_mps: float = 5.0
     """Wheel lock only counts above this speed [m/s] (the service's cut-off)."""
     sched_fifo_priority: int = 0

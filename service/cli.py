@@ -176,7 +176,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from service.runner import run_demo
 
     demo = run_demo(args.scenario, args.controller, args.seed, Path(args.out), args.config,
-                    progress=print)
+                    progress=print, settings=args.set)
     print((demo.out_dir / "report.md").read_text())
     print(f"report: {demo.out_dir / 'report.md'}")
     return 0 if demo.emulator.stopped else 1
@@ -313,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     demo.add_argument("--out", default="out", help="output folder (default: out/)")
     demo.add_argument("--config", help="service TOML (default: configs/service.toml)")
+    demo.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                      help="override one service config value (repeatable), e.g. "
+                           "--set loop.rate_hz=250")
     demo.set_defaults(func=_cmd_demo)
 
     from service.analysis import add_subcommands as add_analysis_subcommands

@@ -102,13 +102,21 @@ class DemoResult:
 
 
 def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Path,
-             config_path: Path | None, progress: Callable[[str], None]) -> DemoResult:
+             config_path: Path | None, progress: Callable[[str], None],
+             settings: list[str] | tuple[str, ...] = ()) -> DemoResult:
     """An emulator-in-the-loop landing in one process: emulator and service threads, a
-    python-can ``virtual`` bus, MAVLink over UDP loopback, and a ground-station port."""
+    python-can ``virtual`` bus, MAVLink over UDP loopback, and a ground-station port.
+    ``settings``: ``SECTION.KEY=VALUE`` over the service config (``uavbrake service --set``);
+    the emulator and the lockstep comparison run at the service's ``loop.rate_hz``."""
     from plant_emulator.sim import simulate
 
     scenario = load_scenario(scenario_name)
-    cfg = load_service_config(config_path)
+    cfg = load_service_config(config_path, settings)
+    ratio = scenario.plant.plant_rate_hz / cfg.loop.rate_hz
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ConfigError(f"loop.rate_hz {cfg.loop.rate_hz:g} must divide the plant rate "
+                          f"{scenario.plant.plant_rate_hz:g} Hz")
+    scenario = dataclasses.replace(scenario, controller_rate_hz=cfg.loop.rate_hz)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     out_dir = out_root / f"demo-{scenario.name}-{stamp}"
     port, gcs_port = free_udp_port(), free_udp_port()

@@ -28,7 +28,7 @@ def node() -> Iterator[EmulatorNode]:
 
 def test_a_stall_made_up_late_releases_after_the_ema_timeout(node: EmulatorNode) -> None:
     """40 A commanded at t = 0, then a 100 ms stall with no command: the made-up ticks hold
-    40 A for the EMA's 50 ms and release after it (the motor current reverses)."""
+    40 A for the EMA's command timeout and release after it (the motor current reverses)."""
     period = 1.0 / RATE_HZ
     node._step_ticks([(0.0, 0, 40.0), (0.0, 1, 40.0)], [0.0], airborne=False)
     timeout = node.settings.command_timeout_s
@@ -44,11 +44,12 @@ def test_commands_apply_at_their_arrival_within_the_made_up_ticks(node: Emulator
     ticks due before it still brake, the ones after it release."""
     period = 1.0 / RATE_HZ
     node._step_ticks([(0.0, 0, 40.0), (0.0, 1, 40.0)], [0.0], airborne=False)
-    due = [k * period for k in range(1, 21)]
-    pending = [(due[9], 0, -1.0)]
-    node._step_ticks(pending, due[:9], airborne=False)
+    inside = round(node.settings.command_timeout_s / period) - 1  # ticks before the timeout
+    due = [k * period for k in range(1, inside + 1)]
+    pending = [(due[4], 0, -1.0)]
+    node._step_ticks(pending, due[:4], airborne=False)
     assert node.commands == [40.0, 40.0] and pending  # not arrived yet
     assert all(i > 30.0 for i in node.plant.motor_current_a)
-    node._step_ticks(pending, due[9:], airborne=False)
-    assert node.commands == [-1.0, 40.0] and node.command_rx_s[0] == due[9]
+    node._step_ticks(pending, due[4:], airborne=False)
+    assert node.commands == [-1.0, 40.0] and node.command_rx_s[0] == due[4]
     assert node.plant.motor_current_a[0] < 0.0 and node.plant.motor_current_a[1] > 30.0

@@ -126,10 +126,8 @@ SIGNED_CASES = frozenset({"mavlink_unsigned_and_forged_commands"})
 EMA_TIMEOUT_S = EmulatorSettings(1.0, (0,)).command_timeout_s
 MAX_LOCK_S = {"ema_stops_answering": EMA_TIMEOUT_S, "can_error_frames_and_bus_off": EMA_TIMEOUT_S}
 """Cases that may lock a wheel, and for how long [s]. An EMA that stops listening (or a bus
-that is off) holds its last current until its own command timeout (50 ms): the service sees
-it in 10 loops but cannot command it. Near the friction peak 50 ms at up to 40 A locks the
-wheel for ~10 ms (measured 8-12 ms); only a shorter EMA timeout would prevent it
-(docs/reliability.md)."""
+that is off) holds its last current until its own command timeout (20 ms): the service sees
+it in 10 loops but cannot command it (docs/reliability.md)."""
 
 
 def _first_loop_with(run: LandingRun, loops: list, name: str, onset_s: float) -> float | None:

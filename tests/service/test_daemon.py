@@ -20,13 +20,19 @@ from service.config import ServiceConfig, load_service_config
 from service.controllers.base import ConfigError
 from service.daemon import SdNotify, read_signing_key
 from service.runner import free_udp_port, run_demo
+from tests.reliability.conftest import RELIABILITY_RATE_HZ
 from tests.service.support import RunningService
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> None:
-    demo = run_demo("dry", None, 0, tmp_path, None, progress=lambda _line: None)
+    """At 250 Hz, as every in-process landing test (tests/reliability/conftest.py): two 500 Hz
+    loops in one interpreter stall each other on a loaded 2-core machine (measured: up to 129
+    late emulator ticks and a 78 ms lock in 1 of 5 quiet runs, 481 m instead of 182 in one
+    full-suite run). The product's 500 Hz is tested across processes."""
+    demo = run_demo("dry", None, 0, tmp_path, None, progress=lambda _line: None,
+                    settings=[f"loop.rate_hz={RELIABILITY_RATE_HZ}"])
     e, ls = demo.emulator, demo.lockstep
     assert e.stopped and ls["stopped"]
     assert abs(e.stopping_distance_m / ls["stopping_distance_m"] - 1.0) < 0.05
