@@ -156,14 +156,25 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         )
     except KeyError as missing:
         raise ConfigError(f"{where}: missing {missing}") from None
-    ratio = plant.plant_rate_hz / rate
-    if rate <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise ConfigError(f"{where}: controller_rate_hz {rate:g} must divide plant_rate_hz "
-                          f"{plant.plant_rate_hz:g}")
+    _check_controller_rate(plant.plant_rate_hz, rate, where)
     if plant.plant_rate_hz < 2000.0:
         raise ConfigError(f"{where}: plant_rate_hz must be at least 2000 (got "
                           f"{plant.plant_rate_hz:g})")
     return scenario
+
+
+def _check_controller_rate(plant_rate_hz: float, rate_hz: float, where: str) -> None:
+    ratio = plant_rate_hz / rate_hz if rate_hz > 0 else 0.0
+    if rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(f"{where}: controller_rate_hz {rate_hz:g} must divide plant_rate_hz "
+                          f"{plant_rate_hz:g}")
+
+
+def with_controller_rate(scenario: Scenario, rate_hz: float) -> Scenario:
+    """``scenario`` run at another control rate [Hz]; ConfigError unless it divides the
+    plant rate."""
+    _check_controller_rate(scenario.plant.plant_rate_hz, rate_hz, f"scenario {scenario.name}")
+    return dataclasses.replace(scenario, controller_rate_hz=rate_hz)
 
 
 def with_slip_reference(scenario: Scenario, slip_reference: SlipReference) -> Scenario:

@@ -17,7 +17,7 @@ from typing import Any
 
 from plant_emulator.faults import FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
-from plant_emulator.scenario import Scenario, load_scenario
+from plant_emulator.scenario import Scenario, load_scenario, with_controller_rate
 from protocols import mavlink_codec as mc
 from service.config import ServiceConfig, load_service_config, override
 from service.controllers.base import ConfigError
@@ -112,11 +112,7 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
 
     scenario = load_scenario(scenario_name)
     cfg = load_service_config(config_path, settings)
-    ratio = scenario.plant.plant_rate_hz / cfg.loop.rate_hz
-    if abs(ratio - round(ratio)) > 1e-9:
-        raise ConfigError(f"loop.rate_hz {cfg.loop.rate_hz:g} must divide the plant rate "
-                          f"{scenario.plant.plant_rate_hz:g} Hz")
-    scenario = dataclasses.replace(scenario, controller_rate_hz=cfg.loop.rate_hz)
+    scenario = with_controller_rate(scenario, cfg.loop.rate_hz)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     out_dir = out_root / f"demo-{scenario.name}-{stamp}"
     port, gcs_port = free_udp_port(), free_udp_port()
