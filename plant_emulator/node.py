@@ -115,6 +115,7 @@ class EmulatorNode:
         late tick must apply each command when it arrived, not when the tick got round to it."""
         out: list[tuple[float, int, float]] = []
         wall_now = time.time()
+        bus_off = self.faults.bus_off(self.plant.t_s)
         while True:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
@@ -124,7 +125,7 @@ class EmulatorNode:
             if frame_kind(msg.arbitration_id, msg.is_extended_id) in (cc.FrameKind.STATUS,
                                                                   cc.FrameKind.HEARTBEAT):
                 continue  # our own frames looped back (udp_multicast)
-            if self.faults.bus_off(self.plant.t_s):
+            if bus_off:
                 continue  # nothing crosses a bus that is off
             age_s = min(max(wall_now - msg.timestamp, 0.0), 1.0) if msg.timestamp else 0.0
             rx_s = now_s - age_s
