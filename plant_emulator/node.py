@@ -20,7 +20,7 @@ import contextlib
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,7 +34,7 @@ from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import Sensors
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
-from service.daemon import restore_thread_scheduling, set_thread_fifo
+from service.daemon import restore_thread_scheduling, run_in_real_time, set_thread_fifo
 from service.metrics import LOCK_SLIP
 from service.transports import MavlinkLink, frame_kind
 
@@ -108,11 +108,13 @@ class EmulatorNode:
         self.faults = faults if faults is not None else FaultInjector()
 
     # --- bus I/O -------------------------------------------------------------------------
-    def _drain_commands(self, now_s: float) -> list[tuple[float, int, float]]:
+    def _drain_commands(self, now_s: float, earliest_s: float) -> list[tuple[float, int, float]]:
         """Every valid command waiting on the bus, as (receive time on our clock [s], wheel,
         current [A], -1 for RELEASE), oldest first. The receive time is the bus's timestamp
-        (python-can stamps every frame with wall-clock time), clamped to the last second: a
-        late tick must apply each command when it arrived, not when the tick got round to it."""
+        (python-can stamps every frame with wall-clock time), clamped to ``earliest_s``, the
+        first tick being made up: a late tick must apply each command when it arrived, not
+        when the tick got round to it. A tick on time (``earliest_s == now_s``) receives at
+        ``now_s``, so a run on a virtual clock does not depend on wall time."""
         out: list[tuple[float, int, float]] = []
         wall_now = time.time()
         bus_off = self.faults.bus_off(self.plant.t_s)
@@ -127,7 +129,8 @@ class EmulatorNode:
                 continue  # our own frames looped back (udp_multicast)
             if bus_off:
                 continue  # nothing crosses a bus that is off
-            age_s = min(max(wall_now - msg.timestamp, 0.0), 1.0) if msg.timestamp else 0.0
+            age_s = min(max(wall_now - msg.timestamp, 0.0), now_s - earliest_s) \
+                if msg.timestamp else 0.0
             rx_s = now_s - age_s
             frame = self.validator.accept(msg.arbitration_id, msg.data, rx_s, now_s,
                                           is_extended_id=msg.is_extended_id)
@@ -176,18 +179,23 @@ class EmulatorNode:
                           timeout=0.001)
 
     # --- the loop ------------------------------------------------------------------------
-    def run(self, should_stop: Callable[[], bool] = lambda: False,
-            progress: Callable[[float, float], None] | None = None) -> EmulatorResult:
+    def run(self, progress: Callable[[float, float], None] | None = None,
+            on_tick: Callable[[], None] | None = None) -> EmulatorResult:
         """Land once in real time on the calling thread (SCHED_FIFO while it runs, if set)."""
         priority = self.settings.sched_fifo_priority
         set_thread_fifo(priority, lambda text: print(text, file=sys.stderr))
         try:
-            return self._loop(should_stop, progress)
+            return run_in_real_time(self.steps(progress, on_tick), self.clock_s)
         finally:
             restore_thread_scheduling(priority)
 
-    def _loop(self, should_stop: Callable[[], bool],
-              progress: Callable[[float, float], None] | None) -> EmulatorResult:
+    def steps(self, progress: Callable[[float, float], None] | None = None,
+              on_tick: Callable[[], None] | None = None
+              ) -> Generator[float, None, EmulatorResult]:
+        """The landing as a generator: each resumption runs one tick and yields the time [s, on
+        ``clock_s``] the next is due; it returns the result. ``run`` sleeps in between; a
+        lockstep run moves a virtual clock (``service.fault_landing``). ``progress(t_s,
+        speed_mps)`` once per plant second; ``on_tick()`` after every tick."""
         s, p = self.settings, self.scenario.plant
         period = 1.0 / s.rate_hz
         start = self.clock_s()
@@ -198,7 +206,7 @@ class EmulatorNode:
         max_slip = 0.0
         lock_s = 0.0
         next_progress = 1.0
-        while not should_stop():
+        while True:
             now = self.clock_s()
             # Physics does not wait: a late tick is made up by stepping the plant for every
             # period missed (up to MAX_CATCH_UP_TICKS), so plant time stays on wall time.
@@ -207,7 +215,7 @@ class EmulatorNode:
             mission_s = now - start - s.pre_roll_s  # < 0: still in the air
             airborne = mission_s < 0.0
             due_s = [start + (tick + k) * period for k in range(steps - 1)] + [now]
-            self._step_ticks(self._drain_commands(now), due_s, airborne)
+            self._step_ticks(self._drain_commands(now, due_s[0]), due_s, airborne)
             tick += steps - 1
             self._publish(tick, airborne)
             pl = self.plant
@@ -231,10 +239,10 @@ class EmulatorNode:
             if progress is not None and pl.t_s >= next_progress:
                 progress(pl.t_s, pl.speed_mps)
                 next_progress += 1.0
+            if on_tick is not None:
+                on_tick()
             tick += 1
-            delay = start + tick * period - self.clock_s()
-            if delay > 0:
-                time.sleep(delay)
+            yield start + tick * period
         return self._result(onset_state, stop_at, max_slip, lock_s, late, tick)
 
     def _publish(self, tick: int, airborne: bool) -> None:

@@ -28,11 +28,11 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import can
 
@@ -309,11 +309,27 @@ class Service:
     def _mavlink_rx(self, link: MavlinkLink) -> None:
         while not self._stop.is_set():
             for msg in link.poll(0.05):
-                now = self.clock_s()
-                try:
-                    self._on_mavlink(link, msg, now)
-                except mc.ProtocolError:
-                    self.counters.mavlink_implausible += 1
+                self._take_mavlink(link, msg)
+
+    def _take_mavlink(self, link: MavlinkLink, msg: Any) -> None:
+        try:
+            self._on_mavlink(link, msg, self.clock_s())
+        except mc.ProtocolError:
+            self.counters.mavlink_implausible += 1
+
+    def poll_io(self) -> None:
+        """What the I/O threads do, once and without waiting, on the calling thread: every
+        MAVLink byte and CAN frame waiting now. For a lockstep run, which starts no I/O
+        threads (``service.fault_landing``)."""
+        for link in self.links:
+            while True:
+                before = link.bytes_in
+                for msg in link.poll(0.0):
+                    self._take_mavlink(link, msg)
+                if link.bytes_in == before:
+                    break
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            self._take_can(msg)
 
     def _on_mavlink(self, link: MavlinkLink, msg: Any, now: float) -> None:
         kind = msg.get_type()
@@ -386,22 +402,26 @@ class Service:
                 msg = self.bus.recv(timeout=0.05)
             except can.CanError:
                 continue
-            if msg is None or msg.is_remote_frame:
-                continue
-            if msg.is_error_frame:
-                self._on_can_error(cc.decode_error_frame(msg.arbitration_id, msg.data))
-                continue
-            now = self.clock_s()
-            if frame_kind(msg.arbitration_id, msg.is_extended_id) is cc.FrameKind.COMMAND:
-                continue  # our own commands looped back (udp_multicast)
-            frame = self.validator.accept(msg.arbitration_id, msg.data, now, now,
-                                          is_extended_id=msg.is_extended_id)
-            if frame is None or frame.kind is not cc.FrameKind.STATUS:
-                continue
-            w = self.cfg.can.nodes.index(frame.node)
-            self._seq += 1
-            self.inputs.ema[w] = Stamped(frame.value, now, self._seq)
-            self._bus_off = False  # a frame came through: the bus is on again
+            if msg is not None:
+                self._take_can(msg)
+
+    def _take_can(self, msg: can.Message) -> None:
+        if msg.is_remote_frame:
+            return
+        if msg.is_error_frame:
+            self._on_can_error(cc.decode_error_frame(msg.arbitration_id, msg.data))
+            return
+        now = self.clock_s()
+        if frame_kind(msg.arbitration_id, msg.is_extended_id) is cc.FrameKind.COMMAND:
+            return  # our own commands looped back (udp_multicast)
+        frame = self.validator.accept(msg.arbitration_id, msg.data, now, now,
+                                      is_extended_id=msg.is_extended_id)
+        if frame is None or frame.kind is not cc.FrameKind.STATUS:
+            return
+        w = self.cfg.can.nodes.index(frame.node)
+        self._seq += 1
+        self.inputs.ema[w] = Stamped(frame.value, now, self._seq)
+        self._bus_off = False  # a frame came through: the bus is on again
 
     def _on_can_error(self, error: cc.CanBusError) -> None:
         """Count a SocketCAN error frame; bus-off holds until a restart or a good frame. The
@@ -620,7 +640,14 @@ class Service:
         }
 
     def run(self, max_loops: int | None = None) -> Counters:
-        """The control loop, until ``stop()`` (or ``max_loops``). Releases the brakes on exit."""
+        """The control loop in real time on the calling thread, until ``stop()`` (or
+        ``max_loops``). Releases the brakes on exit."""
+        return run_in_real_time(self.loop(max_loops), self.clock_s)
+
+    def loop(self, max_loops: int | None = None) -> Generator[float, None, Counters]:
+        """The control loop as a generator: each resumption runs one loop and yields the time
+        [s, on ``clock_s``] the next one is due; it returns the counters. ``run`` sleeps in
+        between; a lockstep run moves a virtual clock and calls ``poll_io`` instead."""
         cfg = self.cfg
         prio = cfg.loop.sched_fifo_priority
         set_thread_fifo(prio, self.status)
@@ -648,6 +675,7 @@ class Service:
         try:
             while not self._stop.is_set() and (max_loops is None or index < max_loops):
                 start = clock()
+                work_start_s = time.perf_counter()  # compute time is real even on a virtual clock
                 lateness = start - due
                 if lateness > period:  # skip the ticks we cannot make up
                     skipped = int(lateness / period)
@@ -687,7 +715,7 @@ class Service:
                     next_heartbeat += 1.0
                     self._rotate_log_if_full()
                 end = clock()
-                compute_us = (end - start) * 1e6
+                compute_us = (time.perf_counter() - work_start_s) * 1e6
                 self.log.write_loop(self._record(
                     index, time.monotonic_ns(), compute_us, lateness * 1e6, t_s, start, sensors,
                     accel, outputs, faults))
@@ -708,9 +736,7 @@ class Service:
                 if cfg.loop.gc_freeze and index % round(5.0 / period) == 0 and all(
                         m == STANDBY for m in modes):
                     gc.collect()  # only while nothing is braking: a collection takes ms
-                delay = due - clock()
-                if delay > 0:
-                    time.sleep(delay)
+                yield due
         finally:
             self.release_all()
             self.notifier.notify("STOPPING=1")
@@ -745,6 +771,26 @@ class Service:
             self.log.close()
             restore_thread_scheduling(prio)
         return self.counters
+
+
+T = TypeVar("T")
+
+
+def run_in_real_time(steps: Generator[float, None, T], clock_s: Callable[[], float]) -> T:
+    """Drive a loop generator (``Service.loop``, ``EmulatorNode.steps``) in real time: sleep
+    until each time [s, on ``clock_s``] it yields; return what it returns. Closing it on the
+    way out runs its clean-up even when the caller is interrupted."""
+    try:
+        while True:
+            try:
+                due_s = next(steps)
+            except StopIteration as done:
+                return done.value
+            delay_s = due_s - clock_s()
+            if delay_s > 0:
+                time.sleep(delay_s)
+    finally:
+        steps.close()
 
 
 def thread_cpu_s(threads: dict[str, threading.Thread]) -> dict[str, float]:

@@ -172,6 +172,8 @@ class BrakePipeline:
         self.lock_releases = [0] * n_wheels
         """Loops in which locked-wheel protection overrode the controller, per wheel."""
         self._hold_force_n = [0.0] * n_wheels
+        self._stepped = [False] * n_wheels
+        """Whether wheel w's controller has run: from then on a re-entry restarts it."""
 
     def set_gains(self, gains: object) -> None:
         """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
@@ -197,6 +199,8 @@ class BrakePipeline:
             elif not brake_allowed or v_ref is None:
                 mode = STANDBY
             elif mode in (STANDBY, FAULT):
+                if self._stepped[w]:
+                    self.controllers[w].restart()  # its pads were released
                 mode = SPIN_UP
             if mode == SPIN_UP and (model.wheel_radius_m * sensors.wheel_speed_radps
                                     >= cfg.spin_up_ratio * v_ref):
@@ -213,6 +217,7 @@ class BrakePipeline:
                 self.lock_releases[w] += 1
                 cmd = release
             elif mode == BRAKING:
+                self._stepped[w] = True
                 cmd = self.controllers[w].step(WheelInput(
                     aircraft_speed_mps=v_ref, aircraft_accel_mps2=accel_mps2,
                     wheel_speed_radps=sensors.wheel_speed_radps,

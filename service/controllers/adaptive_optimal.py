@@ -242,6 +242,7 @@ class AdaptiveOptimalController:
         self._psi_d_e2 = (0.0, 0.0)         # Gamma-term state of eq. (24)
         self._psi_d_prev = (0.0, 0.0)
         self._tracking_started = False
+        self._restarted = False
 
     # ------------------------------------------------------------------ reference
     def _update_reference(self, dt_s: float, speed_mps: float) -> tuple[float, float, float]:
@@ -340,7 +341,7 @@ class AdaptiveOptimalController:
         e1_dot = x1_dot - lam_d_dot
         e2 = e1_dot + g.k1_per_s * e1                                  # eq. (13)
         if not self._started:
-            self._e2_0 = e2
+            self._e2_0 = self._rise_offset(e2, g.ks1_per_s, g.rise1_integral_limit_per_s2)
         k1m = r * m.torque_per_force_m / (v * jw)                      # K1, eq. (4)
         k1k2 = k1m * self._k2_model
         # mu1 = -ks1 (e2 - e2(0)) - int(ks1 k2 e2 + beta1 sgn e2), eq. (19)
@@ -371,7 +372,7 @@ class AdaptiveOptimalController:
         a2f = self._alpha2_f
         e3 = x3 - a2f                                                  # eq. (16)
         if not self._started:
-            self._e3_0 = e3
+            self._e3_0 = self._rise_offset(e3, g.ks2_per_s, g.rise2_integral_limit_radps2)
             self._started = True
         di2 = dt_s * (g.ks2_per_s * g.k3_per_s * e3 + g.beta2_radps3 * _sgn(e3))
         mu2 = -g.ks2_per_s * (e3 - self._e3_0) - self._i2              # eq. (29)
@@ -456,6 +457,29 @@ class AdaptiveOptimalController:
         self._psi_d_prev = (pd1, pd2)
 
     # ------------------------------------------------------------------ logging
+    def _rise_offset(self, error: float, ks: float, integral_limit: float) -> float:
+        """e(0) of eqs. (19) and (29). After a ``restart`` it is clipped so that the bounded
+        RISE integral can cancel ks*e(0): a restart meets the loop in a transient, where the
+        error can be extreme (e3 of -1500 rad/s), and an offset beyond the integral's bound
+        biased the command open for good: the wheel stayed released and the aircraft did not
+        stop (light, a re-entry every 0.37 s, lockstep). The first start is the paper's."""
+        if not self._restarted:
+            return error
+        bound = integral_limit / ks
+        return min(bound, max(-bound, error))
+
+    def restart(self) -> None:
+        """Re-entry after a release: the RISE offsets e2(0), e3(0) and the filters restart
+        from the next measurement, as at the first step, and the RISE integrals from zero
+        (they held the force the pads no longer apply); the surface bank, the slip reference
+        and the critic are kept. Re-entering with the old loop state held 40 A past the
+        friction peak and locked a dry wheel for 24 ms (tests/reliability/test_faults.py);
+        zeroing only the integrals still locked (114 ms after 60 ms service stalls)."""
+        self._started = False
+        self._restarted = True
+        self._i1 = self._i2 = 0.0
+        self._holding = False
+
     def state(self) -> dict[str, float]:
         """Flat state for the log; units in the key names, see ``docs/derivation.md``."""
         bank = self._bank

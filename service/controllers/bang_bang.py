@@ -66,3 +66,6 @@ class BangBangController:
     def state(self) -> dict[str, float]:
         return {"force_setpoint_n": self._setpoint_n, "force_ramp_n": self._ramp_n,
                 "direction": self._direction}
+
+    def restart(self) -> None:
+        self._ramp_n = self._setpoint_n = 0.0  # ramp up again from the pads open

@@ -123,6 +123,12 @@ class WheelController(Protocol):
         """Internal state for logging: estimates, integrators, excitation; flat, float values."""
         ...
 
+    def restart(self) -> None:
+        """Braking resumes after a release (the wheel was in FAULT or STANDBY, and its pads
+        opened): restart the tracking loop from the pads open, keeping what was learned about
+        the runway. The pipeline calls it on every re-entry, never before the first step."""
+        ...
+
 
 def slip(speed_mps: float, wheel_speed_radps: float, radius_m: float) -> float:
     """Wheel slip lambda = (v - R*omega)/v, eq. (2). The caller keeps v above the cut-off."""

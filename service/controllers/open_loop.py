@@ -25,3 +25,6 @@ class OpenLoopController:
 
     def state(self) -> dict[str, float]:
         return {}
+
+    def restart(self) -> None:
+        pass  # no state

@@ -63,3 +63,6 @@ class PidController:
 
     def state(self) -> dict[str, float]:
         return {"integral_n": self.integral_n, "force_demand_n": self.force_demand_n}
+
+    def restart(self) -> None:
+        self.integral_n = self.force_demand_n = 0.0  # the force it held is gone

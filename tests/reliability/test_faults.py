@@ -3,6 +3,11 @@ virtual CAN bus, UDP loopback MAVLink): detected within its bound (the fault bit
 and an event with STATUSTEXT, counted), no wheel lock, the aircraft stops, the extra distance is
 reported. Each case is one dry landing with faults in separate windows of the braking phase.
 
+The landings run in lockstep on a virtual clock (``run_landing(virtual_time=True)``): the
+real service and emulator code, bytes and buses, but a slow or shared machine cannot turn a
+stalled thread into a locked wheel or a late detection. What scheduling does to a landing is
+measured in real time by the soak (test_soak.py, ``uavbrake bench soak``) and across processes.
+
 Print the measured table: ``pytest -s tests/reliability/test_faults.py`` (docs/reliability.md).
 """
 
@@ -10,7 +15,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,16 +26,15 @@ from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import simulate
 from protocols import mavlink_codec as mc
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.config import ServiceConfig, load_service_config, override
+from service.config import load_service_config, override
 from service.daemon import MAVLINK_REJECTS, Service
 from service.fault_landing import LandingRun, run_landing
-from tests.reliability.conftest import RELIABILITY_RATE_HZ
 from tests.reliability.support import check_controllers
 
 F = mc.BrakeFault
-SLACK_S = 0.1
-"""Scheduling slack on top of each stated bound [s]: two 500 Hz loops share one interpreter on
-a loaded 2-core machine (the service skips ticks of up to tens of ms there)."""
+SLACK_S = 1e-6
+"""Slack on top of each stated bound [s]: on a virtual clock, only the rounding of its sums
+(the service adds up its deadlines, so a detection on the bound can read 20.0000001 ms)."""
 
 
 @dataclass(frozen=True)
@@ -45,7 +48,9 @@ class Expect:
 
 
 GS_PERIOD_S, GS_AGE_S, WHEEL_AGE_S = 0.1, 0.5, 0.05
-EMA_AGE_S = 10 / RELIABILITY_RATE_HZ  # max_status_age_loops = 10
+PRODUCT = load_service_config()
+"""The product's service config (500 Hz): on a virtual clock the product's rate costs nothing."""
+EMA_AGE_S = PRODUCT.can.max_status_age_loops / PRODUCT.loop.rate_hz
 CASES: dict[str, list[Expect]] = {
     "ground_speed_lost_and_late": [
         # Stale once the last sample is older than max_ground_speed_age_s; it was measured one
@@ -118,9 +123,6 @@ CASES: dict[str, list[Expect]] = {
 }
 
 
-MAX_MISS_FRACTION = 0.02
-"""Deadline misses allowed in a fault landing, as a fraction of its loops [-]: a loaded
-2-core machine, not the faults, costs a few (the soak's worst third: 0.9 % without SCHED_FIFO)."""
 SIGNED_CASES = frozenset({"mavlink_unsigned_and_forged_commands"})
 """Cases run with MAVLink signing required (a fresh key; the emulator signs with it too)."""
 EMA_TIMEOUT_S = EmulatorSettings(1.0, (0,)).command_timeout_s
@@ -142,18 +144,16 @@ def _first_loop_with(run: LandingRun, loops: list, name: str, onset_s: float) ->
 
 @pytest.fixture(scope="module")
 def nominal_distance_m() -> float:
-    cfg = load_service_config()
-    return simulate(load_scenario("dry"), cfg.controller.name, cfg.slip_reference(), 0
+    return simulate(load_scenario("dry"), PRODUCT.controller.name, PRODUCT.slip_reference(), 0
                     ).metrics["stopping_distance_m"]
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
-        case: str, tmp_path: Path, nominal_distance_m: float,
-        reliability_config: ServiceConfig) -> None:
+        case: str, tmp_path: Path, nominal_distance_m: float) -> None:
     expects = CASES[case]
     checked = []
-    cfg = reliability_config
+    cfg = PRODUCT
     if case in SIGNED_CASES:
         key = tmp_path / "signing.key"
         key.write_bytes(os.urandom(32))
@@ -161,7 +161,8 @@ def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
         cfg = override(cfg, mavlink={"signing_key_file": str(key)})
     run = run_landing(load_scenario("dry"), cfg, tmp_path,
                       [e.fault for e in expects], seed=len(case),
-                      wrap_service=lambda s: checked.extend(check_controllers(s)))
+                      wrap_service=lambda s: checked.extend(check_controllers(s)),
+                      virtual_time=True)
     e = run.emulator
     extra_m = e.stopping_distance_m - nominal_distance_m
     msgs, loss = read_log(run.log_paths[0])
@@ -185,15 +186,13 @@ def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
         assert any(f"fault {ex.detected_by}" in line for _, line in run.events)
         lines.append(f"{ex.fault.kind}: {ex.detected_by} after {detection * 1e3:.0f} ms "
                      f"(bound {ex.bound_s * 1e3:.0f} ms)")
+    compute_us = sorted(m.data["loop"]["compute_us"] for m in loops)
     print(f"\n{case}: stop {e.stopping_distance_m:.1f} m ({extra_m:+.1f} m vs lockstep "
-          f"{nominal_distance_m:.1f} m), lock {e.wheel_lock_time_s:.3f} s, "
-          f"{run.counters.deadline_misses} misses / {run.counters.loops} loops, emulator "
-          f"{e.late_ticks} late ticks; "
+          f"{nominal_distance_m:.1f} m), lock {e.wheel_lock_time_s:.3f} s, {len(loops)} "
+          f"loops, compute p99 {compute_us[len(compute_us) * 99 // 100]:.0f} us; "
           + "; ".join(lines))
     assert e.stopped
     assert e.wheel_lock_time_s <= MAX_LOCK_S.get(case, 0.0)
-    # The loop keeps its deadlines while the faults arrive (measured: 0 misses in most runs).
-    assert run.counters.deadline_misses <= MAX_MISS_FRACTION * run.counters.loops
     if case in SIGNED_CASES:
         (link,) = run.mavlink
         assert link.unsigned_rejected > 0 and link.bad_signature > 0, link
@@ -203,19 +202,16 @@ def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
     assert [v for c in checked for v in c.violations] == []
 
 
-def test_a_fault_added_at_run_time_is_detected(tmp_path: Path,
-                                               reliability_config: ServiceConfig) -> None:
+def test_a_fault_added_at_run_time_is_detected(tmp_path: Path) -> None:
     """``FaultInjector.add`` while the node runs: an EMA's status is lost 1 s into braking."""
     added: list[int] = []
 
-    def during(node: EmulatorNode, _service: Service) -> None:
-        deadline = time.monotonic() + 10.0
-        while node.plant.t_s < 1.5 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        added.append(node.faults.add(Fault("ema_status_lost", node.plant.t_s, 0.5, wheel=0)))
+    def on_tick(node: EmulatorNode, _service: Service) -> None:
+        if not added and node.plant.t_s >= 1.5:
+            added.append(node.faults.add(Fault("ema_status_lost", node.plant.t_s, 0.5, wheel=0)))
 
-    run = run_landing(load_scenario("dry"), reliability_config, tmp_path, [], seed=3,
-                      during=during)
+    run = run_landing(load_scenario("dry"), PRODUCT, tmp_path, [], seed=3,
+                      on_tick=on_tick, virtual_time=True)
     (index,) = added
     detection = run.detection_s(index, "wheel 0: BRAKING -> FAULT")
     assert detection is not None and detection <= EMA_AGE_S + SLACK_S

@@ -26,6 +26,12 @@ from tests.service.support import RunningService
 ROOT = Path(__file__).resolve().parents[2]
 
 
+DEMO_LOCK_BOUND_S = 0.1
+"""Wheel lock allowed in this real-time landing [s]: a host stall of the service can cost a
+short one (docs/reliability.md, "Limits"). That no fault and no stall of the service locks a
+wheel is asserted in lockstep (tests/reliability/test_faults.py, test_service_stall.py)."""
+
+
 def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> None:
     """At 250 Hz, as every in-process landing test (tests/reliability/conftest.py): two 500 Hz
     loops in one interpreter stall each other on a loaded 2-core machine (measured: up to 129
@@ -34,9 +40,12 @@ def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> No
     demo = run_demo("dry", None, 0, tmp_path, None, progress=lambda _line: None,
                     settings=[f"loop.rate_hz={RELIABILITY_RATE_HZ}"])
     e, ls = demo.emulator, demo.lockstep
+    print(f"\ndemo: stop {e.stopping_distance_m:.1f} m (lockstep {ls['stopping_distance_m']:.1f}"
+          f" m), lock {e.wheel_lock_time_s:.3f} s, {demo.service['deadline_misses']} misses, "
+          f"{e.late_ticks} late emulator ticks")
     assert e.stopped and ls["stopped"]
     assert abs(e.stopping_distance_m / ls["stopping_distance_m"] - 1.0) < 0.05
-    assert e.wheel_lock_time_s == 0.0
+    assert e.wheel_lock_time_s <= DEMO_LOCK_BOUND_S
     assert e.commands_accepted > 1000 and sum(e.command_rejects.values()) == 0
     msgs, loss = read_log(demo.log_paths[0])
     assert loss.complete
