@@ -62,6 +62,9 @@ class PipelineConfig:
     """How far back the reference-speed history reaches to meet late samples [s]."""
     lock_protection_slip: float
     """Locked-wheel protection releases a braking wheel above this slip [-]."""
+    restart_after_release_s: float
+    """A wheel that was out of BRAKING longer than this re-enters with its controller
+    restarted (``WheelController.restart``): its pads are open by then [s]."""
 
     @classmethod
     def load(cls, path: Path) -> PipelineConfig:
@@ -173,7 +176,9 @@ class BrakePipeline:
         """Loops in which locked-wheel protection overrode the controller, per wheel."""
         self._hold_force_n = [0.0] * n_wheels
         self._stepped = [False] * n_wheels
-        """Whether wheel w's controller has run: from then on a re-entry restarts it."""
+        """Whether wheel w's controller has run: from then on a re-entry may restart it."""
+        self._released_s = [0.0] * n_wheels
+        """How long wheel w has been out of BRAKING and LOW_SPEED [s]."""
 
     def set_gains(self, gains: object) -> None:
         """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
@@ -199,12 +204,14 @@ class BrakePipeline:
             elif not brake_allowed or v_ref is None:
                 mode = STANDBY
             elif mode in (STANDBY, FAULT):
-                if self._stepped[w]:
-                    self.controllers[w].restart()  # its pads were released
                 mode = SPIN_UP
             if mode == SPIN_UP and (model.wheel_radius_m * sensors.wheel_speed_radps
                                     >= cfg.spin_up_ratio * v_ref):
                 mode = BRAKING
+                if self._released_s[w] > cfg.restart_after_release_s and self._stepped[w]:
+                    self.controllers[w].restart()  # its pads have opened
+            self._released_s[w] = 0.0 if mode in (BRAKING, LOW_SPEED) \
+                else self._released_s[w] + dt_s
             if mode == BRAKING:
                 # The force to hold below the cut-off is the recent average, not the force of
                 # the last loop: a controller may be in a momentary release at the hand-over.

@@ -126,7 +126,8 @@ class WheelController(Protocol):
     def restart(self) -> None:
         """Braking resumes after a release (the wheel was in FAULT or STANDBY, and its pads
         opened): restart the tracking loop from the pads open, keeping what was learned about
-        the runway. The pipeline calls it on every re-entry, never before the first step."""
+        the runway. The pipeline calls it on a re-entry after more than
+        ``restart_after_release_s`` out of BRAKING, never before the first step."""
         ...
 
 
