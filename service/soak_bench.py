@@ -104,6 +104,7 @@ def soak(cfg: ServiceConfig, landings_min: int, wall_s: float, log_root: Path
                     "stopped": e.stopped, "stopping_distance_m": e.stopping_distance_m,
                     "wheel_lock_time_s": e.wheel_lock_time_s,
                     "deadline_misses": run.counters.deadline_misses,
+                    "emulator_late_ticks": e.late_ticks,
                     "loops": run.counters.loops, "log_complete": complete,
                     "rss_mb": rss_mb(), "wall_s": run.wall_s})
         k += 1
