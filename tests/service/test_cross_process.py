@@ -19,7 +19,7 @@ import pytest
 
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import simulate
-from protocols.mcap_log import TOPIC_LOOP, read_log
+from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
 from service.config import load_service_config
 
 HERE = Path(__file__).resolve().parent
@@ -69,9 +69,11 @@ def test_dry_landing_across_processes_on_udp_multicast(tmp_path: Path) -> None:
 @pytest.mark.vcan
 @pytest.mark.skipif(not _has_vcan(), reason="no vcan0 (no SocketCAN in this kernel)")
 def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
-    """Function, not timing: over real SocketCAN at 100 Hz, every EMA status frame reaches the
-    service and passes its checks, the service commands every wheel, every command passes the
-    emulator's checks, and the service exits cleanly with a complete log.
+    """Function, not timing: over real SocketCAN at 100 Hz, EMA status frames reach the service
+    and none fails a content check (CRC, DLC, range, id, node), each wheel's status reaches the
+    control loop, the service commands every wheel, every command passes the emulator's checks,
+    and the service exits cleanly with a complete log. How many loops see a fresh status is
+    timing, and the VM's varies: 84 loops for one wheel in one CI run, hundreds in others.
 
     Braking quality and the stop are asserted on the host (udp_multicast and in-process), not
     here. The VM is software-emulated: Python runs 10-30x slower (a plant step takes 250 us
@@ -89,12 +91,17 @@ def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
     (log,) = result["logs"]
     msgs, loss = read_log(log)
     assert loss.complete and len(msgs[TOPIC_LOOP]) > 100
+    (counters,) = [m.data["text"] for m in msgs[TOPIC_EVENT] if m.data["source"] == "counters"]
+    can = dict(item.split("=") for item in counters.split() if item.startswith("can_"))
+    assert int(can["can_accepted"]) > 200, counters
+    for cause in ("bad_crc", "wrong_dlc", "out_of_range", "unknown_id", "unexpected_node"):
+        assert can[f"can_{cause}"] == "0", counters
     records = [m.data for m in msgs[TOPIC_LOOP]]
     n_wheels = len(records[0]["wheels"])
     for w in range(n_wheels):
         wheel = [r["wheels"][w] for r in records]
         fresh = [x for x in wheel if x["ema_age_s"] is not None and x["ema_age_s"] < 0.05]
-        assert len(fresh) > 100, f"wheel {w}: {len(fresh)} loops with a fresh EMA status"
+        assert len(fresh) > 10, f"wheel {w}: {len(fresh)} loops with a fresh EMA status"
         assert any(x["clamp_force_n"] is not None for x in fresh)
         assert any(x["current_cmd_a"] is not None and x["current_cmd_a"] > 0.0 for x in wheel), \
             f"wheel {w} was never commanded to brake"
