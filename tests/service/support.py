@@ -10,6 +10,12 @@ from service.config import ServiceConfig
 from service.daemon import Service, make_links
 from service.transports import open_can_bus
 
+REAL_TIME_LOCK_BOUND_S = 0.1
+"""Wheel lock allowed in a landing run in real time (the demo, across processes) [s]: a host
+stall of the service can cost a short one (docs/reliability.md, "Limits"). That no fault locks
+a wheel is asserted in lockstep, where no stall can reach it (tests/reliability/test_faults.py).
+"""
+
 
 class RunningService:
     """A Service on a python-can virtual bus and UDP loopback, in a thread."""

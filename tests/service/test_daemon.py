@@ -21,15 +21,9 @@ from service.controllers.base import ConfigError
 from service.daemon import SdNotify, read_signing_key
 from service.runner import free_udp_port, run_demo
 from tests.reliability.conftest import RELIABILITY_RATE_HZ
-from tests.service.support import RunningService
+from tests.service.support import REAL_TIME_LOCK_BOUND_S, RunningService
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-DEMO_LOCK_BOUND_S = 0.1
-"""Wheel lock allowed in this real-time landing [s]: a host stall of the service can cost a
-short one (docs/reliability.md, "Limits"). That no fault and no stall of the service locks a
-wheel is asserted in lockstep (tests/reliability/test_faults.py, test_service_stall.py)."""
 
 
 def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> None:
@@ -45,7 +39,7 @@ def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> No
           f"{e.late_ticks} late emulator ticks")
     assert e.stopped and ls["stopped"]
     assert abs(e.stopping_distance_m / ls["stopping_distance_m"] - 1.0) < 0.05
-    assert e.wheel_lock_time_s <= DEMO_LOCK_BOUND_S
+    assert e.wheel_lock_time_s <= REAL_TIME_LOCK_BOUND_S
     assert e.commands_accepted > 1000 and sum(e.command_rejects.values()) == 0
     msgs, loss = read_log(demo.log_paths[0])
     assert loss.complete
