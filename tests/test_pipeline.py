@@ -5,16 +5,19 @@ import random
 import pytest
 
 from plant_emulator.scenario import available, load_scenario
-from plant_emulator.sim import DEFAULT_SERVICE_CONFIG, simulate
+from plant_emulator.sim import DEFAULT_SERVICE_CONFIG, nominal_model, simulate
 from service import controllers
-from service.controllers.base import SlipReference
+from service.controllers.base import SlipReference, WheelCommand, WheelInput
 from service.pipeline import (
     BRAKING,
+    FAULT,
     LOW_SPEED,
     SPIN_UP,
     STANDBY,
+    BrakePipeline,
     PipelineConfig,
     ReferenceSpeedEstimator,
+    WheelSensors,
 )
 
 
@@ -73,3 +76,47 @@ def test_efficiency_never_exceeds_one(scenario: str, controller: str) -> None:
     m = simulate(sc, controller, ref).metrics
     assert m["stopped"]
     assert 0.0 < m["braking_efficiency"] <= 1.0
+
+
+class _CountingController:
+    """A stand-in controller: counts steps and restarts, commands 10 A."""
+
+    def __init__(self) -> None:
+        self.gains = None
+        self.steps = 0
+        self.restarts = 0
+
+    def step(self, inp: WheelInput, dt_s: float) -> WheelCommand:
+        self.steps += 1
+        return WheelCommand(10.0, 0.1)
+
+    def state(self) -> dict[str, float]:
+        return {}
+
+    def restart(self) -> None:
+        self.restarts += 1
+
+
+def test_a_release_longer_than_the_threshold_restarts_the_controller() -> None:
+    """Out of BRAKING for 0.05 s (a dropout: the pads are still closed): the loop state is
+    kept. For 0.2 s, above ``restart_after_release_s`` (0.1 s): the controller restarts."""
+    cfg = PipelineConfig.load(DEFAULT_SERVICE_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+    counting = _CountingController()
+    pipe = BrakePipeline(model, cfg, lambda: counting, 1)
+    dt = 0.002
+    rolling = [WheelSensors(50.0 / model.wheel_radius_m * 0.95, 0.0, 0.0, 0.0)]
+
+    def run(seconds: float, ok: bool) -> str:
+        mode = ""
+        for _ in range(round(seconds / dt)):
+            (out,) = pipe.step(rolling, 0.0, dt, True, 50.0, 0.0, [ok])
+            mode = out.mode
+        return mode
+
+    assert run(0.5, True) == BRAKING and counting.restarts == 0
+    assert run(0.05, False) == FAULT
+    assert run(0.1, True) == BRAKING and counting.restarts == 0
+    assert run(0.2, False) == FAULT
+    assert run(0.1, True) == BRAKING and counting.restarts == 1
+    assert counting.steps > 0

@@ -456,7 +456,7 @@ class AdaptiveOptimalController:
         self._psi_d_e2 = (pd1 * e2, pd2 * e2)
         self._psi_d_prev = (pd1, pd2)
 
-    # ------------------------------------------------------------------ logging
+    # ------------------------------------------------------------------ restart
     def _rise_offset(self, error: float, ks: float, integral_limit: float) -> float:
         """e(0) of eqs. (19) and (29). After a ``restart`` it is clipped so that the bounded
         RISE integral can cancel ks*e(0): a restart meets the loop in a transient, where the
@@ -480,6 +480,7 @@ class AdaptiveOptimalController:
         self._i1 = self._i2 = 0.0
         self._holding = False
 
+    # ------------------------------------------------------------------ logging
     def state(self) -> dict[str, float]:
         """Flat state for the log; units in the key names, see ``docs/derivation.md``."""
         bank = self._bank
