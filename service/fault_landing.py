@@ -118,8 +118,6 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
                                          sched_fifo_priority=fifo),
                         seed=seed, clock_s=clock_s, faults=injector)
     hook = None if on_tick is None else (lambda: on_tick(node, service))
-    previous_interval = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_INTERVAL_S)  # two real-time loops share this interpreter
     t0 = time.monotonic()
     try:
         if isinstance(clock_s, VirtualClock):
@@ -132,7 +130,6 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
         bus.shutdown()
         for link in links:
             link.close()
-        sys.setswitchinterval(previous_interval)
     return LandingRun(
         emulator=result, counters=service.counters, can_counts=service.validator.counts(),
         mavlink=[dataclasses.replace(link.endpoint.counters) for link in links],
@@ -142,6 +139,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
 
 def _run_real_time(service: Service, node: EmulatorNode, on_tick: Callable[[], None] | None,
                    timeout_s: float) -> EmulatorResult:
+    previous_interval = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # two real-time loops share this interpreter
     service.start_io()
     service_thread = threading.Thread(target=service.run, name="service", daemon=True)
     service_thread.start()
@@ -161,6 +160,7 @@ def _run_real_time(service: Service, node: EmulatorNode, on_tick: Callable[[], N
         time.sleep(0.1)
         service.stop()
         service_thread.join(timeout=5.0)
+        sys.setswitchinterval(previous_interval)
 
 
 def _run_lockstep(service: Service, emulator: Generator[float, None, EmulatorResult],

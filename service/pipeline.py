@@ -13,7 +13,8 @@ Modes per wheel (SAE AIR1739 features in brackets):
   clamp force of the last 0.2 s of braking is held by a force loop down to the stop
   [low-speed hand-over].
 - ``FAULT``: this wheel's inputs are missing or implausible; its brake is released. It
-  re-enters through ``SPIN_UP`` once the inputs are good again [fault detection].
+  re-enters through ``SPIN_UP`` once the inputs are good again [fault detection]; after more
+  than ``restart_after_release_s`` out of ``BRAKING`` its controller restarts (``restart``).
 
 In ``BRAKING``, a wheel whose slip exceeds ``lock_protection_slip`` is released for that loop,
 whatever the controller asks, and the controller is not stepped [locked-wheel protection].
