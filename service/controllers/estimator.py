@@ -142,12 +142,16 @@ class SurfaceBank:
             self._decay = math.exp(-g.forgetting_per_s * dt_s)
             self._last_dt = dt_s
         a, b, decay = self._a, self._b, self._decay
-        if not self._started:
+        first = not self._started
+        if first:
             self._omega_prev = omega_radps
             self._f_prev = known_accel_radps2
             self._started = True
-        # Filtered derivative of omega: z = omega_dot / (kappa*s + 1), eqs. (7)-(8); the
-        # increment of omega over the step is matched by the trapezoid of F over the step.
+        # Filtered derivative of omega: z = omega_dot / (kappa*s + 1), eqs. (7)-(8). z takes
+        # the increment of omega over the sample interval, so F_f and Psi_f take the trapezoid
+        # of F and Psi over the same interval: Psi at the interval's end (a half-sample lead)
+        # biased the weak c3 direction by 34 % in a landing's slip rise
+        # (tests/controllers/test_estimator.py).
         self._z = a * self._z + (omega_radps - self._omega_prev) / g.filter_time_constant_s
         self._f_f = a * self._f_f + b * 0.5 * (known_accel_radps2 + self._f_prev)   # F_f (7)
         self._omega_prev = omega_radps
@@ -168,10 +172,12 @@ class SurfaceBank:
         for j, c2 in enumerate(self._c2):
             p1 = s * (1.0 - math.exp(-c2 * slip))          # Psi, eq. (6)
             p2 = -s * slip
+            if first:
+                self.psi1[j], self.psi2[j] = p1, p2
+            f1 = a * self.psi_f1[j] + b * 0.5 * (p1 + self.psi1[j])   # Psi_f, eq. (7)
+            f2 = a * self.psi_f2[j] + b * 0.5 * (p2 + self.psi2[j])
             self.psi1[j] = p1
             self.psi2[j] = p2
-            f1 = a * self.psi_f1[j] + b * p1               # Psi_f, eq. (7)
-            f2 = a * self.psi_f2[j] + b * p2
             self.psi_f1[j] = f1
             self.psi_f2[j] = f2
             g11 = decay * self.g11[j] + dt_s * f1 * f1     # G, eq. (9)

@@ -72,6 +72,49 @@ def test_friction_force_at_operating_slip_matches_truth(dry_runs: dict[str, SimR
     assert np.median(rel) < 0.05, np.median(rel)
 
 
+def _identification_runs() -> dict[str, SimResult]:
+    """Eq. (6)'s assumptions made true on the dry aircraft: a constant Theta (no lift, so the
+    load per wheel is constant; on `dry` lift and the dumpers move it by 30 %) and enough
+    excitation (dither +-0.05 instead of +-0.01), from 80 m/s so the weak c3 direction has
+    time. Theta_hat(0) starts 45 % low in both components (the nominal load)."""
+    sc = load_scenario("dry")
+    plant = dataclasses.replace(
+        sc.plant,
+        aircraft=dataclasses.replace(sc.plant.aircraft, lift_coefficient=0.0,
+                                     lift_coefficient_dumped=0.0),
+        initial=dataclasses.replace(sc.plant.initial, speed_mps=80.0))
+    sc = dataclasses.replace(sc, plant=plant)
+    return {c: simulate(sc, c, AUTO, gains={"dither_amplitude": 0.05})
+            for c in ("adaptive-optimal", "gradient-adaptive")}
+
+
+def _theta_errors(result: SimResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time, |Theta1_hat/(F_z c1) - 1| and |Theta2_hat/(F_z c3) - 1| under slip control."""
+    tr = result.trace
+    c1, _, c3 = SURFACES["dry-asphalt"]
+    load = tr["load_n"][:, 0]
+    active = (tr["mode"][:, 0] == BRAKING) & (tr["speed_mps"] > HOLD_SPEED_MPS)
+    return (tr["t_s"][active],
+            np.abs(tr["state.theta1_n"][active, 0] / (load[active] * c1) - 1.0),
+            np.abs(tr["state.theta2_n"][active, 0] / (load[active] * c3) - 1.0))
+
+
+def test_both_parameters_converge_to_truth_when_theta_is_constant_and_excited() -> None:
+    """Evidence 2 on both components of Theta = F_z*[c1, c3]: within 5 % of the truth over the
+    second half of the slip loop, and the H-driven law gets c3 inside 10 % where the
+    gradient law, on the same landing, does not move it from its start."""
+    runs = _identification_runs()
+    t, e1, e3 = _theta_errors(runs["adaptive-optimal"])
+    half = t.size // 2
+    assert np.median(e1[half:]) < 0.05, np.median(e1[half:])
+    assert np.median(e3[half:]) < 0.05, np.median(e3[half:])
+    late = t > t[0] + 4.5
+    assert np.all(e3[late] < 0.10), e3[late].max()
+    _, _, e3_grad = _theta_errors(runs["gradient-adaptive"])
+    assert np.median(e3[half:]) < 0.25 * np.median(e3_grad[e3_grad.size // 2:]), (
+        np.median(e3[half:]), np.median(e3_grad[e3_grad.size // 2:]))
+
+
 def test_tracking_rms_with_disturbances() -> None:
     """Assumption 1's bounded D1 (clamp-force rate) and D2 (motor acceleration) injected; after
     the 1.5 s transient and above the hold speed, slip RMS error < 0.01 at fixed:0.1."""
