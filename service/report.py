@@ -7,6 +7,7 @@ numbers it is compared with (``PAPER_STOP_TIME_S``, ``PAPER_STOP_DISTANCE_M``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 
 from plant_emulator.friction import SURFACES
 from plant_emulator.scenario import available, load_scenario
@@ -26,6 +28,9 @@ TABLE_CONTROLLERS: tuple[str, ...] = ("adaptive-optimal", "gradient-adaptive", "
                                       "pid", "bang-bang")
 """Controllers without a friction estimate run every scenario at ``fixed:0.1``."""
 _NEEDS_FIXED = frozenset({"pid", "bang-bang"})
+ESTIMATE_FIGURE_GAINS = {"initial_load_fraction": 0.25}
+"""Figures 6-7 start Theta_hat(0) at half the truth: the configured 0.5 is the paper case's
+true load (F_z = m*g/4), so from it there would be nothing to converge."""
 
 
 def _reference(controller: str, scenario_ref: SlipReference) -> SlipReference:
@@ -34,8 +39,10 @@ def _reference(controller: str, scenario_ref: SlipReference) -> SlipReference:
     return scenario_ref
 
 
-def _figures(out_dir: Path, ao: SimResult, grad: SimResult) -> list[str]:
-    """Figures 2-9 of the paper from the ``paper`` scenario; returns the file names."""
+def _figures(out_dir: Path, ao: SimResult, grad: SimResult,
+             estimates: tuple[SimResult, SimResult]) -> list[str]:
+    """Figures 2-9 of the paper from the ``paper`` scenario; 6 and 7 from ``estimates``, the
+    same landings started from ``ESTIMATE_FIGURE_GAINS``. Returns the file names."""
     names = []
     tr, tg = ao.trace, grad.trace
     t = tr["t_s"]
@@ -78,14 +85,16 @@ def _figures(out_dir: Path, ao: SimResult, grad: SimResult) -> list[str]:
     ax.legend()
     save(fig, "fig5_tracking_error.png")
 
-    for res, num, lab in ((ao, 6, "auxiliary filter (H-driven)"), (grad, 7, "gradient")):
+    for res, num, lab in ((estimates[0], 6, "auxiliary filter (H-driven)"),
+                          (estimates[1], 7, "gradient")):
         r = res.trace
         fig, ax = plt.subplots(figsize=(7, 4))
         ax.plot(r["t_s"], r["state.theta1_n"][:, 0], label="Theta1_hat = (F_z c1)^")
         ax.plot(r["t_s"], r["state.theta2_n"][:, 0], label="Theta2_hat = (F_z c3)^")
         ax.plot(t, load * c1, "k--", lw=0.8, label="truth F_z c1")
         ax.plot(t, load * c3, "k:", lw=0.8, label="truth F_z c3")
-        ax.set(xlabel="t [s]", ylabel="[N]", title=f"Fig. {num}: parameter estimates, {lab}")
+        ax.set(xlabel="t [s]", ylabel="[N]",
+               title=f"Fig. {num}: parameter estimates, {lab}, from half the truth")
         ax.legend()
         save(fig, f"fig{num}_estimates_{'ao' if num == 6 else 'gradient'}.png")
 
@@ -105,6 +114,22 @@ def _figures(out_dir: Path, ao: SimResult, grad: SimResult) -> list[str]:
     return names
 
 
+def _estimate_summary(estimates: tuple[SimResult, SimResult]) -> dict[str, float]:
+    """Figures 6-7 in numbers: when the H-driven Theta1 first reaches 99 % of F_z*c1 [s from
+    the brake onset], its median Theta2/Theta1 after the first second, and how often the
+    gradient bank switched its selected candidate."""
+    tr = estimates[0].trace
+    c1 = SURFACES["dry-asphalt"][0]
+    t = tr["t_s"]
+    theta1 = tr["state.theta1_n"][:, 0]
+    reached = np.nonzero(theta1 >= 0.99 * tr["load_n"][:, 0] * c1)[0]
+    late = t > t[0] + 1.0
+    index = estimates[1].trace["state.surface_index"][:, 0]
+    return {"t99_s": float(t[reached[0]] - t[0]) if reached.size else math.inf,
+            "ratio": float(np.median(tr["state.theta2_n"][late, 0] / theta1[late])),
+            "switches": int(np.count_nonzero(np.diff(index)))}
+
+
 def _comment(m: dict) -> str:
     d, ts = m["stopping_distance_m"], m["stopping_time_s"]
     return (f"{d - PAPER_STOP_DISTANCE_M:+.1f} m, {ts - PAPER_STOP_TIME_S:+.1f} s against the "
@@ -118,7 +143,11 @@ def write_paper_report(out_dir: Path, progress: Callable[[str], None] = print) -
     progress("paper scenario: adaptive-optimal and gradient-adaptive")
     ao = simulate(paper, "adaptive-optimal")
     grad = simulate(paper, "gradient-adaptive")
-    figures = _figures(out_dir, ao, grad)
+    progress("paper scenario: both again, Theta_hat(0) at half the truth (figures 6-7)")
+    estimates = (simulate(paper, "adaptive-optimal", gains=ESTIMATE_FIGURE_GAINS),
+                 simulate(paper, "gradient-adaptive", gains=ESTIMATE_FIGURE_GAINS))
+    figures = _figures(out_dir, ao, grad, estimates)
+    est = _estimate_summary(estimates)
 
     rows = []
     for name in available():
@@ -162,6 +191,15 @@ def write_paper_report(out_dir: Path, progress: Callable[[str], None] = print) -
         "- **The paper's Theta = 1 and 13 critic weights** have no basis or units in the "
         "text, so they cannot be compared; Fig. 9 shows our two weights, of which the e3^2 "
         "weight goes to the LQR value p (tests/controllers/test_ctrl_critic.py).",
+        "- **Figures 6 and 7 start the estimate at half the truth** "
+        "(`initial_load_fraction = 0.25`): the configured 0.5 is this case's true load, "
+        "so the table's run starts at the truth. At the fixed slip 0.1 there is no probing "
+        "dither, so G has rank 1 and only the friction force at 0.1 is identifiable: "
+        f"Theta1 reaches 99 % of the truth {est['t99_s']:.2f} s after the brake onset, and "
+        f"Theta2 stays near the projection's lower ratio bound, at {est['ratio']:.3f} of "
+        "Theta1 against the bound 0.3 (docs/derivation.md section 3). Both figures plot "
+        "the selected candidate surface; the spikes in Fig. 7 are the gradient bank "
+        f"switching candidates ({est['switches']} switches in that landing).",
         "",
         "## Figures",
         "",
@@ -188,9 +226,9 @@ def write_paper_report(out_dir: Path, progress: Callable[[str], None] = print) -
     lines += [
         "",
         "Notes: `touchdown` counts the wheels' spin-up from rest (slip 1 at contact, before "
-        "braking is allowed) as lock time; `dry-ice-patch` locks for ~0.3 s on entering the "
-        "ice with every controller, which the EMA cannot prevent (docs/derivation.md "
-        "section 6).",
+        "braking is allowed) as lock time; `dry-ice-patch` locks on entering the ice with "
+        "every controller (0.31 s with the adaptive ones), which the EMA cannot prevent "
+        "(docs/derivation.md section 6).",
         "",
     ]
     md = out_dir / "paper_report.md"

@@ -85,6 +85,9 @@ class LoopGains:
     """Candidate surfaces' c1 (only to turn Theta1 into a load and mu for the state)."""
     bank_c2: str
     """Candidate surfaces' c2 [-], one 2-parameter estimator each."""
+    initial_load_fraction: float
+    """Theta_hat(0): the fraction of the aircraft's weight assumed on the braked wheels,
+    shared evenly, times each candidate's c1 and 0.4*c1 [-]."""
     slip_min: float
     """Lower bound of the auto slip reference [-]."""
     slip_max: float
@@ -151,7 +154,7 @@ class AdaptiveOptimalController:
         "critic_q", "critic_r", "critic_powers", "critic_scale_radps", "critic_learning_rate",
         "critic_forgetting_per_s", "filter_time_constant_s", "forgetting_per_s", "bank_c1",
         "bank_c2", "falloff_ratio_min", "falloff_ratio_max", "sigma_h_per_s", "sigma_ft_nps",
-        "gamma_gradient"})
+        "gamma_gradient", "initial_load_fraction"})
     """Gains built into the estimator bank and the critic at construction: a live change
     (a MAVLink PARAM_SET) would not reach them, so they are not offered as parameters."""
 
@@ -196,8 +199,9 @@ class AdaptiveOptimalController:
             falloff_ratio_min=gains.falloff_ratio_min,
             falloff_ratio_max=gains.falloff_ratio_max,
             gamma_gradient=getattr(gains, "gamma_gradient", 0.0))
-        # Nominal load for Theta_hat(0) only: half the weight on the braked wheels.
-        load0 = 0.5 * model.mass_kg * _GRAVITY_MPS2 / model.braked_wheels
+        # Nominal load for Theta_hat(0) only.
+        load0 = (gains.initial_load_fraction * model.mass_kg * _GRAVITY_MPS2
+                 / model.braked_wheels)
         self._bank = SurfaceBank(c1, c2, est, wheel_radius_m=model.wheel_radius_m,
                                  wheel_inertia_kgm2=model.wheel_inertia_kgm2,
                                  initial_load_n=load0, use_h=self._USE_H)

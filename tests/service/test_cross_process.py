@@ -75,9 +75,12 @@ def test_dry_landing_across_processes_on_udp_multicast(tmp_path: Path) -> None:
 def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
     """Function, not timing: over real SocketCAN at 100 Hz, EMA status frames reach the service
     and none fails a content check (CRC, DLC, range, id, node), each wheel's status reaches the
-    control loop, the service commands every wheel, every command passes the emulator's checks,
-    and the service exits cleanly with a complete log. How many loops see a fresh status is
-    timing, and the VM's varies: 84 loops for one wheel in one CI run, hundreds in others.
+    control loop, the service commands every wheel, every command passes the emulator's content
+    checks, and the service exits cleanly with a complete log. How many loops see a fresh status
+    is timing, and the VM's varies: 84 loops for one wheel in one CI run, hundreds in others.
+    So are the emulator's stale and counter-jump rejects: a command the late emulator reads
+    after its age bound, or one the stalled service never sent (79 and 2 in one CI run, 0 in
+    others); they are printed, not asserted.
 
     Braking quality and the stop are asserted on the host (udp_multicast and in-process), not
     here. The VM is software-emulated: Python runs 10-30x slower (a plant step takes 250 us
@@ -90,8 +93,13 @@ def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
                         "max_time_s = 15.0\n")
     result = _landing([], tmp_path, "socketcan", "vcan0", 100, 420, scenario=str(scenario))
     e = result["emulator"]
+    rejects = e["command_rejects"]
+    print(f"\nvcan0: {e['commands_accepted']} commands accepted, {rejects['stale']} stale, "
+          f"{rejects['counter_jump']} counter jumps, {e['late_ticks']} late emulator ticks")
     assert e["commands_accepted"] > 200, e
-    assert sum(e["command_rejects"].values()) == 0, e["command_rejects"]
+    for cause in ("bad_crc", "wrong_dlc", "out_of_range", "unknown_id", "unexpected_node",
+                  "repeated_counter"):
+        assert rejects[cause] == 0, rejects
     (log,) = result["logs"]
     msgs, loss = read_log(log)
     assert loss.complete and len(msgs[TOPIC_LOOP]) > 100
