@@ -225,6 +225,7 @@ class AdaptiveOptimalController:
         self._lam_d_ddot = 0.0
         self._lam_out = fixed
         self._trusted = False
+        self._fitted = False                # the trusted estimate has fitted the data once
         self._change_timer_s = 0.0
         self._changes = 0
         # Backstepping / RISE state.
@@ -259,8 +260,15 @@ class AdaptiveOptimalController:
         peak_accel = abs(bank.theta1[j]) * self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
         err = bank.y - (bank.theta1[j] * bank.psi_f1[j] + bank.theta2[j] * bank.psi_f2[j])
         # Only a trusted estimate can be contradicted; after a reset the detector waits for
-        # the re-identified surface, or it would reset again before G had any data.
-        if self._trusted and abs(err) > g.change_threshold * peak_accel:
+        # the re-identified surface, or it would reset again before G had any data. The first
+        # estimate must also have fitted once: it starts from the nominal prior, not from a
+        # surface, and trust (G excited) comes before the fit. On snow the error was still
+        # above the threshold at trust, and the detector fired 10 ms later on seeds 0, 1
+        # and 3, a false change that cost up to 0.013 of efficiency.
+        contradicted = abs(err) > g.change_threshold * peak_accel
+        if self._trusted and not contradicted:
+            self._fitted = True
+        if self._trusted and self._fitted and contradicted:
             self._change_timer_s += dt_s
         else:
             self._change_timer_s = 0.0

@@ -159,6 +159,15 @@ def test_auto_efficiency_and_no_lock(scenario: str, minimum: float) -> None:
         assert lock == 0.0, lock
 
 
+@pytest.mark.parametrize(("scenario", "seed"), [("snow", 0), ("snow", 3), ("ice", 0)])
+def test_no_runway_change_is_detected_on_a_uniform_runway(scenario: str, seed: int) -> None:
+    """A uniform runway has no change to detect. Before the detector required the first
+    estimate to have fitted once, it fired 10 ms after that estimate became trusted here
+    (snow seed 3 cost 0.008 of efficiency; ice detected three)."""
+    tr = simulate(load_scenario(scenario), "adaptive-optimal", AUTO, seed=seed).trace
+    assert np.all(tr["state.runway_changes"][-1] == 0), tr["state.runway_changes"][-1]
+
+
 ICE_START_M, ICE_END_M = 80.0, 140.0
 """The ice patch of configs/scenarios/dry-ice-patch.toml [m]."""
 
