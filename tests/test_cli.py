@@ -40,6 +40,12 @@ def test_sim_summary_is_readable(capsys: pytest.CaptureFixture[str]) -> None:
     (["sim", "--slip-reference", "auto", "--controller", "pid"], "pid has no friction"),
     (["sim", "--set", "kq=1"], "has no gain(s) kq"),
     (["sim", "--set", "ki_n_per_m"], "expected NAME=VALUE"),
+    (["sim", "--set", "forgetting_per_s=nan"], "gain forgetting_per_s=nan must be finite"),
+    (["sim", "--set", "k1_per_s=-40"], "gain k1_per_s=-40.0 must be finite and >= 0"),
+    (["sim", "--set", "filter_time_constant_s=0"], "filter_time_constant_s=0.0 must be finite "
+                                                   "and > 0"),
+    (["sim", "--controller", "bang-bang", "--slip-reference", "fixed:0.1", "--set",
+      "actuator_lag_s=0"], "actuator_lag_s=0.0 must be finite and > 0"),
     (["bench", "--only", "warp"], "unknown benchmark"),
 ])
 def test_errors_are_one_clear_line_and_exit_2(argv: list[str], message: str,

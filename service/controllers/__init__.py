@@ -1,13 +1,16 @@
 """Controller registry: a name maps to ``(module, class)``, imported lazily (python-can style).
 
 Every controller class has a frozen ``Gains`` dataclass whose fields have no defaults: the
-values live once, in ``configs/controllers.toml``, one table per controller name.
+values live once, in ``configs/controllers.toml``, one table per controller name. Every
+numeric gain is finite and >= 0; those a class names in ``POSITIVE_GAINS`` (time constants it
+divides by) are > 0.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -62,12 +65,19 @@ def load_gains(name: str, overrides: Mapping[str, Any] | None = None,
         raise ConfigError(f"controller {name!r}: gain(s) {', '.join(missing)} missing "
                           f"from {gains_file} [{name}]")
     values = {}
+    positive = getattr(cls, "POSITIVE_GAINS", frozenset())
     for key, value in table.items():
         try:
-            values[key] = _coerce(fields[key].type, value)
+            values[key] = number = _coerce(fields[key].type, value)
         except (TypeError, ValueError):
             raise ConfigError(f"controller {name!r}: gain {key}={value!r} is not a number") \
                 from None
+        if isinstance(number, bool) or not isinstance(number, (int, float)):
+            continue
+        if not math.isfinite(number) or number < 0.0 or (key in positive and number == 0.0):
+            bound = "> 0" if key in positive else ">= 0"
+            raise ConfigError(f"controller {name!r}: gain {key}={value!r} must be finite "
+                              f"and {bound}")
     return cls.Gains(**values)
 
 

@@ -150,6 +150,10 @@ class AdaptiveOptimalController:
         """sigma of eq. (23), finite-time part [N/(s G unit)]."""
 
     _USE_H = True
+    POSITIVE_GAINS = frozenset({"alpha_filter_s", "filter_time_constant_s",
+                                "model_slip_filter_s", "critic_q", "critic_r",
+                                "critic_scale_radps"})
+    """Gains divided by (the filters' time constants) or required positive by the critic."""
     CONSTRUCTION_GAINS = frozenset({
         "critic_q", "critic_r", "critic_powers", "critic_scale_radps", "critic_learning_rate",
         "critic_forgetting_per_s", "filter_time_constant_s", "forgetting_per_s", "bank_c1",

@@ -22,6 +22,9 @@ from service.controllers.base import (
 
 
 class BangBangController:
+    POSITIVE_GAINS = frozenset({"actuator_lag_s"})
+    """The set point's lag divides by its time constant."""
+
     @dataclass(frozen=True, slots=True)
     class Gains:
         force_rate_nps: float
