@@ -1,5 +1,8 @@
 """Physical parameters of the landing gear, as frozen dataclasses with units in every name.
 
+Every numeric value is finite and >= 0; a class's ``POSITIVE`` names are > 0 and its
+``FRACTIONS`` are <= 1 (``plant_emulator.scenario`` checks them when it loads a scenario).
+
 The classes carry no default values: every value lives once, in ``configs/scenarios/``
 (``_common.toml`` and the scenario files), beside a comment that says where it comes from (the
 paper's Table 1, ``../shared/notes/anchors.md``, or a documented departure).
@@ -9,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 GRAVITY_MPS2 = 9.80665
 
@@ -16,6 +20,10 @@ GRAVITY_MPS2 = 9.80665
 @dataclass(frozen=True, slots=True)
 class AircraftParams:
     """Rigid aircraft, longitudinal motion only."""
+
+    POSITIVE: ClassVar[frozenset[str]] = frozenset({
+        "braked_load_fraction", "braked_wheels", "mass_kg"})
+    FRACTIONS: ClassVar[frozenset[str]] = frozenset({"braked_load_fraction"})
 
     mass_kg: float
     """Landing mass [kg] (paper Table 1: 5000 kg)."""
@@ -57,6 +65,8 @@ class AircraftParams:
 class WheelParams:
     """One braked main wheel and its tyre."""
 
+    POSITIVE: ClassVar[frozenset[str]] = frozenset({"inertia_kgm2", "radius_m"})
+
     radius_m: float
     """Effective rolling radius R [m] (paper Table 1)."""
     inertia_kgm2: float
@@ -73,6 +83,11 @@ class EmaParams:
     ``docs/plant.md`` section 2) are ``gear_ratio``, ``gear_efficiency``,
     ``torque_per_force_m`` and ``current_limit_a``.
     """
+
+    POSITIVE: ClassVar[frozenset[str]] = frozenset({
+        "current_limit_a", "disc_stiffness_npm", "gear_efficiency", "gear_ratio",
+        "rotor_inertia_kgm2", "screw_lead_m", "torque_constant_nmpa", "torque_per_force_m"})
+    FRACTIONS: ClassVar[frozenset[str]] = frozenset({"gear_efficiency"})
 
     torque_constant_nmpa: float
     """Motor torque constant K_T [N m/A] (paper Table 1)."""
@@ -115,6 +130,9 @@ class EmaParams:
 class SensorParams:
     """Sensor models; all noise is drawn from the run's seeded generator."""
 
+    POSITIVE: ClassVar[frozenset[str]] = frozenset({
+        "encoder_counts_per_rev", "ground_speed_rate_hz"})
+
     encoder_counts_per_rev: int
     """Wheel-speed encoder resolution [counts/rev]."""
     ground_speed_rate_hz: float
@@ -156,6 +174,11 @@ class Runway:
 
 @dataclass(frozen=True, slots=True)
 class InitialConditions:
+    """Where the landing starts."""
+
+    POSITIVE: ClassVar[frozenset[str]] = frozenset({"speed_mps"})
+    FRACTIONS: ClassVar[frozenset[str]] = frozenset({"wheel_slip"})
+
     speed_mps: float
     """Aircraft ground speed at touchdown [m/s] (paper: 87 m/s)."""
     wheel_slip: float | None

@@ -12,12 +12,13 @@ mu-split is written). An extending file's ``runway`` replaces the base's; tables
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from plant_emulator.friction import SURFACES
+from plant_emulator.friction import SURFACES, make_law
 from plant_emulator.params import (
     AircraftParams,
     DisturbanceParams,
@@ -80,10 +81,29 @@ def _build(cls: type, table: dict[str, Any], where: str) -> Any:
     if unknown or missing:
         raise ConfigError(f"{where}: unknown key(s) {unknown or 'none'}; "
                           f"missing key(s) {missing or 'none'}")
+    for field in dataclasses.fields(cls):
+        _check_number(field.name, str(field.type), table[field.name], cls, where)
     try:
         return cls(**table)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{where}: {e}") from None
+
+
+def _check_number(name: str, kind: str, value: Any, cls: type, where: str) -> None:
+    """A numeric parameter is a finite number >= 0, > 0 if ``cls.POSITIVE`` names it and
+    <= 1 if ``cls.FRACTIONS`` does (a NaN mass hung the simulator, a negative one crashed it)."""
+    if kind not in ("float", "int", "float | None") or (value is None and "None" in kind):
+        return
+    if isinstance(value, bool) or not isinstance(value, int if kind == "int" else (int, float)):
+        raise ConfigError(f"{where}: {name} = {value!r} is not "
+                          f"{'an integer' if kind == 'int' else 'a number'}")
+    positive = name in getattr(cls, "POSITIVE", ())
+    fraction = name in getattr(cls, "FRACTIONS", ())
+    if not (math.isfinite(value) and value >= 0.0 and (value > 0.0 or not positive)
+            and (value <= 1.0 or not fraction)):
+        bound = {(False, False): ">= 0", (True, False): "> 0", (False, True): "in [0, 1]",
+                 (True, True): "in (0, 1]"}[(positive, fraction)]
+        raise ConfigError(f"{where}: {name} = {value!r} must be finite and {bound}")
 
 
 def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
@@ -111,7 +131,13 @@ def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
             raise ConfigError(f"{here}: unknown key(s) {sorted(e)}")
         if any(not isinstance(w, int) or not 0 <= w < n_wheels for w in wheels):
             raise ConfigError(f"{here}: wheels must be indices in 0..{n_wheels - 1}")
+        if not (math.isfinite(start) and start >= 0.0):
+            raise ConfigError(f"{here}: start_m = {start!r} must be finite and >= 0")
         patch = FrictionPatch(start, surface, model, (*map(float, coefficients), c4))
+        try:
+            make_law(model, patch.coefficients)   # the law's own checks, at load time
+        except ConfigError as e:
+            raise ConfigError(f"{here}: {e}") from None
         for w in wheels:
             per_wheel[w].append(patch)
     for w, patches in enumerate(per_wheel):
@@ -156,6 +182,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         )
     except KeyError as missing:
         raise ConfigError(f"{where}: missing {missing}") from None
+    for name, value in (("plant_rate_hz", plant.plant_rate_hz), ("controller_rate_hz", rate),
+                        ("max_time_s", scenario.max_time_s)):
+        if not (math.isfinite(value) and value > 0.0):
+            raise ConfigError(f"{where}: {name} = {value!r} must be finite and > 0")
     _check_controller_rate(plant.plant_rate_hz, rate, where)
     if plant.plant_rate_hz < 2000.0:
         raise ConfigError(f"{where}: plant_rate_hz must be at least 2000 (got "

@@ -45,6 +45,19 @@ def test_mu_split_gives_each_wheel_its_own_runway() -> None:
     ('extends = "_common.toml"\n[[runway]]\nstart_m = 5\nsurface = "ice"\n', "starting at 0 m"),
     ('extends = "_common.toml"\nslip_reference = "fixed:2"\n', "(0, 0.5)"),
     ("name = \n", "scenario"),
+    ('extends = "_common.toml"\n[aircraft]\nmass_kg = -5000.0\n',
+     "[aircraft]: mass_kg = -5000.0 must be finite and > 0"),
+    ('extends = "_common.toml"\n[wheel]\ninertia_kgm2 = nan\n', "inertia_kgm2 = nan must be"),
+    ('extends = "_common.toml"\n[ema]\ngear_efficiency = 1.5\n', "must be finite and in (0, 1]"),
+    ('extends = "_common.toml"\n[sensors]\nground_speed_rate_hz = -1.0\n',
+     "ground_speed_rate_hz = -1.0 must be finite and > 0"),
+    ('extends = "_common.toml"\n[aircraft]\nbraked_wheels = 2.5\n', "is not an integer"),
+    ('extends = "_common.toml"\n[wheel]\nradius_m = "big"\n', "radius_m = 'big' is not a number"),
+    ('extends = "_common.toml"\nmax_time_s = nan\n', "max_time_s = nan must be finite and > 0"),
+    ('extends = "_common.toml"\n[[runway]]\nstart_m = nan\nsurface = "ice"\n',
+     "start_m = nan must be finite"),
+    ('extends = "_common.toml"\n[[runway]]\nstart_m = 0\nsurface = "x"\n'
+     'coefficients = [1.0, -2.0, 0.1]\n', "#1: Burckhardt coefficients must be"),
 ])
 def test_bad_scenario_files_give_clear_errors(tmp_path: Path, text: str, fragment: str) -> None:
     common = (Path(__file__).resolve().parents[2] / "configs/scenarios/_common.toml").read_text()
