@@ -9,6 +9,7 @@ file. Every field is set in the file; the dataclasses have no defaults, so
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tomllib
 from dataclasses import dataclass
@@ -131,7 +132,7 @@ def _section(cls: type, data: dict[str, Any], name: str, path: Path) -> Any:
         kind = str(fields[key].type)
         try:
             if kind == "float":
-                if isinstance(value, bool):
+                if isinstance(value, bool) or not math.isfinite(float(value)):
                     raise TypeError
                 values[key] = float(value)
             elif kind == "int":
@@ -149,7 +150,19 @@ def _section(cls: type, data: dict[str, Any], name: str, path: Path) -> Any:
                     raise TypeError
                 values[key] = value
         except (TypeError, ValueError):
-            raise ConfigError(f"{path} [{name}] {key} = {value!r}: expected {kind}") from None
+            expected = "a finite float" if kind == "float" else kind
+            raise ConfigError(f"{path} [{name}] {key} = {value!r}: expected {expected}") \
+                from None
+    if cls is NominalModel:
+        # The controller's model of the aircraft: every value a physical size or rate.
+        non_negative = {"axle_friction_nmps", "viscous_damping_nmps"}
+        for key, value in values.items():
+            ok = value >= 0.0 if key in non_negative else value > 0.0
+            bound = ">= 0" if key in non_negative else "> 0"
+            if key == "gear_efficiency":
+                ok, bound = ok and value <= 1.0, "in (0, 1]"
+            if not ok:
+                raise ConfigError(f"{path} [model] {key} = {table[key]!r}: must be {bound}")
     return cls(**values)
 
 

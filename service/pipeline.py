@@ -22,6 +22,7 @@ whatever the controller asks, and the controller is not stepped [locked-wheel pr
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -89,9 +90,21 @@ class PipelineConfig:
             raise ConfigError(f"{path} [pipeline]: missing {missing or 'nothing'}, "
                               f"unknown {unknown or 'nothing'}")
         try:
-            return cls(**{n: float(table[n]) for n in names})
+            cfg = cls(**{n: float(table[n]) for n in names})
         except (TypeError, ValueError) as e:
             raise ConfigError(f"{path} [pipeline]: {e}") from None
+        for name in names:
+            value = getattr(cfg, name)
+            if name == "release_current_a":
+                ok, bound = value < 0.0, "< 0 (a negative command is the EMA's RELEASE)"
+            elif name == "ground_speed_gain":
+                ok, bound = 0.0 < value <= 1.0, "in (0, 1]"
+            else:
+                ok, bound = value >= 0.0, ">= 0"
+            if not (math.isfinite(value) and ok):
+                raise ConfigError(f"{path} [pipeline] {name} = {table[name]!r}: must be "
+                                  f"finite and {bound}")
+        return cfg
 
 
 class ReferenceSpeedEstimator:

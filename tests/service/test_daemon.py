@@ -195,6 +195,15 @@ def test_settings_override_the_file_and_are_checked_like_it() -> None:
     for setting, message in (("can.chanel=x", "has no key 'chanel'; known: channel"),
                              ("loop.rate_hz=fast", "expected a float like the file's 500.0"),
                              ("loop.rate_hz=5", "rate_hz = 5: must lie in 50..2000"),
+                             ("pipeline.cutoff_speed_mps=nan",
+                              "cutoff_speed_mps = nan: must be finite and >= 0"),
+                             ("pipeline.release_current_a=0.0",
+                              "release_current_a = 0.0: must be finite and < 0"),
+                             ("pipeline.ground_speed_gain=1.5", "must be finite and in (0, 1]"),
+                             ("model.wheel_radius_m=inf",
+                              "wheel_radius_m = inf: expected a finite float"),
+                             ("model.wheel_radius_m=-0.3", "wheel_radius_m = -0.3: must be > 0"),
+                             ("model.gear_efficiency=1.2", "must be in (0, 1]"),
                              ("wheels.x=1", "unknown table [wheels]"),
                              ("rate_hz", "expected SECTION.KEY=VALUE")):
         with pytest.raises(ConfigError, match=re.escape(message)):
