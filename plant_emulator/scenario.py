@@ -12,7 +12,6 @@ mu-split is written). An extending file's ``runway`` replaces the base's; tables
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +29,7 @@ from plant_emulator.params import (
     SensorParams,
     WheelParams,
 )
-from service.controllers.base import ConfigError, SlipReference
+from service.controllers.base import ConfigError, SlipReference, check_number_range
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
 
@@ -91,19 +90,16 @@ def _build(cls: type, table: dict[str, Any], where: str) -> Any:
 
 def _check_number(name: str, kind: str, value: Any, cls: type, where: str) -> None:
     """A numeric parameter is a finite number >= 0, > 0 if ``cls.POSITIVE`` names it and
-    <= 1 if ``cls.FRACTIONS`` does (a NaN mass hung the simulator, a negative one crashed it)."""
+    <= 1 if ``cls.FRACTIONS`` does (a negative mass or a NaN inertia raised a traceback, a
+    negative GNSS rate hung the simulator)."""
     if kind not in ("float", "int", "float | None") or (value is None and "None" in kind):
         return
     if isinstance(value, bool) or not isinstance(value, int if kind == "int" else (int, float)):
         raise ConfigError(f"{where}: {name} = {value!r} is not "
                           f"{'an integer' if kind == 'int' else 'a number'}")
-    positive = name in getattr(cls, "POSITIVE", ())
-    fraction = name in getattr(cls, "FRACTIONS", ())
-    if not (math.isfinite(value) and value >= 0.0 and (value > 0.0 or not positive)
-            and (value <= 1.0 or not fraction)):
-        bound = {(False, False): ">= 0", (True, False): "> 0", (False, True): "in [0, 1]",
-                 (True, True): "in (0, 1]"}[(positive, fraction)]
-        raise ConfigError(f"{where}: {name} = {value!r} must be finite and {bound}")
+    check_number_range(f"{where}: {name} = ", value,
+                       positive=name in getattr(cls, "POSITIVE", ()),
+                       fraction=name in getattr(cls, "FRACTIONS", ()))
 
 
 def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
@@ -131,8 +127,7 @@ def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
             raise ConfigError(f"{here}: unknown key(s) {sorted(e)}")
         if any(not isinstance(w, int) or not 0 <= w < n_wheels for w in wheels):
             raise ConfigError(f"{here}: wheels must be indices in 0..{n_wheels - 1}")
-        if not (math.isfinite(start) and start >= 0.0):
-            raise ConfigError(f"{here}: start_m = {start!r} must be finite and >= 0")
+        check_number_range(f"{here}: start_m = ", start)
         patch = FrictionPatch(start, surface, model, (*map(float, coefficients), c4))
         try:
             make_law(model, patch.coefficients)   # the law's own checks, at load time
@@ -184,8 +179,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ConfigError(f"{where}: missing {missing}") from None
     for name, value in (("plant_rate_hz", plant.plant_rate_hz), ("controller_rate_hz", rate),
                         ("max_time_s", scenario.max_time_s)):
-        if not (math.isfinite(value) and value > 0.0):
-            raise ConfigError(f"{where}: {name} = {value!r} must be finite and > 0")
+        check_number_range(f"{where}: {name} = ", value, positive=True)
     _check_controller_rate(plant.plant_rate_hz, rate, where)
     if plant.plant_rate_hz < 2000.0:
         raise ConfigError(f"{where}: plant_rate_hz must be at least 2000 (got "

@@ -10,13 +10,18 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from service.controllers.base import ConfigError, NominalModel, SlipReference, WheelController
+from service.controllers.base import (
+    ConfigError,
+    NominalModel,
+    SlipReference,
+    WheelController,
+    check_number_range,
+)
 
 CONTROLLERS: dict[str, tuple[str, str]] = {
     "adaptive-optimal": ("service.controllers.adaptive_optimal", "AdaptiveOptimalController"),
@@ -72,12 +77,9 @@ def load_gains(name: str, overrides: Mapping[str, Any] | None = None,
         except (TypeError, ValueError):
             raise ConfigError(f"controller {name!r}: gain {key}={value!r} is not a number") \
                 from None
-        if isinstance(number, bool) or not isinstance(number, (int, float)):
-            continue
-        if not math.isfinite(number) or number < 0.0 or (key in positive and number == 0.0):
-            bound = "> 0" if key in positive else ">= 0"
-            raise ConfigError(f"controller {name!r}: gain {key}={value!r} must be finite "
-                              f"and {bound}")
+        if isinstance(number, (int, float)) and not isinstance(number, bool):
+            check_number_range(f"controller {name!r}: gain {key}=", number,
+                               positive=key in positive)
     return cls.Gains(**values)
 
 
