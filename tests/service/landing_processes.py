@@ -4,7 +4,9 @@ or the vcan VM (socketcan); it prints one JSON object: the emulator's result and
 exit status and log.
 
     python tests/service/landing_processes.py OUT_DIR SCENARIO CAN_INTERFACE CAN_CHANNEL RATE_HZ \
-        EMULATOR_TIMEOUT_S
+        EMULATOR_TIMEOUT_S [SECTION.KEY=VALUE ...]
+
+Settings after the timeout are passed to the service as ``--set``.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ def main() -> int:
     fifo = 40 if os.geteuid() == 0 else 0
     settings = [f"mavlink.connection=udpin:127.0.0.1:{port}", f"can.interface={interface}",
                 f"can.channel={channel}", f"loop.rate_hz={float(rate)}",
-                f"loop.sched_fifo_priority={fifo}"]
+                f"loop.sched_fifo_priority={fifo}", *sys.argv[7:]]
     notify = out / "notify"
     ready = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     ready.bind(str(notify))

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import shutil
@@ -34,9 +35,9 @@ def _has_vcan() -> bool:
 
 
 def _landing(cmd_prefix: list[str], out: Path, interface: str, channel: str, rate_hz: int,
-             timeout_s: float, scenario: str = "dry") -> dict:
+             timeout_s: float, scenario: str = "dry", settings: tuple[str, ...] = ()) -> dict:
     script = f"{sys.executable} {HERE / 'landing_processes.py'} {out} {scenario} {interface} " \
-             f"{channel} {rate_hz} {timeout_s - 60}"
+             f"{channel} {rate_hz} {timeout_s - 60} {' '.join(settings)}"
     r = subprocess.run([*cmd_prefix, "sh", "-c", script], capture_output=True, text=True,
                        timeout=timeout_s, check=False)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -70,6 +71,14 @@ def test_dry_landing_across_processes_on_udp_multicast(tmp_path: Path) -> None:
     assert loss.complete and len(msgs[TOPIC_LOOP]) > 1000
 
 
+VM_STALENESS_SETTINGS = ("mavlink.max_wheel_speed_age_s=0.5", "mavlink.max_ground_speed_age_s=3.0",
+                         "mavlink.ground_speed_coast_s=10.0", "can.max_status_age_loops=50.0")
+"""Wall-clock staleness bounds 5-10x the product's for the VM. There the emulator ran 15 s of
+landing in 128 s of wall time: its 100 Hz wheel speed came about every 85 ms, older than the
+50 ms bound, so both wheels sat in FAULT from the first loop to the last and were never
+commanded to brake (3 of 5 runs of this test in one hour)."""
+
+
 @pytest.mark.vcan
 @pytest.mark.skipif(not _has_vcan(), reason="no vcan0 (no SocketCAN in this kernel)")
 def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
@@ -91,7 +100,8 @@ def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
     scenario = tmp_path / "dry-15s.toml"
     scenario.write_text(f'extends = "{SCENARIOS / "dry.toml"}"\nname = "dry-15s"\n'
                         "max_time_s = 15.0\n")
-    result = _landing([], tmp_path, "socketcan", "vcan0", 100, 420, scenario=str(scenario))
+    result = _landing([], tmp_path, "socketcan", "vcan0", 100, 420, scenario=str(scenario),
+                      settings=VM_STALENESS_SETTINGS)
     e = result["emulator"]
     rejects = e["command_rejects"]
     print(f"\nvcan0: {e['commands_accepted']} commands accepted, {rejects['stale']} stale, "
@@ -116,4 +126,7 @@ def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
         assert len(fresh) > 10, f"wheel {w}: {len(fresh)} loops with a fresh EMA status"
         assert any(x["clamp_force_n"] is not None for x in fresh)
         assert any(x["current_cmd_a"] is not None and x["current_cmd_a"] > 0.0 for x in wheel), \
-            f"wheel {w} was never commanded to brake"
+            f"wheel {w} was never commanded to brake; modes " \
+            f"{collections.Counter(x['mode'] for x in wheel)}; aircraft modes " \
+            f"{collections.Counter(r['aircraft'].get('mode') for r in records)}; events " \
+            f"{[m.data['text'] for m in msgs[TOPIC_EVENT]][:8]}"
