@@ -143,6 +143,7 @@ def _cmd_service(args: argparse.Namespace) -> int:
 
 def _cmd_emulator(args: argparse.Namespace) -> int:
     from plant_emulator.faults import FaultInjector, load_faults
+    from plant_emulator.node import EmulatorSettings
     from plant_emulator.scenario import load_scenario
     from service.daemon import read_signing_key
     from service.runner import emulator_node
@@ -151,9 +152,15 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
     faults = FaultInjector(load_faults(args.faults) if args.faults else (), args.seed)
     key = read_signing_key(args.signing_key_file) if args.signing_key_file else None
     nodes = tuple(range(scenario.plant.aircraft.braked_wheels))
+    timeout = {}
+    if args.command_timeout_s is not None:
+        if not args.command_timeout_s > 0.0:
+            raise ConfigError(f"--command-timeout-s {args.command_timeout_s}: must be > 0")
+        timeout = {"command_timeout_s": args.command_timeout_s}
+    settings = EmulatorSettings(rate_hz=args.rate_hz, nodes=nodes,
+                                sched_fifo_priority=args.sched_fifo_priority, **timeout)
     node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
-                                args.rate_hz, nodes, args.seed, args.sched_fifo_priority, key,
-                                faults)
+                                settings, args.seed, key, faults)
     def progress(t_s: float, speed_mps: float) -> None:
         print(f"emulator: t = {t_s:6.1f} s  v = {speed_mps:5.1f} m/s", file=sys.stderr,
               flush=True)
@@ -291,6 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--can-channel", default="vcan0", help="python-can channel")
     emu.add_argument("--rate-hz", type=float, default=500.0,
                      help="tick rate: CAN status and wheel distance per tick (default 500)")
+    emu.add_argument("--command-timeout-s", type=float, metavar="S",
+                     help="each EMA releases on its own when no valid command came for this "
+                          "long (default: 20 ms, the requirement this project puts to the EMA, "
+                          "docs/reliability.md); raise it only for a service run below 50 Hz")
     emu.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     emu.add_argument("--sched-fifo-priority", type=int, default=0, metavar="1..99",
                      help="run the emulator loop SCHED_FIFO (needs CAP_SYS_NICE; default off)")

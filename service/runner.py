@@ -69,14 +69,12 @@ def emulator_endpoint(signing_key: bytes | None) -> mc.MavlinkEndpoint:
 
 
 def emulator_node(scenario: Scenario, mavlink: str, can_interface: str, can_channel: str,
-                  rate_hz: float, nodes: tuple[int, ...], seed: int, sched_fifo_priority: int = 0,
-                  signing_key: bytes | None = None, faults: FaultInjector | None = None
+                  settings: EmulatorSettings, seed: int, signing_key: bytes | None = None,
+                  faults: FaultInjector | None = None
                   ) -> tuple[EmulatorNode, Callable[[], None]]:
     link = MavlinkLink(mavlink, emulator_endpoint(signing_key))
     bus = open_can_bus(can_interface, can_channel)
-    node = EmulatorNode(scenario, link, bus, EmulatorSettings(
-        rate_hz=rate_hz, nodes=nodes, sched_fifo_priority=sched_fifo_priority), seed=seed,
-        faults=faults)
+    node = EmulatorNode(scenario, link, bus, settings, seed=seed, faults=faults)
 
     def close() -> None:
         bus.shutdown()
@@ -133,8 +131,9 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # two real-time loops share this interpreter
     service = Service(cfg, links, bus, out_dir, status=progress)
     node, close_node = emulator_node(scenario, f"udpout:127.0.0.1:{port}", "virtual",
-                                     cfg.can.channel, cfg.loop.rate_hz, cfg.can.nodes, seed,
-                                     fifo)
+                                     cfg.can.channel, EmulatorSettings(
+                                         rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes,
+                                         sched_fifo_priority=fifo), seed)
     progress(f"ground station: connect to the service with `mavproxy.py --master=udpout:"
              f"127.0.0.1:{gcs_port} --target-system {cfg.mavlink.system_id} --target-component "
              f"{cfg.mavlink.component_id}` (pymavlink: mavutil.mavlink_connection("

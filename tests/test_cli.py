@@ -47,6 +47,8 @@ def test_sim_summary_is_readable(capsys: pytest.CaptureFixture[str]) -> None:
     (["sim", "--controller", "bang-bang", "--slip-reference", "fixed:0.1", "--set",
       "actuator_lag_s=0"], "actuator_lag_s=0.0 must be finite and > 0"),
     (["bench", "--only", "warp"], "unknown benchmark"),
+    (["emulator", "--can-interface", "virtual", "--command-timeout-s", "0"],
+     "--command-timeout-s 0.0: must be > 0"),
 ])
 def test_errors_are_one_clear_line_and_exit_2(argv: list[str], message: str,
                                                capsys: pytest.CaptureFixture[str]) -> None:

@@ -3,7 +3,8 @@
 - udp_multicast CAN inside a private network namespace that has only loopback (needs root:
   ``unshare -n``); nothing leaves the namespace.
 - socketcan on vcan0 where the kernel has it (the ``vcan`` marker; CI runs these inside
-  ``../shared/tools/vcan-vm`` at 100 Hz, as the VM is about 10x slower).
+  ``../shared/tools/vcan-vm``, the emulator at 100 Hz and the service at 50 Hz, as the VM is
+  10-30x slower).
 """
 
 from __future__ import annotations
@@ -35,9 +36,9 @@ def _has_vcan() -> bool:
 
 
 def _landing(cmd_prefix: list[str], out: Path, interface: str, channel: str, rate_hz: int,
-             timeout_s: float, scenario: str = "dry", settings: tuple[str, ...] = ()) -> dict:
+             timeout_s: float, scenario: str = "dry", options: tuple[str, ...] = ()) -> dict:
     script = f"{sys.executable} {HERE / 'landing_processes.py'} {out} {scenario} {interface} " \
-             f"{channel} {rate_hz} {timeout_s - 60} {' '.join(settings)}"
+             f"{channel} {rate_hz} {timeout_s - 60} {' '.join(options)}"
     r = subprocess.run([*cmd_prefix, "sh", "-c", script], capture_output=True, text=True,
                        timeout=timeout_s, check=False)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -71,21 +72,29 @@ def test_dry_landing_across_processes_on_udp_multicast(tmp_path: Path) -> None:
     assert loss.complete and len(msgs[TOPIC_LOOP]) > 1000
 
 
-VM_STALENESS_SETTINGS = ("mavlink.max_wheel_speed_age_s=0.5", "mavlink.max_ground_speed_age_s=3.0",
-                         "mavlink.ground_speed_coast_s=10.0", "can.max_status_age_loops=50.0")
-"""Wall-clock staleness bounds 5-10x the product's for the VM. There the emulator ran 15 s of
-landing in 128 s of wall time: its 100 Hz wheel speed came about every 85 ms, older than the
-50 ms bound, so both wheels sat in FAULT from the first loop to the last and were never
-commanded to brake (3 of 5 runs of this test in one hour)."""
+VM_OPTIONS = ("--set", "loop.rate_hz=50.0", "--set", "loop.sched_fifo_priority=0",
+              "--set", "mavlink.max_wheel_speed_age_s=0.5",
+              "--set", "mavlink.max_ground_speed_age_s=3.0",
+              "--set", "mavlink.ground_speed_coast_s=10.0",
+              "--set", "can.max_status_age_loops=25.0", "--command-timeout-s", "0.1")
+"""The service in the VM: a 50 Hz loop (the slowest it accepts) on SCHED_OTHER, and
+wall-clock staleness bounds 5-10x the product's (0.5 s for wheel speed and the EMA status);
+the emulated EMAs hold a command for 100 ms, five of the service's periods. At 100 Hz on
+SCHED_FIFO the loop's compute took 12.6 ms (median) against its 10 ms period, so the control
+thread (98.5 s of CPU) and the log writer (66 s) took the vCPUs from the receive threads (3 s
+each): the service accepted 278 of about 3000 status frames, and both wheels sat in FAULT
+(faults 0x7) from the first second to the end, never commanded to brake (3 of 5 runs in one
+hour, and CI). The emulator keeps its SCHED_FIFO: the plant must not be starved."""
 
 
 @pytest.mark.vcan
 @pytest.mark.skipif(not _has_vcan(), reason="no vcan0 (no SocketCAN in this kernel)")
 def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
-    """Function, not timing: over real SocketCAN at 100 Hz, EMA status frames reach the service
-    and none fails a content check (CRC, DLC, range, id, node), each wheel's status reaches the
-    control loop, the service commands every wheel, every command passes the emulator's content
-    checks, and the service exits cleanly with a complete log. How many loops see a fresh status
+    """Function, not timing: over real SocketCAN (the emulator at 100 Hz, the service at 50 Hz:
+    ``VM_OPTIONS``), EMA status frames reach the service and none fails a content check (CRC,
+    DLC, range, id, node), each wheel's status reaches the control loop, the service commands
+    every wheel, every command passes the emulator's content checks, and the service exits
+    cleanly with a complete log. How many loops see a fresh status
     is timing, and the VM's varies: 84 loops for one wheel in one CI run, hundreds in others.
     So are the emulator's stale and counter-jump rejects: a command the late emulator reads
     after its age bound, or one the stalled service never sent (79 and 2 in one CI run, 0 in
@@ -101,7 +110,7 @@ def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
     scenario.write_text(f'extends = "{SCENARIOS / "dry.toml"}"\nname = "dry-15s"\n'
                         "max_time_s = 15.0\n")
     result = _landing([], tmp_path, "socketcan", "vcan0", 100, 420, scenario=str(scenario),
-                      settings=VM_STALENESS_SETTINGS)
+                      options=VM_OPTIONS)
     e = result["emulator"]
     rejects = e["command_rejects"]
     print(f"\nvcan0: {e['commands_accepted']} commands accepted, {rejects['stale']} stale, "
@@ -114,6 +123,10 @@ def test_landing_traffic_on_socketcan_vcan0(tmp_path: Path) -> None:
     msgs, loss = read_log(log)
     assert loss.complete and len(msgs[TOPIC_LOOP]) > 100
     (counters,) = [m.data["text"] for m in msgs[TOPIC_EVENT] if m.data["source"] == "counters"]
+    cpu = [m.data["text"] for m in msgs[TOPIC_EVENT] if m.data["source"] == "cpu"]
+    compute_us = sorted(m.data["loop"]["compute_us"] for m in msgs[TOPIC_LOOP])
+    print(f"service: {counters}; {cpu}; loop compute median "
+          f"{compute_us[len(compute_us) // 2]:.0f} us, max {compute_us[-1]:.0f} us")
     can = dict(item.split("=") for item in counters.split() if item.startswith("can_"))
     assert int(can["can_accepted"]) > 200, counters
     for cause in ("bad_crc", "wrong_dlc", "out_of_range", "unknown_id", "unexpected_node"):
