@@ -45,6 +45,7 @@ def _landing(cmd_prefix: list[str], out: Path, interface: str, channel: str, rat
     result = json.loads(r.stdout.strip().splitlines()[-1])
     assert result["emulator_rc"] == 0, result["emulator_stderr"] + result["service_stderr"]
     assert result["service_rc"] == 0, result["service_stderr"]
+    assert "Traceback" not in result["service_stderr"], result["service_stderr"]
     return result
 
 
