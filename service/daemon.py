@@ -243,6 +243,11 @@ class Service:
             max_age_s=cfg.can.max_status_age_loops * self.period_s)
         self._cmd_counter = [0] * n
         self._stop = threading.Event()
+        """Set by ``stop()``: the control loop ends (and releases the brakes)."""
+        self._io_stop = threading.Event()
+        """Set by the control loop on its way out, after it read their CPU time: the receive
+        threads end. (They ended on ``_stop`` before, so the CPU time of a thread that had
+        already seen it went missing from the log: in 1 of 3 SIGTERM stops.)"""
         self._threads: list[threading.Thread] = []
         self._last_wheel_distance: Any = None
         self._seq = 0
@@ -307,7 +312,7 @@ class Service:
 
     # --- I/O threads -----------------------------------------------------------------------
     def _mavlink_rx(self, link: MavlinkLink) -> None:
-        while not self._stop.is_set():
+        while not self._io_stop.is_set():
             for msg in link.poll(0.05):
                 self._take_mavlink(link, msg)
 
@@ -397,7 +402,7 @@ class Service:
                 out.send(reply)
 
     def _can_rx(self) -> None:
-        while not self._stop.is_set():
+        while not self._io_stop.is_set():
             try:
                 msg = self.bus.recv(timeout=0.05)
             except can.CanError:
@@ -746,7 +751,7 @@ class Service:
             cpu = thread_cpu_s({"control": threading.current_thread(),
                                 "log_writer": self.log.writer_thread,
                                 **{t.name.split(" ")[0]: t for t in self._threads}})
-            self._stop.set()
+            self._io_stop.set()
             for t in self._threads:
                 t.join(timeout=1.0)
             # Final counters and per-thread CPU go to the log only (not STATUSTEXT), for

@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -225,8 +226,22 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
                              f"mavlink.connection=udpin:127.0.0.1:{port}", "--log-dir",
                              str(tmp_path / "logs")],
                             env=env, stderr=subprocess.PIPE, text=True)
+    sent = threading.Event()
+
+    def traffic() -> None:  # keeps the MAVLink receive thread busy until the service exits
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for _ in range(20_000):
+                if proc.poll() is not None:
+                    return
+                tx.sendto(b"\x00", ("127.0.0.1", port))
+                sent.set()
+                time.sleep(0.0005)
+
+    sender = threading.Thread(target=traffic, daemon=True)
     try:
         assert b"READY=1" in sock.recv(256)
+        sender.start()
+        assert sent.wait(5.0)
         time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=10)
@@ -234,6 +249,7 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
         sock.close()
+        sender.join(timeout=15.0)
     assert proc.returncode == 0, err
     assert "brakes released" in err
     (log,) = list((tmp_path / "logs").glob("*.mcap"))
@@ -243,6 +259,11 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
                       if m.data["source"] == "service"]
     assert service_events[-1].startswith("uavbrake stopping: brakes released")
     assert len(msgs[TOPIC_LOOP]) > 50
+    # Every thread's CPU time, read while it still ran (a receive thread that had already seen
+    # the stop went missing, in 1 of 3 stops).
+    (cpu,) = [m.data["text"] for m in msgs[TOPIC_EVENT] if m.data["source"] == "cpu"]
+    assert set(dict(item.split("=") for item in cpu.split()[1:])) == {
+        "control", "log_writer", "can-rx", "mavlink-rx"}, cpu
 
 
 def test_log_rotates_past_max_file_bytes_and_every_file_is_complete(
