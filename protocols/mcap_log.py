@@ -24,10 +24,8 @@ degrades logging: writing stops, ``health()`` says why, and the caller never see
 from __future__ import annotations
 
 import contextlib
-import enum
 import io
 import json
-import math
 import os
 import queue
 import threading
@@ -38,6 +36,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import orjson
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
@@ -73,36 +72,12 @@ def load_schema(topic: str) -> dict[str, Any]:
     return json.loads(resources.files("protocols").joinpath(filename).read_text("utf-8"))
 
 
-def _json_default(value: Any) -> Any:
-    # numpy scalars and arrays, and enums whose value is not already JSON
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, enum.Enum):
-        return value.name
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
-def _finite_only(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite_only(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite_only(v) for v in value]
-    if hasattr(value, "tolist"):
-        return _finite_only(value.tolist())
-    return value
-
-
 def encode_record(record: Any) -> bytes:
-    """Compact JSON of ``record``; NaN and inf become null (JSON has neither, and Foxglove's
-    parser rejects a file's message that contains them). TypeError if not serialisable."""
-    try:
-        text = json.dumps(record, separators=(",", ":"), allow_nan=False, default=_json_default)
-    except ValueError:
-        text = json.dumps(_finite_only(record), separators=(",", ":"), allow_nan=False,
-                          default=_json_default)
-    return text.encode("utf-8")
+    """Compact JSON of ``record`` (orjson); NaN and inf become null (JSON has neither, and
+    Foxglove's parser rejects a file's message that contains them), numpy arrays and scalars
+    become lists and numbers, an enum its value. TypeError (``orjson.JSONEncodeError``) if not
+    serialisable."""
+    return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 @dataclass(frozen=True, slots=True)
@@ -502,7 +477,7 @@ class _Recovery:
         data: Any = message.data
         if channel.message_encoding == "json":
             try:
-                data = json.loads(message.data)
+                data = orjson.loads(message.data)
             except ValueError:
                 self.undecodable += 1
                 self.note(f"bad JSON on {channel.topic}")

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import gc
 import io
-import json
 import multiprocessing
 import os
 import struct
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
@@ -312,7 +312,7 @@ def _decode_spans(path: str, spans: list[tuple[int, int]], topics: dict[int, str
         for offset, length in spans:
             for channel, log_time, payload in _chunk_messages(f, offset, length):
                 topic = topics[channel]
-                data = json.loads(payload.decode("utf-8"))
+                data = orjson.loads(payload)
                 if topic == TOPIC_LOOP:
                     loops.append(data)
                 else:
@@ -340,7 +340,7 @@ def _read_intact(path: Path, progress: Progress | None, workers: int | None
     first = None
     with path.open("rb") as f:
         for off, ln in spans:
-            first = next((json.loads(p) for cid, _, p in _chunk_messages(f, off, ln)
+            first = next((orjson.loads(p) for cid, _, p in _chunk_messages(f, off, ln)
                           if topics[cid] == TOPIC_LOOP), None)
             if first is not None:
                 break

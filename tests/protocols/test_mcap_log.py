@@ -13,6 +13,7 @@ from typing import Any
 
 import can
 import jsonschema
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
@@ -102,6 +103,17 @@ def test_non_finite_numbers_become_null_and_still_conform() -> None:
     assert back["aircraft"]["speed_mps"] is None
     assert back["wheels"][0]["controller"]["theta_hat_0"] is None
     jsonschema.Draft202012Validator(load_schema(TOPIC_LOOP)).validate(back)
+
+
+def test_numpy_values_are_numbers_and_lists_and_an_unknown_type_is_a_type_error() -> None:
+    record = loop_record(1)
+    record["wheels"][0]["controller"]["theta_hat_0"] = np.float64(np.nan)
+    record["wheels"][0]["controller"]["gram"] = np.array([[1.5, np.inf], [0.25, 2.0]])
+    back = json.loads(encode_record(record))
+    assert back["wheels"][0]["controller"]["theta_hat_0"] is None
+    assert back["wheels"][0]["controller"]["gram"] == [[1.5, None], [0.25, 2.0]]
+    with pytest.raises(TypeError):
+        encode_record({"t_s": object()})
 
 
 def test_written_file_reads_back_complete(intact: bytes) -> None:
