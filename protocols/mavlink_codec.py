@@ -502,6 +502,10 @@ class MavlinkEndpoint:
         """The next outgoing signing timestamp; persist it to never reuse one after a restart."""
         return self._mav.signing.timestamp
 
+    def advance_signing_timestamp(self, at_least: int) -> None:
+        """Sign from ``at_least`` on, if that is later than the next timestamp (never back)."""
+        self._mav.signing.timestamp = max(self._mav.signing.timestamp, at_least)
+
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Serialise ``msg`` (MAVLink 2, signed if configured) and advance the sequence number."""
         data = msg.pack(self._mav)

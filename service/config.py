@@ -61,6 +61,10 @@ class MavlinkConfig:
     signing_key_file: str
     """File holding the 32-byte signing key (raw or 64 hex chars); empty: no signing. It must
     be readable by the service user only (mode 0600 or stricter)."""
+    signing_timestamp_file: str
+    """File that keeps the outgoing signing timestamp across restarts (``service/
+    signing_store.py``); empty: each start signs from the wall clock, which reuses timestamps
+    when the clock starts behind the last run's (no real-time clock). Used only with a key."""
     max_ground_speed_age_s: float
     """Ground speed older than this is stale [s]; the reference speed then coasts on the
     accelerometer until ``ground_speed_coast_s``."""

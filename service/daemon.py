@@ -53,6 +53,7 @@ from service.pipeline import (
     WheelOutput,
     WheelSensors,
 )
+from service.signing_store import SigningStoreError, SigningTimestampStore
 from service.transports import MavlinkLink, frame_kind
 
 BRAKE_DEMAND_THRESHOLD = 0.05
@@ -238,6 +239,9 @@ class Service:
         self.pipeline = BrakePipeline(cfg.model, cfg.pipeline,
                                       lambda: cls(cfg.model, ref, self.params.gains), n)
         self._param_updates: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._pending_events: list[tuple[int, str, str]] = []
+        """(severity, text, source) said before the log was open; events when the loop starts."""
+        self._signing_store = self._start_signing_timestamps()
         self.validator = cc.FrameValidator(
             cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT},
             max_age_s=cfg.can.max_status_age_loops * self.period_s)
@@ -264,6 +268,42 @@ class Service:
         self.log: LogWriter | None = None
         self.log_paths: list[Path] = []
         self.started_s = clock_s()
+
+    def _start_signing_timestamps(self) -> SigningTimestampStore | None:
+        """With signing and ``signing_timestamp_file``: sign from above the last run's
+        reservation and reserve ahead before anything is sent (``service/signing_store.py``).
+        A file that cannot be parsed is reported and signing starts from the clock; one that
+        cannot be written is a ConfigError."""
+        path = self.cfg.mavlink.signing_timestamp_file
+        if not path or not any(link.endpoint.signing_enabled for link in self.links):
+            return None
+        store = SigningTimestampStore(Path(path))
+        try:
+            persisted = store.load()
+        except SigningStoreError as e:
+            persisted = None
+            text = f"{e}; signing from the clock"
+            self.status(text)
+            self._pending_events.append((dialect.MAV_SEVERITY_WARNING, text, "signing"))
+        start = max(link.endpoint.signing_timestamp for link in self.links)
+        if persisted is not None:
+            start = max(start, persisted + 1)
+        for link in self.links:
+            link.endpoint.advance_signing_timestamp(start)
+        try:
+            store.reserve(start)
+        except SigningStoreError as e:
+            raise ConfigError(str(e)) from None
+        return store
+
+    def _extend_signing_reservation(self) -> None:
+        store = self._signing_store
+        if store is None:
+            return
+        if store.error is not None:
+            self.event(dialect.MAV_SEVERITY_WARNING, f"{store.error}; retrying", "signing")
+            store.error = None
+        store.extend(max(link.endpoint.signing_timestamp for link in self.links))
 
     # --- lifecycle -----------------------------------------------------------------------
     def stop(self) -> None:
@@ -666,6 +706,9 @@ class Service:
                 set_thread_fifo(max(prio - 1, 1) if prio else 0, self.status, t.native_id)
         self.event(dialect.MAV_SEVERITY_INFO,
                    f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up")
+        for severity, text, source in self._pending_events:
+            self.event(severity, text, source)
+        self._pending_events.clear()
         self.notifier.notify("READY=1\nSTATUS=control loop running")
         period = self.period_s
         clock = self.clock_s
@@ -719,6 +762,7 @@ class Service:
                         link.send(hb)
                     next_heartbeat += 1.0
                     self._rotate_log_if_full()
+                    self._extend_signing_reservation()
                 end = clock()
                 compute_us = (time.perf_counter() - work_start_s) * 1e6
                 self.log.write_loop(self._record(

@@ -28,7 +28,8 @@ def test_systemd_analyze_verify_accepts_the_service_unit(tmp_path: Path) -> None
 def test_service_unit_has_what_the_daemon_needs() -> None:
     text = (SYSTEMD / "uavbrake.service").read_text()
     for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "RestrictRealtime=no",
-                 "AF_CAN", "CAP_SYS_NICE", "ProtectSystem=strict", "NoNewPrivileges=yes"):
+                 "AF_CAN", "CAP_SYS_NICE", "ProtectSystem=strict", "NoNewPrivileges=yes",
+                 "StateDirectory=uavbrake"):
         assert line in text
 
 

@@ -1,0 +1,161 @@
+"""The signing timestamp survives restarts: never reused, a crash and a clock behind included."""
+
+from __future__ import annotations
+
+import os
+import struct
+import time
+from pathlib import Path
+
+import pytest
+
+from protocols import mavlink_codec as mc
+from service.config import ServiceConfig, override
+from service.controllers.base import ConfigError
+from service.daemon import Service, make_links
+from service.signing_store import RESERVE_TICKS, SigningStoreError, SigningTimestampStore
+from service.transports import open_can_bus
+from tests.service.support import RunningService
+
+
+def _signed_config(cfg: ServiceConfig, tmp_path: Path, state: Path) -> ServiceConfig:
+    key = tmp_path / "signing.key"
+    key.write_bytes(os.urandom(32))
+    key.chmod(0o600)
+    return override(cfg, mavlink={"signing_key_file": str(key),
+                                  "signing_timestamp_file": str(state)})
+
+
+def _start(cfg: ServiceConfig, tmp_path: Path) -> tuple[Service, list[str]]:
+    """A Service built as ``run_service`` builds it (links from the config), not run."""
+    lines: list[str] = []
+    links = make_links(cfg)
+    bus = open_can_bus(cfg.can.interface, cfg.can.channel)
+    try:
+        return Service(cfg, links, bus, tmp_path / "logs", status=lines.append), lines
+    except ConfigError:
+        bus.shutdown()
+        for link in links:
+            link.close()
+        raise
+
+
+def _close(service: Service) -> None:
+    service.bus.shutdown()
+    for link in service.links:
+        link.close()
+
+
+def _sent_timestamp(frame: bytes) -> int:
+    """The signing timestamp of a signed MAVLink 2 frame (6 bytes before the signature)."""
+    low, high = struct.unpack("<IH", frame[-12:-6])
+    return low + (high << 32)
+
+
+def test_store_round_trips_and_rejects_garbage(tmp_path: Path) -> None:
+    store = SigningTimestampStore(tmp_path / "ts")
+    assert store.load() is None
+    store.reserve(1234)
+    assert store.load() == 1234 + RESERVE_TICKS == store.reserved_ticks
+    assert not (tmp_path / "ts.tmp").exists()
+    (tmp_path / "ts").write_text("12ab\n")
+    with pytest.raises(SigningStoreError, match="expected one integer"):
+        store.load()
+    (tmp_path / "ts").write_text("-5\n")
+    with pytest.raises(SigningStoreError, match="negative"):
+        store.load()
+    with pytest.raises(SigningStoreError, match="cannot write"):
+        SigningTimestampStore(tmp_path / "missing-dir" / "ts").reserve(1)
+
+
+def test_store_extends_only_within_half_the_reserve(tmp_path: Path) -> None:
+    store = SigningTimestampStore(tmp_path / "ts")
+    store.reserve(0)
+    assert store.extend(RESERVE_TICKS // 2) is None
+    t = store.extend(RESERVE_TICKS // 2 + 1)
+    assert t is not None
+    t.join(timeout=10.0)
+    assert store.load() == RESERVE_TICKS // 2 + 1 + RESERVE_TICKS and store.error is None
+    (tmp_path / "ts.tmp").mkdir()  # the temporary file cannot be made (even as root)
+    t = store.extend(store.reserved_ticks)
+    assert t is not None
+    t.join(timeout=10.0)
+    assert store.error is not None and "cannot write" in store.error
+    assert store.load() == RESERVE_TICKS // 2 + 1 + RESERVE_TICKS  # the old one still holds
+
+
+def test_a_restart_signs_above_everything_the_last_run_used(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    state = tmp_path / "signing-timestamp"
+    cfg = _signed_config(service_config, tmp_path, state)
+    first, _ = _start(cfg, tmp_path)
+    used = [_sent_timestamp(first.links[0].endpoint.pack(mc.build_heartbeat()))
+            for _ in range(50)]
+    assert used == sorted(set(used))
+    # No clean stop (a SIGKILL or a power cut): only the reservation made at the start is on
+    # disk, and it covers what was sent.
+    state_after_first = int(state.read_text())
+    assert state_after_first > max(used)
+    _close(first)
+    second, _ = _start(cfg, tmp_path)
+    for link in second.links:
+        assert link.endpoint.signing_timestamp == state_after_first + 1
+    assert _sent_timestamp(second.links[0].endpoint.pack(mc.build_heartbeat())) > max(used)
+    assert int(state.read_text()) == state_after_first + 1 + RESERVE_TICKS
+    _close(second)
+
+
+def test_a_clock_behind_the_reservation_does_not_reuse_timestamps(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    state = tmp_path / "signing-timestamp"
+    ahead = mc.signing_timestamp(time.time()) + 10**9  # the last run's clock was 3 h ahead
+    state.write_text(f"{ahead}\n")
+    service, _ = _start(_signed_config(service_config, tmp_path, state), tmp_path)
+    assert service.links[0].endpoint.signing_timestamp == ahead + 1
+    _close(service)
+
+
+def test_a_garbled_file_is_reported_and_signing_starts_from_the_clock(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    state = tmp_path / "signing-timestamp"
+    state.write_text("\x00\x00garbage")
+    before = mc.signing_timestamp(time.time())
+    service, lines = _start(_signed_config(service_config, tmp_path, state), tmp_path)
+    assert any("expected one integer" in line and "signing from the clock" in line
+               for line in lines), lines
+    assert service.links[0].endpoint.signing_timestamp >= before
+    assert int(state.read_text()) > before  # rewritten, valid
+    _close(service)
+
+
+def test_an_unwritable_timestamp_file_is_a_config_error(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    cfg = _signed_config(service_config, tmp_path, tmp_path / "no-such-dir" / "ts")
+    with pytest.raises(ConfigError, match="cannot write"):
+        _start(cfg, tmp_path)
+
+
+def test_without_a_key_the_file_is_not_touched(service_config: ServiceConfig,
+                                               tmp_path: Path) -> None:
+    state = tmp_path / "signing-timestamp"
+    service, _ = _start(override(service_config, mavlink={"signing_timestamp_file": str(state)}),
+                        tmp_path)
+    assert not state.exists()
+    _close(service)
+
+
+def test_the_loop_extends_the_reservation_before_it_runs_out(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    state = tmp_path / "signing-timestamp"
+    rs = RunningService(_signed_config(service_config, tmp_path, state), tmp_path / "logs")
+    rs.start()
+    try:
+        reserved = int(state.read_text())
+        for link in rs.links:  # as a peer's newer signed message would move it
+            link.endpoint.advance_signing_timestamp(reserved - 10)
+        deadline = time.monotonic() + 10.0  # the check runs once a second, with the heartbeat
+        while int(state.read_text()) == reserved and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert int(state.read_text()) >= reserved - 10 + RESERVE_TICKS
+    finally:
+        rs.stop()
