@@ -503,7 +503,8 @@ class MavlinkEndpoint:
         return self._mav.signing.timestamp
 
     def advance_signing_timestamp(self, at_least: int) -> None:
-        """Sign from ``at_least`` on, if that is later than the next timestamp (never back)."""
+        """Sign from ``at_least`` on, if that is later than the next timestamp (never back).
+        Like ``pack``, not thread-safe: hold the link's lock where another thread packs."""
         self._mav.signing.timestamp = max(self._mav.signing.timestamp, at_least)
 
     def pack(self, msg: MAVLinkMessage) -> bytes:

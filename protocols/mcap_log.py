@@ -75,9 +75,10 @@ def load_schema(topic: str) -> dict[str, Any]:
 def encode_record(record: Any) -> bytes:
     """Compact JSON of ``record`` (orjson); NaN and inf become null (JSON has neither, and
     Foxglove's parser rejects a file's message that contains them), numpy arrays and scalars
-    become lists and numbers, an enum its value. TypeError (``orjson.JSONEncodeError``) if not
-    serialisable."""
-    return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY)
+    become lists and numbers, an enum its value, a non-string key its string. TypeError
+    (``orjson.JSONEncodeError``) if not serialisable; the writer counts such a record as
+    unencodable and drops it."""
+    return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
 
 
 @dataclass(frozen=True, slots=True)

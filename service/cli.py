@@ -154,8 +154,9 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
     nodes = tuple(range(scenario.plant.aircraft.braked_wheels))
     timeout = {}
     if args.command_timeout_s is not None:
-        if not args.command_timeout_s > 0.0:
-            raise ConfigError(f"--command-timeout-s {args.command_timeout_s}: must be > 0")
+        if not 0.0 < args.command_timeout_s < math.inf:
+            raise ConfigError(f"--command-timeout-s {args.command_timeout_s}: must be finite "
+                              f"and > 0")
         timeout = {"command_timeout_s": args.command_timeout_s}
     settings = EmulatorSettings(rate_hz=args.rate_hz, nodes=nodes,
                                 sched_fifo_priority=args.sched_fifo_priority, **timeout)

@@ -27,7 +27,8 @@ class LoopConfig:
     rate_hz: float
     """Control-loop rate [Hz]; 500 by default, 1000 supported."""
     sched_fifo_priority: int
-    """SCHED_FIFO priority 1..99 for the control thread; 0 keeps SCHED_OTHER."""
+    """SCHED_FIFO priority 1..99 for the control thread (the receive and log-writer threads
+    run one below it); 0 keeps SCHED_OTHER."""
     mlockall: bool
     """Lock all pages in RAM (no page faults mid-landing); needs CAP_IPC_LOCK or root."""
     gc_freeze: bool
@@ -63,8 +64,9 @@ class MavlinkConfig:
     be readable by the service user only (mode 0600 or stricter)."""
     signing_timestamp_file: str
     """File that keeps the outgoing signing timestamp across restarts (``service/
-    signing_store.py``); empty: each start signs from the wall clock, which reuses timestamps
-    when the clock starts behind the last run's (no real-time clock). Used only with a key."""
+    signing_store.py``), an absolute path (systemd runs the service in /); empty: each start
+    signs from the wall clock, which reuses timestamps when the clock starts behind the last
+    run's (no real-time clock). Used only with a key."""
     max_ground_speed_age_s: float
     """Ground speed older than this is stale [s]; the reference speed then coasts on the
     accelerometer until ``ground_speed_coast_s``."""

@@ -241,6 +241,8 @@ class Service:
         self._param_updates: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._pending_events: list[tuple[int, str, str]] = []
         """(severity, text, source) said before the log was open; events when the loop starts."""
+        self._signing_error: str | None = None
+        self._signing_uncovered = False
         self._signing_store = self._start_signing_timestamps()
         self.validator = cc.FrameValidator(
             cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT},
@@ -285,7 +287,7 @@ class Service:
             text = f"{e}; signing from the clock"
             self.status(text)
             self._pending_events.append((dialect.MAV_SEVERITY_WARNING, text, "signing"))
-        start = max(link.endpoint.signing_timestamp for link in self.links)
+        start = self._next_signing_timestamp()
         if persisted is not None:
             start = max(start, persisted + 1)
         for link in self.links:
@@ -296,14 +298,43 @@ class Service:
             raise ConfigError(str(e)) from None
         return store
 
+    def _next_signing_timestamp(self) -> int:
+        return max(link.endpoint.signing_timestamp for link in self.links)
+
     def _extend_signing_reservation(self) -> None:
+        """Once a second: report a failed write once (and once more if signing then runs past
+        the file's value), and extend the reservation if it is due."""
         store = self._signing_store
         if store is None:
             return
-        if store.error is not None:
-            self.event(dialect.MAV_SEVERITY_WARNING, f"{store.error}; retrying", "signing")
-            store.error = None
-        store.extend(max(link.endpoint.signing_timestamp for link in self.links))
+        current = self._next_signing_timestamp()
+        if store.error is not None and store.error != self._signing_error:
+            self.event(dialect.MAV_SEVERITY_WARNING, f"{store.error}; retrying every second",
+                       "signing")
+        elif store.error is None and self._signing_error is not None:
+            self.event(dialect.MAV_SEVERITY_INFO, "signing timestamp file written again",
+                       "signing")
+        self._signing_error = store.error
+        uncovered = store.error is not None and current > store.reserved_ticks
+        if uncovered and not self._signing_uncovered:
+            self.event(dialect.MAV_SEVERITY_ERROR, "signing timestamps now run past the file's "
+                       "reservation: a crash before the file is written again can reuse them",
+                       "signing")
+        self._signing_uncovered = uncovered
+        store.extend(current)
+
+    def _close_signing_store(self) -> None:
+        """At a clean stop, after the last MAVLink message: give the reserve back."""
+        store = self._signing_store
+        if store is None:
+            return
+        try:
+            store.close(self._next_signing_timestamp() - 1)
+        except SigningStoreError as e:
+            self.status(str(e))
+            if self.log is not None:
+                self.log.write_event(self.clock_s() - self.started_s,
+                                     dialect.MAV_SEVERITY_WARNING, "signing", str(e))
 
     # --- lifecycle -----------------------------------------------------------------------
     def stop(self) -> None:
@@ -696,7 +727,11 @@ class Service:
         cfg = self.cfg
         prio = cfg.loop.sched_fifo_priority
         set_thread_fifo(prio, self.status)
-        self._open_log()
+        try:
+            self._open_log()
+        except BaseException:
+            self._io_stop.set()  # the finally below never runs: end the receive threads here
+            raise
         assert self.log is not None
         # Every thread that can hold the GIL runs SCHED_FIFO just below the control thread:
         # a SCHED_OTHER thread holding the GIL while the machine is busy would stall the loop
@@ -798,6 +833,7 @@ class Service:
             self._io_stop.set()
             for t in self._threads:
                 t.join(timeout=1.0)
+            self._close_signing_store()
             # Final counters and per-thread CPU go to the log only (not STATUSTEXT), for
             # `uavbrake analyze` and `uavbrake bench service`.
             t_end = self.clock_s() - self.started_s

@@ -5,15 +5,25 @@ A receiver rejects a signed message whose timestamp is not newer than the last o
 stream, so a timestamp must never be reused. Starting from the wall clock is not enough on a
 companion computer without a real-time clock: it may boot with its clock behind the last run's
 timestamps until NTP or GNSS sets it, and every message it signs until then is a replay to the
-autopilot. So the service reserves timestamps ahead. Before it signs anything it persists
-``start + RESERVE_TICKS``; it extends the reservation, off the control thread, whenever its
-timestamp comes within half of it. After any stop, a SIGKILL or a power cut included, the next
-start takes ``max(clock, reserved + 1)``, above every timestamp the last run used.
+autopilot.
+
+The file holds the highest timestamp the service may have used. Before it signs anything the
+service writes ``start + RESERVE_TICKS`` there; once a second (with the heartbeat, off the
+control thread) it writes ``current + RESERVE_TICKS`` again when its timestamp has come within
+half of that; at a clean stop it writes the last one it used. The next start signs from
+``max(clock, file + 1)``: above everything the last run used, a SIGKILL or a power cut
+included.
+
+Not too far ahead either: pymavlink (and so this service) rejects a new incoming stream whose
+timestamp is more than 60 s behind our own, and after a restart every stream is new. So the
+reserve is short (2 s) and a clean stop gives it back: a crash-restart puts us at most 2 s
+ahead of where the last run was, a clean one not at all, and systemd's 20 restarts in 10 s
+stay well inside the 60 s.
 
 One gap: an incoming signed message with a newer timestamp moves ours up to it (pymavlink),
-and a jump of more than half the reserve followed by a crash before the next extension leaves
-the reservation behind. The peer that sent that timestamp sends newer ones, which move ours
-up again, so such a stream recovers with the peer's next message.
+and a crash before the next extension then leaves the file behind what was used. The first
+messages after the restart may be rejected as replays by that peer until its next message
+moves ours up again, which its next message does.
 """
 
 from __future__ import annotations
@@ -22,27 +32,34 @@ import os
 import threading
 from pathlib import Path
 
-RESERVE_TICKS = 6_000_000
-"""How far ahead the reservation runs [10 us ticks]: 60 s. The service signs a few dozen
-messages a second (+1 tick each), but an autopilot's signed messages move our timestamp along
-its own clock (100,000 ticks a second), so this is about 30 s between extensions at worst."""
+RESERVE_TICKS = 200_000
+"""How far ahead of the next timestamp the file runs [10 us ticks]: 2 s. The service signs a
+few dozen messages a second (+1 tick each); an autopilot's signed messages move our timestamp
+along its clock, 100,000 ticks a second, so the once-a-second extension keeps ahead of that."""
+
+MAX_TIMESTAMP = 2**48 - 1
+"""The signature's timestamp field is 48 bits; a larger one would wrap (or, past 2^64, make
+pymavlink's packing raise on every signed send)."""
 
 
 class SigningStoreError(Exception):
-    """The timestamp file cannot be read or written; the message names it."""
+    """The timestamp file cannot be read or written, or holds nonsense; the message names it."""
 
 
 class SigningTimestampStore:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.reserved_ticks = 0
-        """The highest timestamp persisted so far [ticks]."""
+        """The value last written [ticks]: no timestamp above it has been used."""
         self.error: str | None = None
-        """The last background write's failure, for the control thread to report."""
+        """The last background write's failure (None after a success), for the control
+        thread to report."""
         self._writing = False
+        self._thread: threading.Thread | None = None
 
     def load(self) -> int | None:
-        """The persisted reservation, or None when there is no file (a first start)."""
+        """The highest timestamp the last run may have used, or None when there is no file
+        (a first start)."""
         try:
             text = self.path.read_text(encoding="ascii")
         except FileNotFoundError:
@@ -54,14 +71,28 @@ class SigningTimestampStore:
         except ValueError:
             raise SigningStoreError(f"signing timestamp file {self.path}: expected one integer "
                                     f"(10 us ticks since 2015-01-01), got {text[:40]!r}") from None
-        if value < 0:
-            raise SigningStoreError(f"signing timestamp file {self.path}: {value} is negative")
+        if not 0 <= value <= MAX_TIMESTAMP - RESERVE_TICKS - 1:
+            raise SigningStoreError(f"signing timestamp file {self.path}: {value} is outside "
+                                    f"0..{MAX_TIMESTAMP - RESERVE_TICKS - 1}")
         return value
 
-    def reserve(self, timestamp: int) -> None:
-        """Persist ``timestamp + RESERVE_TICKS`` atomically (a temporary file, fsync, rename,
-        fsync of the directory): a power cut leaves the old reservation or the new one."""
-        value = timestamp + RESERVE_TICKS
+    def reserve(self, next_timestamp: int) -> None:
+        """Write ``next_timestamp + RESERVE_TICKS``: timestamps up to it may now be used."""
+        self._write(next_timestamp + RESERVE_TICKS)
+
+    def close(self, last_timestamp: int) -> None:
+        """At a clean stop: wait for an extension still writing, then write the last
+        timestamp used, giving the reserve back."""
+        if self._thread is not None:
+            self._thread.join()
+        self._write(last_timestamp)
+
+    def _write(self, value: int) -> None:
+        """Atomically (a temporary file, fsync, rename, fsync of the directory): a power cut
+        leaves the old value or the new one."""
+        if not 0 <= value <= MAX_TIMESTAMP:
+            raise SigningStoreError(f"signing timestamp file {self.path}: {value} does not fit "
+                                    f"the 48-bit timestamp")
         tmp = self.path.with_name(self.path.name + ".tmp")
         try:
             with tmp.open("w", encoding="ascii") as f:
@@ -81,7 +112,7 @@ class SigningTimestampStore:
 
     def extend(self, current: int) -> threading.Thread | None:
         """If ``current`` (the next outgoing timestamp) is within half the reserve of the
-        reservation, reserve again from it on a new thread and return that thread; None if
+        file's value, reserve again from it on a new thread and return that thread; None if
         not needed or a write is still running. A failure lands in ``error``."""
         if self._writing or current + RESERVE_TICKS // 2 <= self.reserved_ticks:
             return None
@@ -97,5 +128,11 @@ class SigningTimestampStore:
                 self._writing = False
 
         t = threading.Thread(target=write, daemon=True, name="signing-store")
-        t.start()
+        try:
+            t.start()
+        except RuntimeError as e:  # no thread to be had: try again at the next heartbeat
+            self._writing = False
+            self.error = f"signing timestamp file {self.path}: no thread for the write ({e})"
+            return None
+        self._thread = t
         return t

@@ -48,7 +48,9 @@ def test_sim_summary_is_readable(capsys: pytest.CaptureFixture[str]) -> None:
       "actuator_lag_s=0"], "actuator_lag_s=0.0 must be finite and > 0"),
     (["bench", "--only", "warp"], "unknown benchmark"),
     (["emulator", "--can-interface", "virtual", "--command-timeout-s", "0"],
-     "--command-timeout-s 0.0: must be > 0"),
+     "--command-timeout-s 0.0: must be finite and > 0"),
+    (["emulator", "--can-interface", "virtual", "--command-timeout-s", "inf"],
+     "--command-timeout-s inf: must be finite and > 0"),
 ])
 def test_errors_are_one_clear_line_and_exit_2(argv: list[str], message: str,
                                                capsys: pytest.CaptureFixture[str]) -> None:

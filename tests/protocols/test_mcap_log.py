@@ -112,6 +112,7 @@ def test_numpy_values_are_numbers_and_lists_and_an_unknown_type_is_a_type_error(
     back = json.loads(encode_record(record))
     assert back["wheels"][0]["controller"]["theta_hat_0"] is None
     assert back["wheels"][0]["controller"]["gram"] == [[1.5, None], [0.25, 2.0]]
+    assert json.loads(encode_record({"counts": {3: 1}})) == {"counts": {"3": 1}}  # as json did
     with pytest.raises(TypeError):
         encode_record({"t_s": object()})
 

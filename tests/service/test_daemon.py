@@ -286,3 +286,19 @@ def test_log_rotates_past_max_file_bytes_and_every_file_is_complete(
         assert msgs["/uavbrake/run"], "every file starts with its run record"
         total += len(msgs[TOPIC_LOOP])
     assert total == rs.service.counters.loops
+
+
+def test_a_log_that_cannot_be_opened_ends_the_receive_threads(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("")
+    rs = RunningService(service_config, not_a_dir)
+    rs.service.start_io()
+    with pytest.raises(OSError):
+        rs.service.run(max_loops=1)
+    for t in rs.service._threads:
+        t.join(timeout=5.0)
+        assert not t.is_alive(), t.name  # else they read links the caller is about to close
+    rs.bus.shutdown()
+    for link in rs.links:
+        link.close()

@@ -13,7 +13,12 @@ from protocols import mavlink_codec as mc
 from service.config import ServiceConfig, override
 from service.controllers.base import ConfigError
 from service.daemon import Service, make_links
-from service.signing_store import RESERVE_TICKS, SigningStoreError, SigningTimestampStore
+from service.signing_store import (
+    MAX_TIMESTAMP,
+    RESERVE_TICKS,
+    SigningStoreError,
+    SigningTimestampStore,
+)
 from service.transports import open_can_bus
 from tests.service.support import RunningService
 
@@ -62,8 +67,13 @@ def test_store_round_trips_and_rejects_garbage(tmp_path: Path) -> None:
     with pytest.raises(SigningStoreError, match="expected one integer"):
         store.load()
     (tmp_path / "ts").write_text("-5\n")
-    with pytest.raises(SigningStoreError, match="negative"):
+    with pytest.raises(SigningStoreError, match="-5 is outside"):
         store.load()
+    (tmp_path / "ts").write_text(f"{MAX_TIMESTAMP}\n")  # would wrap the 48-bit field
+    with pytest.raises(SigningStoreError, match="outside"):
+        store.load()
+    with pytest.raises(SigningStoreError, match="48-bit"):
+        store.reserve(MAX_TIMESTAMP)
     with pytest.raises(SigningStoreError, match="cannot write"):
         SigningTimestampStore(tmp_path / "missing-dir" / "ts").reserve(1)
 
@@ -152,10 +162,30 @@ def test_the_loop_extends_the_reservation_before_it_runs_out(
     try:
         reserved = int(state.read_text())
         for link in rs.links:  # as a peer's newer signed message would move it
-            link.endpoint.advance_signing_timestamp(reserved - 10)
+            with link._lock:
+                link.endpoint.advance_signing_timestamp(reserved - 10)
         deadline = time.monotonic() + 10.0  # the check runs once a second, with the heartbeat
         while int(state.read_text()) == reserved and time.monotonic() < deadline:
             time.sleep(0.05)
         assert int(state.read_text()) >= reserved - 10 + RESERVE_TICKS
     finally:
         rs.stop()
+
+
+def test_a_clean_stop_gives_the_reserve_back(service_config: ServiceConfig,
+                                             tmp_path: Path) -> None:
+    """Restarts must not run ahead: a new incoming stream more than 60 s behind our timestamp
+    is rejected, so a reserve kept at every stop would, restart after restart, shut the
+    autopilot's messages out."""
+    state = tmp_path / "signing-timestamp"
+    cfg = _signed_config(service_config, tmp_path, state)
+    rs = RunningService(cfg, tmp_path / "logs").start()
+    time.sleep(1.5)  # heartbeats and BRAKE_STATUS signed
+    rs.stop()
+    last_used = max(link.endpoint.signing_timestamp for link in rs.links) - 1
+    assert int(state.read_text()) == last_used
+    again, _ = _start(cfg, tmp_path)
+    start = again.links[0].endpoint.signing_timestamp
+    assert start >= last_used + 1  # never at or below what was used
+    assert start <= max(last_used + 1, mc.signing_timestamp(time.time()))  # nor ahead of both
+    _close(again)
