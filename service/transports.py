@@ -46,7 +46,11 @@ class MavlinkLink:
         """Wait up to ``timeout_s`` for bytes; return the messages they complete."""
         fd = self.fileno()
         if fd is not None:
-            readable, _, _ = select.select([fd], [], [], timeout_s)
+            try:
+                readable, _, _ = select.select([fd], [], [], timeout_s)
+            except (OSError, ValueError):  # closed under us (at shutdown): nothing to read
+                time.sleep(timeout_s)
+                return []
             if not readable:
                 return []
         try:

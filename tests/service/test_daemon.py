@@ -16,11 +16,13 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from protocols import mavlink_codec as mc
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
 from service.config import ServiceConfig, load_service_config
 from service.controllers.base import ConfigError
 from service.daemon import SdNotify, read_signing_key
 from service.runner import free_udp_port, run_demo
+from service.transports import MavlinkLink
 from tests.reliability.conftest import RELIABILITY_RATE_HZ
 from tests.service.support import REAL_TIME_LOCK_BOUND_S, RunningService
 
@@ -302,3 +304,11 @@ def test_a_log_that_cannot_be_opened_ends_the_receive_threads(
     rs.bus.shutdown()
     for link in rs.links:
         link.close()
+
+
+def test_a_link_closed_under_its_receive_thread_reads_nothing() -> None:
+    """At shutdown the links close after a 1 s join of the receive threads; a thread still in
+    ``poll`` then must not die with a traceback (Bad file descriptor from select)."""
+    link = MavlinkLink(f"udpin:127.0.0.1:{free_udp_port()}", mc.MavlinkEndpoint(1, 191))
+    link.close()
+    assert link.poll(0.01) == []
