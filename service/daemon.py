@@ -144,6 +144,51 @@ class Inputs:
         must agree over the sample's latency, never their offset."""
 
 
+class LoopHealth:
+    """Whether the control loop keeps its period, judged once a second. A loop that overruns
+    starves its own receive threads, and its inputs then go stale: the staleness faults alone
+    would send a flight-test engineer to the sensors, this names the CPU (docs/reliability.md,
+    "Limits"). An overrunning second: at least ``ONSET_FRACTION`` of its ticks missed their
+    deadline or were skipped; it clears after a second with at most ``CLEAR_FRACTION``."""
+
+    ONSET_FRACTION = 0.5
+    CLEAR_FRACTION = 0.05
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.overrunning = False
+        self._loops = self._ticks = self._late = 0
+        self._compute_s = 0.0
+
+    def add(self, compute_s: float, missed: bool, skipped_ticks: int) -> None:
+        """One loop: its compute time [s], whether it ended after the next deadline, and how
+        many ticks were skipped before it."""
+        self._loops += 1
+        self._ticks += 1 + skipped_ticks
+        self._late += int(missed) + skipped_ticks
+        self._compute_s += compute_s
+
+    def second(self) -> str | None:
+        """Close the second: the event text when the loop starts or stops overrunning, else
+        None."""
+        loops, ticks, late, compute_s = self._loops, self._ticks, self._late, self._compute_s
+        self._loops = self._ticks = self._late = 0
+        self._compute_s = 0.0
+        if loops == 0:
+            return None
+        share = late / ticks
+        if not self.overrunning and share >= self.ONSET_FRACTION:
+            self.overrunning = True
+            return (f"control loop overrunning: {late} of {ticks} ticks late or skipped in 1 s, "
+                    f"mean compute {compute_s / loops * 1e3:.1f} ms against the "
+                    f"{self.period_s * 1e3:.1f} ms period; the inputs may go stale (the "
+                    f"brakes then release)")
+        if self.overrunning and share <= self.CLEAR_FRACTION:
+            self.overrunning = False
+            return "control loop keeps its period again"
+        return None
+
+
 @dataclass
 class Counters:
     loops: int = 0
@@ -752,6 +797,7 @@ class Service:
         next_heartbeat = due
         next_watchdog = due
         misses_since_ping = 0
+        health = LoopHealth(period)
         last_modes = [STANDBY] * self.n_wheels
         index = 0
         status_period = 1.0 / cfg.mavlink.brake_status_rate_hz
@@ -760,6 +806,7 @@ class Service:
                 start = clock()
                 work_start_s = time.perf_counter()  # compute time is real even on a virtual clock
                 lateness = start - due
+                skipped = 0
                 if lateness > period:  # skip the ticks we cannot make up
                     skipped = int(lateness / period)
                     self.counters.overruns += skipped
@@ -798,6 +845,10 @@ class Service:
                     next_heartbeat += 1.0
                     self._rotate_log_if_full()
                     self._extend_signing_reservation()
+                    overrun_change = health.second()
+                    if overrun_change is not None:
+                        self.event(dialect.MAV_SEVERITY_WARNING if health.overrunning
+                                   else dialect.MAV_SEVERITY_INFO, overrun_change, "loop")
                 end = clock()
                 compute_us = (time.perf_counter() - work_start_s) * 1e6
                 self.log.write_loop(self._record(
@@ -807,6 +858,7 @@ class Service:
                 self.counters.max_lateness_us = max(self.counters.max_lateness_us,
                                                     lateness * 1e6)
                 due += period
+                health.add(compute_us * 1e-6, end > due, skipped)
                 if end > due:
                     self.counters.deadline_misses += 1
                     misses_since_ping += 1

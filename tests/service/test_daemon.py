@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
@@ -20,7 +21,7 @@ from protocols import mavlink_codec as mc
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
 from service.config import ServiceConfig, load_service_config
 from service.controllers.base import ConfigError
-from service.daemon import SdNotify, read_signing_key
+from service.daemon import LoopHealth, SdNotify, read_signing_key
 from service.runner import free_udp_port, run_demo
 from service.transports import MavlinkLink
 from tests.reliability.conftest import RELIABILITY_RATE_HZ
@@ -312,3 +313,39 @@ def test_a_link_closed_under_its_receive_thread_reads_nothing() -> None:
     link = MavlinkLink(f"udpin:127.0.0.1:{free_udp_port()}", mc.MavlinkEndpoint(1, 191))
     link.close()
     assert link.poll(0.01) == []
+
+
+def test_loop_health_names_an_overrunning_second_and_its_end() -> None:
+    health = LoopHealth(0.002)
+    for _ in range(500):
+        health.add(0.0005, False, 0)
+    assert health.second() is None
+    for _ in range(200):  # each loop 4 ms: it misses, and one tick is skipped before the next
+        health.add(0.004, True, 1)
+    text = health.second()
+    assert text is not None and "400 of 400 ticks late or skipped" in text
+    assert "mean compute 4.0 ms against the 2.0 ms period" in text
+    for _ in range(500):
+        health.add(0.0005, False, 0)
+    assert health.second() == "control loop keeps its period again"
+    assert health.second() is None  # an empty second (a stalled loop) says nothing new
+
+
+def test_an_overrunning_loop_says_so(service_config: ServiceConfig, tmp_path: Path) -> None:
+    rs = RunningService(service_config, tmp_path)
+    step = rs.service.pipeline.step
+
+    def slow_step(*args: Any, **kwargs: Any) -> Any:
+        time.sleep(rs.service.period_s * 2.0)  # compute twice the period
+        return step(*args, **kwargs)
+
+    rs.service.pipeline.step = slow_step  # type: ignore[method-assign]
+    rs.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not any(
+                "control loop overrunning" in line for line in rs.lines):
+            time.sleep(0.1)
+    finally:
+        rs.stop()
+    assert any("control loop overrunning" in line for line in rs.lines), rs.lines[-5:]
