@@ -44,9 +44,10 @@ def test_emulator_in_the_loop_dry_landing_matches_lockstep(tmp_path: Path) -> No
     ``REAL_TIME_LOCK_BOUND_S`` or stops more than 5 % long gets one rerun, and the rerun must
     pass: in one CI run on a busy host (the suite 28 % slower than usual) the service missed
     40 deadlines, the emulator was 19 ticks late, and a wheel locked for 0.112 s; in another
-    (7 misses, 25 late ticks) it stopped 9.5 % long; in 15 other CI runs it passed at once. A lockstep landing never locks (the fault tests assert it), so
-    a stall is the cause (docs/reliability.md, "Load"). A run with no stall at all that locks
-    or stops long fails at once."""
+    (7 misses, 25 late ticks) it stopped 9.5 % long; in 15 other CI runs it passed at once.
+    A lockstep landing never locks (the fault tests assert it), so a stall is the cause
+    (docs/reliability.md, "Load"). A run with no stall at all that locks or stops long fails
+    at once."""
     for attempt in range(1 + RERUNS_AFTER_A_STALL):
         demo = run_demo("dry", None, 0, tmp_path / f"run{attempt}", None,
                         progress=lambda _line: None,
