@@ -298,7 +298,7 @@ class Service:
         self._io_stop = threading.Event()
         """Set by the control loop on its way out, after it read their CPU time: the receive
         threads end. (They ended on ``_stop`` before, so the CPU time of a thread that had
-        already seen it went missing from the log: in 1 of 3 SIGTERM stops.)"""
+        already seen it went missing from the log: in 2 of 3 SIGTERM stops under traffic.)"""
         self._threads: list[threading.Thread] = []
         self._last_wheel_distance: Any = None
         self._seq = 0
