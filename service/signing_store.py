@@ -54,8 +54,8 @@ class SigningTimestampStore:
         self.error: str | None = None
         """The last background write's failure (None after a success), for the control
         thread to report."""
-        self._writing = False
         self._thread: threading.Thread | None = None
+        """The last extension's writer."""
 
     def load(self) -> int | None:
         """The highest timestamp the last run may have used, or None when there is no file
@@ -114,9 +114,9 @@ class SigningTimestampStore:
         """If ``current`` (the next outgoing timestamp) is within half the reserve of the
         file's value, reserve again from it on a new thread and return that thread; None if
         not needed or a write is still running. A failure lands in ``error``."""
-        if self._writing or current + RESERVE_TICKS // 2 <= self.reserved_ticks:
+        busy = self._thread is not None and self._thread.is_alive()
+        if busy or current + RESERVE_TICKS // 2 <= self.reserved_ticks:
             return None
-        self._writing = True
 
         def write() -> None:
             try:
@@ -124,14 +124,11 @@ class SigningTimestampStore:
                 self.error = None
             except SigningStoreError as e:
                 self.error = str(e)
-            finally:
-                self._writing = False
 
         t = threading.Thread(target=write, daemon=True, name="signing-store")
         try:
             t.start()
         except RuntimeError as e:  # no thread to be had: try again at the next heartbeat
-            self._writing = False
             self.error = f"signing timestamp file {self.path}: no thread for the write ({e})"
             return None
         self._thread = t
