@@ -27,7 +27,6 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import cast
 
 import can
 import cantools
@@ -244,8 +243,14 @@ def parse_frame_id(arbitration_id: int) -> tuple[FrameKind, int]:
 
 
 @dataclass(frozen=True, slots=True)
-class _SignalLimits:
+class _Signal:
+    """One DBC signal, as the codec packs it: little-endian (Intel) bits ``start`` to
+    ``start + length - 1`` of the payload read as one little-endian integer."""
+
     name: str
+    start: int
+    length: int
+    signed: bool
     minimum: float
     maximum: float
     raw_low: int
@@ -254,15 +259,19 @@ class _SignalLimits:
     offset: float
 
 
-def _limits(message: Message) -> tuple[_SignalLimits, ...]:
+def _signals(message: Message) -> tuple[_Signal, ...]:
     out = []
     for signal in message.signals:
         if signal.minimum is None or signal.maximum is None:
             raise ProtocolError(f"ema.dbc: {message.name}.{signal.name} has no valid range")
+        if signal.byte_order != "little_endian" or signal.is_float or signal.multiplexer_ids:
+            raise ProtocolError(f"ema.dbc: {message.name}.{signal.name} is not a plain "
+                                f"little-endian integer signal, which this codec packs")
         half = 1 << (signal.length - 1)
         raw_low, raw_high = (-half, half - 1) if signal.is_signed else (0, 2 * half - 1)
-        out.append(_SignalLimits(signal.name, float(signal.minimum), float(signal.maximum),
-                                 raw_low, raw_high, float(signal.scale), float(signal.offset)))
+        out.append(_Signal(signal.name, signal.start, signal.length, signal.is_signed,
+                           float(signal.minimum), float(signal.maximum), raw_low, raw_high,
+                           float(signal.scale), float(signal.offset)))
     return tuple(out)
 
 
@@ -271,33 +280,52 @@ class _FrameSpec:
     kind: FrameKind
     node: int
     safety: bool
-    message: Message
-    limits: tuple[_SignalLimits, ...]
+    name: str
+    length: int
+    """DLC [bytes]."""
+    signals: tuple[_Signal, ...]
 
 
-# Looked up once by frame id: enum hashing and cantools' signal properties cost microseconds
-# each, and the loop decodes up to 4 frames per millisecond.
+# Looked up once by frame id, and packed with integer shifts from the DBC's layout: cantools'
+# encode and decode cost 10-14 us a frame (its signal properties and checks are generic), and
+# the control loop encodes and decodes up to 4 frames per millisecond. Tests check the two
+# agree bit for bit.
 _BY_ID: dict[int, _FrameSpec] = {}
 for _kind in FrameKind:
     for _node in range(NODE_COUNT):
         _msg = DATABASE.get_message_by_frame_id(_kind.value + _node)
-        _BY_ID[_kind.value + _node] = _FrameSpec(_kind, _node, _kind in SAFETY_FRAMES, _msg,
-                                                 _limits(_msg))
+        _BY_ID[_kind.value + _node] = _FrameSpec(_kind, _node, _kind in SAFETY_FRAMES,
+                                                 _msg.name, _msg.length, _signals(_msg))
 
 
-def _check_physical(name: str, limits: tuple[_SignalLimits, ...], values: Mapping[str, float],
-                    check_range: bool) -> None:
-    """Refuse NaN/inf, values the wire cannot hold, and (if check_range) values outside the DBC."""
-    for signal in limits:
+def _pack(spec: _FrameSpec, values: Mapping[str, float], check_range: bool) -> bytearray:
+    """The payload of ``values`` (physical, by signal name). Refuses NaN/inf, values the wire
+    cannot hold, and (if check_range) values outside the DBC. Rounds as cantools does."""
+    word = 0
+    for signal in spec.signals:
         value = values[signal.name]
         if not math.isfinite(value):
-            raise ProtocolError(f"{name}.{signal.name} = {value} is not finite")
+            raise ProtocolError(f"{spec.name}.{signal.name} = {value} is not finite")
         raw = round((value - signal.offset) / signal.scale)
         if not signal.raw_low <= raw <= signal.raw_high:
-            raise ProtocolError(f"{name}.{signal.name} = {value} does not fit the frame")
+            raise ProtocolError(f"{spec.name}.{signal.name} = {value} does not fit the frame")
         if check_range and not signal.minimum <= value <= signal.maximum:
-            raise ProtocolError(f"{name}.{signal.name} = {value} outside "
+            raise ProtocolError(f"{spec.name}.{signal.name} = {value} outside "
                                 f"{signal.minimum}..{signal.maximum}")
+        word |= (raw & ((1 << signal.length) - 1)) << signal.start
+    return bytearray(word.to_bytes(spec.length, "little"))
+
+
+def _unpack(spec: _FrameSpec, data: bytes) -> dict[str, float]:
+    """Physical values by signal name (``raw * scale + offset``, as cantools scales)."""
+    word = int.from_bytes(data, "little")
+    out = {}
+    for signal in spec.signals:
+        raw = (word >> signal.start) & ((1 << signal.length) - 1)
+        if signal.signed and raw > signal.raw_high:
+            raw -= 1 << signal.length
+        out[signal.name] = raw * signal.scale + signal.offset
+    return out
 
 
 def _encode_safety(kind: FrameKind, node: int, values: dict[str, float], counter: int,
@@ -305,11 +333,8 @@ def _encode_safety(kind: FrameKind, node: int, values: dict[str, float], counter
     if not 0 <= counter < COUNTER_MODULO:
         raise ProtocolError(f"alive counter {counter} outside 0..{COUNTER_MODULO - 1}")
     arbitration_id = frame_id(kind, node)
-    spec = _BY_ID[arbitration_id]
-    message, limits = spec.message, spec.limits
-    values = {"Crc": 0, "AliveCounter": counter, **values}
-    _check_physical(message.name, limits, values, check_range)
-    data = bytearray(message.encode(values, scaling=True, strict=False))
+    data = _pack(_BY_ID[arbitration_id], {"Crc": 0, "AliveCounter": counter, **values},
+                 check_range)
     data[0] = frame_crc(arbitration_id, data[1:])
     return arbitration_id, bytes(data)
 
@@ -348,12 +373,9 @@ def validity_code(validity_s: float) -> int:
 def encode_heartbeat(node: int, heartbeat: EmaHeartbeat) -> tuple[int, bytes]:
     """(frame id, 4 bytes) of EMA_HEARTBEAT; ProtocolError on a value the frame cannot hold."""
     arbitration_id = frame_id(FrameKind.HEARTBEAT, node)
-    spec = _BY_ID[arbitration_id]
-    message, limits = spec.message, spec.limits
     values = {"State": int(heartbeat.state), "FaultWord": int(heartbeat.faults),
               "Sequence": heartbeat.sequence}
-    _check_physical(message.name, limits, values, check_range=True)
-    return arbitration_id, bytes(message.encode(values, strict=False))
+    return arbitration_id, bytes(_pack(_BY_ID[arbitration_id], values, check_range=True))
 
 
 def decode_frame(arbitration_id: int, data: bytes | bytearray, *,
@@ -368,22 +390,18 @@ def decode_frame(arbitration_id: int, data: bytes | bytearray, *,
     if spec is None:
         raise FrameError(RejectCause.UNKNOWN_ID,
                          f"frame id 0x{arbitration_id:X} is not an EMA frame")
-    kind, node, message, limits = spec.kind, spec.node, spec.message, spec.limits
-    if len(data) != message.length:
+    kind, node, name = spec.kind, spec.node, spec.name
+    if len(data) != spec.length:
         raise FrameError(RejectCause.WRONG_DLC,
-                         f"{message.name} needs DLC {message.length}, got {len(data)}")
+                         f"{name} needs DLC {spec.length}, got {len(data)}")
     data = bytes(data)
     if spec.safety and data[0] != frame_crc(arbitration_id, data[1:]):
-        raise FrameError(RejectCause.BAD_CRC, f"{message.name}: CRC mismatch")
-    # decode_simple is what decode() calls for a message that is not a container; without
-    # choices every value is a scaled number, which cantools' value type (str and
-    # NamedSignalValue too) cannot say.
-    raw = cast(Mapping[str, float],
-               message.decode_simple(data, decode_choices=False, scaling=True))
-    for signal in limits:
+        raise FrameError(RejectCause.BAD_CRC, f"{name}: CRC mismatch")
+    raw = _unpack(spec, data)
+    for signal in spec.signals:
         if not signal.minimum <= raw[signal.name] <= signal.maximum:
             raise FrameError(RejectCause.OUT_OF_RANGE,
-                             f"{message.name}.{signal.name} = {raw[signal.name]} outside "
+                             f"{name}.{signal.name} = {raw[signal.name]} outside "
                              f"{signal.minimum}..{signal.maximum}")
     value: EmaStatus | EmaCommand | EmaHeartbeat
     if kind is FrameKind.STATUS:

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocols import ProtocolError
+from protocols import ProtocolError, can_codec
 from protocols.can_codec import (
     COMMAND_VALIDITIES_S,
     CRC8H2F_POLY,
@@ -129,6 +129,32 @@ def test_command_round_trip(node: int, command: EmaCommand, counter: int) -> Non
     assert frame.value.current_setpoint_a == pytest.approx(command.current_setpoint_a,
                                                            abs=0.001 + 1e-9)
     assert frame.value.validity_s == command.validity_s
+
+
+@given(st.sampled_from(sorted(m.frame_id for m in DATABASE.messages)), st.binary(min_size=8, max_size=8))
+def test_the_codec_packs_and_unpacks_every_frame_as_cantools_does(arbitration_id: int,
+                                                                  payload: bytes) -> None:
+    # The codec packs the DBC's bits itself (cantools is 2-3x slower on the control loop's
+    # path); cantools, reading the same DBC independently, is the oracle, bit for bit.
+    message = DATABASE.get_message_by_frame_id(arbitration_id)
+    spec = can_codec._BY_ID[arbitration_id]
+    data = payload[:message.length]
+    values = message.decode_simple(data, decode_choices=False, scaling=True)
+    assert can_codec._unpack(spec, data) == values
+    assert bytes(can_codec._pack(spec, values, check_range=False)) == \
+        message.encode(values, scaling=True, strict=False) == data
+
+
+def test_the_codec_agrees_with_cantools_at_every_signals_raw_boundaries() -> None:
+    for message in DATABASE.messages:
+        spec = can_codec._BY_ID[message.frame_id]
+        for signal in message.signals:
+            mask = (1 << signal.length) - 1
+            for raw in (0, 1, mask >> 1, (mask >> 1) + 1, mask - 1, mask):
+                data = (raw << signal.start).to_bytes(message.length, "little")
+                values = message.decode_simple(data, decode_choices=False, scaling=True)
+                assert can_codec._unpack(spec, data) == values, (message.name, signal.name, raw)
+                assert bytes(can_codec._pack(spec, values, check_range=False)) == data
 
 
 def test_command_validity_is_bits_14_15_of_byte_1() -> None:
