@@ -133,7 +133,11 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     cfg = override(cfg, mavlink={"connection": f"udpin:127.0.0.1:{port}",
                                  "gcs_connection": gcs_connection},
                    can={"interface": "virtual", "channel": f"uavbrake-landing-{port}"},
-                   loop={"sched_fifo_priority": fifo})
+                   # python-can's virtual bus has no file descriptor to wait on, and a
+                   # virtual clock no frame arrival: the loop runs on its schedule (the
+                   # emulator's tick comes first on a tie, so each loop reads that tick's
+                   # statuses at once, as stepping on them would).
+                   loop={"sched_fifo_priority": fifo, "step_on": "schedule"})
     clock_s: Callable[[], float] = VirtualClock(1000.0) if virtual_time else time.monotonic
     links = make_links(cfg)
     bus = open_can_bus("virtual", cfg.can.channel)

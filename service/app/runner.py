@@ -36,7 +36,7 @@ def run_service(cfg: ServiceConfig, log_dir: Path) -> int:
     realtime_setup(mlockall=cfg.loop.mlockall, gc_freeze=cfg.loop.gc_freeze)
     links = make_links(cfg)
     bus = open_can_bus(cfg.can.interface, cfg.can.channel)
-    service = Service(cfg, links, bus, log_dir, notifier=SdNotify())
+    service = Service(cfg, links, bus, log_dir, notifier=SdNotify(), kernel_timestamps=True)
     install_signal_handlers(service)
     service.start_io()
     try:

@@ -7,8 +7,9 @@ Each variant is one emulator-in-the-loop landing (``ice`` for 60 s of braking; `
 same scheduling and load, the platform's floor: a bare CPython loop that only sleeps to an
 absolute deadline and burns ``FLOOR_COMPUTE_US`` (what ``rt-floor`` measures). From the
 service's own log: loop lateness, deadline misses (a loop whose work ends after its next
-deadline, as the daemon and the floor count it), CAN-status-received to command-sent latency
-(the status's age at the loop start plus the loop's compute time), compute time, CPU per thread
+deadline, as the daemon and the floor count it), status-to-command latency (from the kernel's
+receive stamp of a wheel's EMA status to the send of the loop's last command: the status's age
+at the loop start plus the loop's ``command_us``), compute time, CPU per thread
 and the log writer's share, peak RSS, time to READY=1; and the stop against the lockstep
 simulator on the same scenario, rate and seed.
 
@@ -138,7 +139,7 @@ def _one_run(work: Path, scenario: str, rate_hz: float, fifo: int) -> dict[str, 
     braking = [r for r in loops if r["aircraft"]["mode"] in (Mode.BRAKING, Mode.LOW_SPEED)]
     period_us = 1e6 / rate_hz
     lateness = [r["loop"]["lateness_us"] for r in braking]
-    latency = [(w["ema_age_s"] * 1e6 + r["loop"]["compute_us"]) for r in braking
+    latency = [w["ema_age_s"] * 1e6 + r["loop"]["command_us"] for r in braking
                for w in r["wheels"] if w.get("ema_age_s") is not None]
     cpu: dict[str, float] = {}
     for e in msgs.get(TOPIC_EVENT, []):

@@ -16,7 +16,8 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
                 sensors: Sequence[WheelSensors], wheel_speed_age_s: float,
                 ema_age_s: Sequence[float], outputs: Sequence[WheelOutput],
                 controller_states: Sequence[Mapping[str, float]], faults: int | None = None,
-                truth: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                truth: Mapping[str, Any] | None = None,
+                command_us: float | None = None) -> dict[str, Any]:
     """One loop record.
 
     ``t_s``: time since the run started [s]; ``index``: loop counter; ``start_ns``: loop start
@@ -30,17 +31,21 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
     EMA status [s]), ``outputs`` and ``controller_states`` (``WheelController.state()``);
     ``wheel_speed_age_s``: the one wheel-speed stream's age [s]. ``faults``: the BRAKE_STATUS
     fault bits (the daemon's; omitted when None). ``truth``: the plant's truth (the
-    simulator's; omitted when None)."""
+    simulator's; omitted when None). ``command_us``: loop start to the last EMA command sent
+    [us] (the daemon's; omitted when None)."""
     aircraft: dict[str, Any] = {
         "speed_mps": math.nan if reference_speed_mps is None else reference_speed_mps,
         "speed_age_s": speed_age_s, "accel_mps2": accel_mps2, "accel_age_s": accel_age_s,
         "mode": mode}
     if faults is not None:
         aircraft["faults"] = faults
+    loop: dict[str, Any] = {"index": index, "start_ns": start_ns, "compute_us": compute_us,
+                            "lateness_us": lateness_us, "overruns": overruns}
+    if command_us is not None:
+        loop["command_us"] = command_us
     record: dict[str, Any] = {
         "t_s": t_s,
-        "loop": {"index": index, "start_ns": start_ns, "compute_us": compute_us,
-                 "lateness_us": lateness_us, "overruns": overruns},
+        "loop": loop,
         "aircraft": aircraft,
         "wheels": [{
             "wheel_speed_radps": s.wheel_speed_radps, "wheel_speed_age_s": wheel_speed_age_s,

@@ -11,6 +11,7 @@ command's validity or the EMA's own command timeout releases if it persists.
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 import can
@@ -28,6 +29,9 @@ SEND_TIMEOUT_S = 0.0005
 """How long a command send may wait for room in the TX queue [s]."""
 RECEIVE_POLL_S = 0.05
 """How long the receive thread waits for a frame before it looks at its stop event [s]."""
+MAX_KERNEL_AGE_S = 1.0
+"""A kernel receive timestamp further than this [s] from the time the frame is read (or in
+the future) is not believed (a step of the wall clock): the read time is used."""
 
 
 class EmaBus:
@@ -35,9 +39,12 @@ class EmaBus:
 
     def __init__(self, bus: can.BusABC, nodes: Sequence[int], validator: cc.FrameValidator,
                  inputs: Inputs, counters: Counters, clock_s: Callable[[], float],
-                 command_validity_s: float = 0.0) -> None:
+                 command_validity_s: float = 0.0, kernel_timestamps: bool = False) -> None:
         """``command_validity_s`` [s]: the validity every command carries, one of
-        ``cc.COMMAND_VALIDITIES_S``; 0 sends none."""
+        ``cc.COMMAND_VALIDITIES_S``; 0 sends none. ``kernel_timestamps``: a status's receive
+        time is the kernel's (``msg.timestamp``, wall clock, moved onto ``clock_s``), not the
+        time this process read it, so a frame that waited in the socket is as old as it is
+        (a real clock only: a virtual one has no relation to the kernel's)."""
         cc.validity_code(command_validity_s)  # refuse one the frame cannot carry, at start
         self.command_validity_s = command_validity_s
         self.bus = bus
@@ -46,6 +53,7 @@ class EmaBus:
         self.inputs = inputs
         self.counters = counters
         self.clock_s = clock_s
+        self.kernel_timestamps = kernel_timestamps
         self.bus_off = False
         """Set by a bus-off error frame; cleared by a restart frame or an accepted frame."""
         self.last_error: cc.CanBusError | None = None
@@ -78,12 +86,17 @@ class EmaBus:
         now_s = self.clock_s()
         if frame_kind(msg.arbitration_id, msg.is_extended_id) is cc.FrameKind.COMMAND:
             return  # our own commands looped back (udp_multicast)
-        frame = self.validator.accept(msg.arbitration_id, msg.data, now_s, now_s,
+        rx_s = now_s
+        if self.kernel_timestamps:
+            waited_s = time.time() - msg.timestamp
+            if 0.0 <= waited_s <= MAX_KERNEL_AGE_S:
+                rx_s = now_s - waited_s
+        frame = self.validator.accept(msg.arbitration_id, msg.data, rx_s, now_s,
                                       is_extended_id=msg.is_extended_id)
         if frame is None or not isinstance(frame.value, cc.EmaStatus):  # a heartbeat
             return
         w = self.nodes.index(frame.node)
-        self.inputs.ema[w] = self.inputs.stamp(frame.value, now_s)
+        self.inputs.ema[w] = self.inputs.stamp(frame.value, rx_s)
         self.bus_off = False  # a frame came through: the bus is on again
 
     def _on_error(self, error: cc.CanBusError) -> None:

@@ -72,12 +72,14 @@ IDLE_GC_PERIOD_S = 5.0
 
 class Service:
     """Everything but process set-up: built by ``run_service`` (or a test) with injected links
-    and bus. ``status``: also receives every status line (they are logged regardless)."""
+    and bus. ``status``: also receives every status line (they are logged regardless).
+    ``kernel_timestamps``: EMA statuses are timed by the kernel's receive stamp (``EmaBus``);
+    for a real clock and a bus that stamps (every one ``run_service`` opens)."""
 
     def __init__(self, cfg: ServiceConfig, links: list[MavlinkLink], bus: can.BusABC,
                  log_dir: Path, clock_s: Callable[[], float] = time.monotonic,
                  notifier: SdNotify | None = None,
-                 status: StatusListener | None = None) -> None:
+                 status: StatusListener | None = None, kernel_timestamps: bool = False) -> None:
         self.cfg = cfg
         self.links = links
         self.bus = bus
@@ -98,7 +100,7 @@ class Service:
             cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT},
             max_age_s=cfg.can.max_status_age_loops * self.period_s)
         self.ema = EmaBus(bus, cfg.can.nodes, self.validator, self.inputs, self.counters,
-                          clock_s, cfg.can.command_validity_s)
+                          clock_s, cfg.can.command_validity_s, kernel_timestamps)
         self.control = BrakeControl(self.pipeline, InputCheck(cfg, self.period_s), self.ema,
                                     self.inputs, self.period_s)
         self.mavlink_inputs = MavlinkInputs(self.inputs, n, cfg.model.wheel_radius_m,
@@ -111,7 +113,7 @@ class Service:
         self.fault_report = FaultReporter(self.events.say, self.counters)
         self.mode_report = ModeReporter(n, self.events.say, self.counters)
         self.status_sync = None if cfg.loop.step_on == "schedule" else StatusSync.for_bus(
-            self.ema, self.period_s, clock_s, self.events.warning)
+            self.ema, self.period_s, clock_s)
         """Set when the loop steps on the EMA statuses (``run`` then waits on the bus)."""
         if self.status_sync is not None:
             self.counters.status_timeouts = 0
@@ -232,6 +234,7 @@ class Service:
                 c.overruns += skipped
                 self._apply_gain_updates()
                 step = self.control.step(start_s)  # the EMAs have their commands
+                command_us = (time.perf_counter() - work_start_s) * 1e6
                 faults = self._report(step, start_s)
                 if status.due(start_s):
                     self._send_brake_status(step, faults, start_s)
@@ -239,7 +242,8 @@ class Service:
                     self._once_a_second(health)
                 end_s = clock()
                 compute_us = (time.perf_counter() - work_start_s) * 1e6
-                self._log_loop(step, index, start_s, compute_us, lateness_s, faults)
+                self._log_loop(step, index, start_s, compute_us, command_us, lateness_s,
+                               faults)
                 due_s = deadlines.advance() if trigger is None \
                     else trigger.time_s + self.period_s
                 missed = end_s > due_s
@@ -315,11 +319,11 @@ class Service:
                             else dialect.MAV_SEVERITY_INFO, change, "loop")
 
     def _log_loop(self, step: ControlStep, index: int, start_s: float, compute_us: float,
-                  lateness_s: float, faults: int) -> None:
+                  command_us: float, lateness_s: float, faults: int) -> None:
         checked, ages = step.inputs, step.inputs.ages
         self.run_log.write_loop(loop_record(
             t_s=start_s - self.started_s, index=index, start_ns=time.monotonic_ns(),
-            compute_us=compute_us, lateness_us=lateness_s * 1e6,
+            compute_us=compute_us, command_us=command_us, lateness_us=lateness_s * 1e6,
             overruns=self.counters.overruns, reference_speed_mps=step.reference_speed_mps,
             speed_age_s=ages.ground_speed_s, accel_mps2=checked.accel_mps2,
             accel_age_s=ages.accel_s, mode=aircraft_mode(Mode(o.mode) for o in step.outputs),

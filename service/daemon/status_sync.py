@@ -3,8 +3,9 @@ EMA status from every braked wheel is in, instead of at a fixed phase of the sch
 
 On the schedule a status waits on average half a period (up to one) before the loop reads it;
 here the control thread reads the CAN socket itself (no ``can-rx`` thread): it waits on the
-bus's file descriptor until every wheel has sent a status since the last loop, or until
-``TIMEOUT_PERIODS`` after the previous loop's trigger, drains what is waiting
+bus's file descriptor (or in its ``recv``, for a bus without one) until every wheel has sent
+a status since the last loop, or until ``TIMEOUT_PERIODS`` after the previous loop's trigger,
+drains what is waiting
 (``EmaBus.drain``) and runs the loop at once. The loop's deadline is one period after its
 trigger: the receive time of the last wheel's status, or the timeout's time when a status is
 missing (the staleness checks then fault that wheel, as on the schedule) or when the control
@@ -61,19 +62,17 @@ class StatusSync:
         """The ``seq`` of each wheel's status when the last loop started."""
 
     @classmethod
-    def for_bus(cls, ema: EmaBus, period_s: float, clock_s: Callable[[], float],
-                warn: Callable[[str], None]) -> StatusSync | None:
-        """A ``StatusSync`` on the bus's file descriptor; None, with a warning, for a bus
-        without one (python-can's ``virtual``): the loop then runs on its schedule."""
+    def for_bus(cls, ema: EmaBus, period_s: float, clock_s: Callable[[], float]) -> StatusSync:
+        """A ``StatusSync`` that waits on the bus's file descriptor (socketcan, unix_dgram,
+        udp_multicast), or, for a bus without one (python-can's ``virtual``), in the bus's
+        own ``recv``, taking the frame it returns."""
         try:
             fd = ema.bus.fileno()
         except NotImplementedError:
             fd = -1
-        if not isinstance(fd, int) or fd < 0:
-            warn(f"[loop] step_on = \"ema_status\": the CAN bus ({ema.bus.channel_info}) has "
-                 f"no file descriptor to wait on; the loop runs on its schedule")
-            return None
-        return cls(ema, period_s, clock_s, functools.partial(wait_readable, fd))
+        if isinstance(fd, int) and fd >= 0:
+            return cls(ema, period_s, clock_s, functools.partial(wait_readable, fd))
+        return cls(ema, period_s, clock_s, functools.partial(_receive_one, ema))
 
     def wait(self) -> Trigger:
         """Read the bus until every wheel has a status newer than the last loop's, or until
@@ -116,3 +115,14 @@ class StatusSync:
             return result
         finally:
             steps.close()
+
+
+def _receive_one(ema: EmaBus, timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` [s] in the bus's ``recv`` and take the frame it returns;
+    whether there was one."""
+    with contextlib.suppress(can.CanError):
+        msg = ema.bus.recv(timeout=max(timeout_s, 0.0))
+        if msg is not None:
+            ema.take(msg)
+            return True
+    return False

@@ -131,7 +131,8 @@ def test_command_round_trip(node: int, command: EmaCommand, counter: int) -> Non
     assert frame.value.validity_s == command.validity_s
 
 
-@given(st.sampled_from(sorted(m.frame_id for m in DATABASE.messages)), st.binary(min_size=8, max_size=8))
+@given(st.sampled_from(sorted(m.frame_id for m in DATABASE.messages)),
+       st.binary(min_size=8, max_size=8))
 def test_the_codec_packs_and_unpacks_every_frame_as_cantools_does(arbitration_id: int,
                                                                   payload: bytes) -> None:
     # The codec packs the DBC's bits itself (cantools is 2-3x slower on the control loop's

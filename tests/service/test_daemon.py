@@ -295,10 +295,11 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
     assert service_events[-1].startswith("uavbrake stopping: brakes released")
     assert len(msgs[TOPIC_LOOP]) > 50
     # Every thread's CPU time, read while it still ran (a receive thread that had already seen
-    # the stop went missing, in 1 of 3 stops).
+    # the stop went missing, in 1 of 3 stops). As shipped (step_on = "ema_status") the control
+    # thread reads the CAN bus: there is no can-rx thread.
     (cpu,) = [m.data["text"] for m in msgs[TOPIC_EVENT] if m.data["source"] == "cpu"]
     assert set(dict(item.split("=") for item in cpu.split()[1:])) == {
-        "control", "log_writer", "can-rx", "mavlink-rx-0"}, cpu
+        "control", "log_writer", "mavlink-rx-0"}, cpu
 
 
 def test_log_rotates_past_max_file_bytes_and_every_file_is_complete(

@@ -158,3 +158,41 @@ def test_a_refused_send_is_counted_not_retried() -> None:
         bus.shutdown()
     assert bus.sends == RELEASE_REPEATS * len(NODES) == counters.can_send_errors
     assert ema.errors() == counters.can_send_errors and "send refused" in ema.describe_errors()
+
+
+def test_with_kernel_timestamps_a_status_that_waited_in_the_socket_is_as_old_as_it_is(
+        tmp_path) -> None:
+    """``unix_dgram`` stamps each datagram in the kernel (SO_TIMESTAMPNS): a status read 50 ms
+    after it arrived is 50 ms old (more on a slow machine, never less), and past the 20 ms
+    bound the validator refuses it as stale; without kernel stamps it looks fresh."""
+    channel = str(tmp_path / "can")
+    ours = can.Bus(interface="unix_dgram", channel=channel)
+    theirs = can.Bus(interface="unix_dgram", channel=channel)
+    try:
+        for kernel_timestamps in (True, False):
+            inputs, counters = Inputs(len(NODES)), Counters()
+            validator = cc.FrameValidator(NODES, kinds={cc.FrameKind.STATUS}, max_age_s=0.02)
+            ema = EmaBus(ours, NODES, validator, inputs, counters, time.monotonic,
+                         kernel_timestamps=kernel_timestamps)
+            theirs.send(_frame(cc.encode_status(NODES[0], STATUS, 0)))
+            time.sleep(0.05)
+            read_s = time.monotonic()
+            ema.drain()
+            if kernel_timestamps:
+                assert inputs.ema[0] is None
+                assert validator.counts()["stale"] == 1
+            else:
+                assert inputs.ema[0] is not None and inputs.ema[0].rx_s >= read_s
+        # a fresh one: stamped when it arrived, before it was read
+        ema = EmaBus(ours, NODES, cc.FrameValidator(NODES, kinds={cc.FrameKind.STATUS},
+                                                    max_age_s=1.0),
+                     Inputs(len(NODES)), Counters(), time.monotonic, kernel_timestamps=True)
+        theirs.send(_frame(cc.encode_status(NODES[0], STATUS, 1)))
+        time.sleep(0.05)
+        read_s = time.monotonic()
+        ema.drain()
+        stamped = ema.inputs.ema[0]
+        assert stamped is not None and stamped.rx_s <= read_s - 0.045
+    finally:
+        ours.shutdown()
+        theirs.shutdown()
