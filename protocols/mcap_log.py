@@ -153,6 +153,9 @@ class _CountingSink:
 
 
 _STOP = object()
+WRITER_PERIOD_S = 0.02
+"""The writer thread takes what is queued this often [s] (chunks still close on
+``chunk_age_s``, so a crash loses at most that plus this)."""
 
 
 class LogWriter:
@@ -169,6 +172,8 @@ class LogWriter:
         self.config = config or LogWriterConfig()
         self._clock_s = clock_s
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=self.config.queue_size)
+        self._wake = threading.Event()
+        """Set by ``close``: the writer thread takes its batch at once."""
         self._drop_lock = threading.Lock()
         self._dropped = 0
         self._written = 0
@@ -259,6 +264,7 @@ class LogWriter:
             self._closed = True
             with contextlib.suppress(queue.Full):
                 self._queue.put(_STOP, timeout=timeout_s)
+            self._wake.set()
             self._thread.join(timeout_s)
         return self.health()
 
@@ -279,17 +285,20 @@ class LogWriter:
         chunk_opened_s: float | None = None
         last_fsync_s = self._clock_s()
         unsynced = False
-        while True:
-            now_s = self._clock_s()
-            deadline_s = (chunk_opened_s + self.config.chunk_age_s if chunk_opened_s is not None
-                          else now_s + self.config.chunk_age_s)
-            try:
-                item = self._queue.get(timeout=max(0.0, deadline_s - now_s))
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                break
-            if item is not None:
+        stopping = False
+        while not stopping:
+            # A batch every WRITER_PERIOD_S, not a wake-up per record: each wake-up takes the
+            # GIL from a control loop that is about to run (docs/profile.md).
+            self._wake.wait(WRITER_PERIOD_S)
+            self._wake.clear()
+            while True:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if item is _STOP:
+                    stopping = True
+                    break
                 if writer is not None and self._error is None:
                     self._add(writer, item)
                     if chunk_opened_s is None:
