@@ -36,6 +36,16 @@ FROZEN_GROUND_SPEED_SAMPLES = 5
 GNSS velocity is noisy at the cm/s resolution of GLOBAL_POSITION_INT) [-]."""
 
 
+# The fault bits as ints: an operation on the Flag costs about 1 us, and the checks run each
+# loop.
+_BRAKE_COMMAND_STALE = int(mc.BrakeFault.BRAKE_COMMAND_STALE)
+_EMA_FAULT = int(mc.BrakeFault.EMA_FAULT)
+_EMA_STATUS_STALE = int(mc.BrakeFault.EMA_STATUS_STALE)
+_GROUND_SPEED_STALE = int(mc.BrakeFault.GROUND_SPEED_STALE)
+_IMPLAUSIBLE_INPUT = int(mc.BrakeFault.IMPLAUSIBLE_INPUT)
+_WHEEL_SPEED_STALE = int(mc.BrakeFault.WHEEL_SPEED_STALE)
+
+
 @dataclass(frozen=True, slots=True)
 class InputAges:
     """How long ago each input the loop read was received [s] (inf: never): for the log."""
@@ -111,11 +121,11 @@ class InputCheck:
     def check(self, inputs: Inputs, now_s: float) -> CheckedInputs:
         """This loop's checked inputs at ``now_s`` [s]. Reads each input of ``inputs`` once."""
         limits = self.limits
-        faults = mc.BrakeFault(0)
+        faults = 0
         ws = inputs.wheel_speed
         wheel_speed_ok = ws is not None and now_s - ws.rx_s <= limits.max_wheel_speed_age_s
         if not wheel_speed_ok:
-            faults |= mc.BrakeFault.WHEEL_SPEED_STALE
+            faults |= _WHEEL_SPEED_STALE
         emas = tuple(inputs.ema)
         sensors, usable, wheel_faults = self._wheels(ws, wheel_speed_ok, emas, now_s)
         faults |= wheel_faults
@@ -127,14 +137,14 @@ class InputCheck:
         ground = inputs.ground_speed
         gs = self._ground_speed(ground, inputs.sender_clock, on_ground, now_s)
         if gs.frozen:
-            faults |= mc.BrakeFault.IMPLAUSIBLE_INPUT
+            faults |= _IMPLAUSIBLE_INPUT
         if gs.age_s > limits.max_ground_speed_age_s:
-            faults |= mc.BrakeFault.GROUND_SPEED_STALE
+            faults |= _GROUND_SPEED_STALE
         coasting_too_long = gs.age_s > limits.ground_speed_coast_s
         br = inputs.brake
         demand_ok = br is not None and now_s - br.rx_s <= limits.max_brake_command_age_s
         if br is not None and not demand_ok:
-            faults |= mc.BrakeFault.BRAKE_COMMAND_STALE
+            faults |= _BRAKE_COMMAND_STALE
         allowed = bool(on_ground and demand_ok and br is not None and br.value[1]
                        and br.value[0] > BRAKE_DEMAND_THRESHOLD and not coasting_too_long)
         if coasting_too_long and on_ground:
@@ -142,22 +152,22 @@ class InputCheck:
         return CheckedInputs(
             sensors=sensors, usable=usable, accel_mps2=accel, braking_allowed=allowed,
             ground_speed_mps=gs.sample_mps, ground_speed_age_s=gs.sample_age_s,
-            faults=int(faults), ema=tuple(e.value if e is not None else None for e in emas),
+            faults=faults, ema=tuple(e.value if e is not None else None for e in emas),
             ages=InputAges(age_s(ground, now_s), age_s(acc, now_s),
                            age_s(ws, now_s), tuple(age_s(e, now_s) for e in emas)))
 
     def _wheels(self, ws: Stamped[tuple[float, ...]] | None, wheel_speed_ok: bool,
                 emas: Sequence[Stamped[cc.EmaStatus] | None], now_s: float
-                ) -> tuple[tuple[WheelSensors, ...], tuple[bool, ...], mc.BrakeFault]:
+                ) -> tuple[tuple[WheelSensors, ...], tuple[bool, ...], int]:
         """Per wheel: the sensors, whether usable, and the fault bits of them all."""
-        faults = mc.BrakeFault(0)
+        faults = 0
         sensors: list[WheelSensors] = []
         usable: list[bool] = []
         for w in range(self.n_wheels):
             ema = emas[w]
             ema_ok = ema is not None and now_s - ema.rx_s <= self.max_ema_age_s
             if not ema_ok:
-                faults |= mc.BrakeFault.EMA_STATUS_STALE
+                faults |= _EMA_STATUS_STALE
             omega = ws.value[w] if ws is not None else math.nan
             st = ema.value if ema is not None else None
             vals = (omega, st.motor_current_a if st else math.nan,
@@ -165,12 +175,12 @@ class InputCheck:
             plausible = all(math.isfinite(v) for v in vals) and \
                 0.0 <= omega <= MAX_WHEEL_SPEED_RADPS and vals[2] <= self.max_clamp_force_n
             if ema_ok and wheel_speed_ok and not plausible:
-                faults |= mc.BrakeFault.IMPLAUSIBLE_INPUT
+                faults |= _IMPLAUSIBLE_INPUT
             ema_fault = st is not None and bool(st.faults)
             if ema_fault:
-                faults |= mc.BrakeFault.EMA_FAULT
+                faults |= _EMA_FAULT
             if self._high_slip_loops[w] * self.period_s > STUCK_WHEEL_S:
-                faults |= mc.BrakeFault.WHEEL_SPEED_STALE
+                faults |= _WHEEL_SPEED_STALE
                 plausible = False
             sensors.append(WheelSensors(*(v if math.isfinite(v) else 0.0 for v in vals)))
             usable.append(bool(ema_ok and wheel_speed_ok and plausible and not ema_fault))
