@@ -240,6 +240,13 @@ class LogWriter:
                           time.time_ns() if log_time_ns is None else log_time_ns,
                           (t_s, msg_id, bytes(data), direction)))
 
+    def write_encoded(self, topic: str, log_time_ns: int, data: bytes) -> bool:
+        """Enqueue a record of ``topic`` that is already encoded (``encode_record``), for a
+        producer in another process (``service.runtime.log_process``)."""
+        if topic not in SCHEMA_FILES:
+            raise ProtocolError(f"no channel {topic!r}")
+        return self._put((topic, log_time_ns, bytes(data)))
+
     @property
     def writer_thread(self) -> threading.Thread:
         """The thread that encodes and writes (for CPU accounting)."""
@@ -343,15 +350,18 @@ class LogWriter:
     def _add(self, writer: Writer, item: tuple[Any, ...]) -> None:
         topic, log_time_ns, payload = item
         try:
-            if topic == TOPIC_CAN_RAW:
-                t_s, arbitration_id, data, direction, extended = payload
-                payload = {"t_s": t_s, "id": arbitration_id, "extended": extended,
-                           "data_hex": data.hex(), "direction": direction}
-            elif topic == TOPIC_MAVLINK_RAW:
-                t_s, msg_id, data, direction = payload
-                payload = {"t_s": t_s, "id": msg_id, "data_hex": data.hex(),
-                           "direction": direction}
-            data = encode_record(payload)
+            if isinstance(payload, bytes):  # encoded by the producer (write_encoded)
+                data = payload
+            else:
+                if topic == TOPIC_CAN_RAW:
+                    t_s, arbitration_id, raw, direction, extended = payload
+                    payload = {"t_s": t_s, "id": arbitration_id, "extended": extended,
+                               "data_hex": raw.hex(), "direction": direction}
+                elif topic == TOPIC_MAVLINK_RAW:
+                    t_s, msg_id, raw, direction = payload
+                    payload = {"t_s": t_s, "id": msg_id, "data_hex": raw.hex(),
+                               "direction": direction}
+                data = encode_record(payload)
         except (TypeError, ValueError, RecursionError):
             self._unencodable += 1
             return

@@ -1,5 +1,6 @@
 """The daemon's MCAP log: one file per run, a new one each ``max_file_bytes`` (each opening with
-the run record), written off the control thread (``protocols.mcap_log.LogWriter``)."""
+the run record), each written by a process of its own (``service.runtime.log_process``), so
+that writing never shares the control loop's interpreter."""
 
 from __future__ import annotations
 
@@ -10,31 +11,35 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from protocols.mcap_log import LogWriter, LogWriterConfig
+from protocols.mcap_log import LogWriterConfig
 from service.config import LogConfig
+from service.runtime.log_process import LogProcess
 
 
 class RunLog:
     """The log files of one run in ``directory``. ``run_info()``: the run record, asked anew
-    for each file (the gains in force then)."""
+    for each file (the gains in force then). ``fifo_priority``: the writer processes'
+    SCHED_FIFO priority (0: SCHED_OTHER)."""
 
     def __init__(self, directory: Path, cfg: LogConfig,
-                 run_info: Callable[[], dict[str, Any]]) -> None:
+                 run_info: Callable[[], dict[str, Any]], fifo_priority: int = 0) -> None:
         self.directory = directory
         self.cfg = cfg
         self.run_info = run_info
-        self.writer: LogWriter | None = None
+        self.fifo_priority = fifo_priority
+        self.writer: LogProcess | None = None
         """The file being written; None before ``open``."""
         self.paths: list[Path] = []
         """Every file of the run, oldest first."""
 
-    def open(self) -> LogWriter:
+    def open(self) -> LogProcess:
         """Start a new file (its run record first) and write to it from now on."""
         self.directory.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
         path = self.directory / f"uavbrake-{stamp}-{os.getpid()}.mcap"
-        self.writer = LogWriter(path, LogWriterConfig(chunk_age_s=self.cfg.chunk_age_s,
-                                                      fsync_period_s=self.cfg.fsync_period_s))
+        self.writer = LogProcess(path, LogWriterConfig(chunk_age_s=self.cfg.chunk_age_s,
+                                                       fsync_period_s=self.cfg.fsync_period_s),
+                                 self.fifo_priority)
         self.paths.append(path)
         self.writer.write_run(self.run_info())
         return self.writer

@@ -36,7 +36,6 @@ from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ProtocolError
 from protocols.generated import uavbrake as dialect
-from protocols.mcap_log import LogWriter
 from service.config import ServiceConfig
 from service.core import controllers
 from service.core.loop_record import loop_record
@@ -55,6 +54,7 @@ from service.daemon.status_sync import StatusSync, Trigger
 from service.daemon.telemetry import brake_status
 from service.daemon.timing import Deadlines, Every, LoopHealth, Watchdog
 from service.daemon.validation import InputCheck
+from service.runtime.log_process import LogProcess
 from service.runtime.realtime import (
     restore_thread_scheduling,
     run_in_real_time,
@@ -107,7 +107,10 @@ class Service:
                                             cfg.mavlink.system_id, cfg.mavlink.component_id)
         self.param_server = ParamServer(self.params, cfg.mavlink.system_id,
                                         cfg.mavlink.component_id, links, self.counters)
-        self.run_log = RunLog(log_dir, cfg.log, self._run_info)
+        # The log's writer process runs SCHED_FIFO 1 beside a real-time loop: above any
+        # normal-priority load, below every real-time thread (it shares no interpreter lock).
+        self.run_log = RunLog(log_dir, cfg.log, self._run_info,
+                              1 if cfg.loop.sched_fifo_priority else 0)
         self.log_paths = self.run_log.paths
         self.events = Events(links, self.run_log, self.run_time_s, status)
         self.fault_report = FaultReporter(self.events.say, self.counters)
@@ -129,7 +132,7 @@ class Service:
         self.started_s = clock_s()
 
     @property
-    def log(self) -> LogWriter | None:
+    def log(self) -> LogProcess | None:
         """The log file being written (None before the loop opened one)."""
         return self.run_log.writer
 
@@ -264,14 +267,14 @@ class Service:
         prio = self.cfg.loop.sched_fifo_priority
         set_thread_fifo(prio, self.events.warning)
         try:
-            writer = self.run_log.open()
+            self.run_log.open()
         except BaseException:
             self._io_stop.set()  # the loop's clean-up never runs: end the receive threads here
             raise
         # Every thread that can hold the GIL runs SCHED_FIFO just below the control thread:
         # a SCHED_OTHER thread holding the GIL while the machine is busy would stall the loop
         # (priority inversion through the GIL).
-        for t in (*self._threads, writer.writer_thread):
+        for t in self._threads:
             if t.native_id is not None:
                 set_thread_fifo(max(prio - 1, 1) if prio else 0, self.events.warning,
                                 t.native_id)
@@ -344,11 +347,13 @@ class Service:
         self.events.say(dialect.MAV_SEVERITY_NOTICE, "uavbrake stopping: brakes released")
         writer = self.run_log.writer
         assert writer is not None
-        # Per-thread CPU, read while the threads still run: the logging overhead is the
-        # writer thread's share (uavbrake bench service).
+        # Per-thread CPU, read while the threads still run, and the log writer process's: the
+        # logging overhead (uavbrake bench service).
         cpu = thread_cpu_s({"control": threading.current_thread(),
-                            "log_writer": writer.writer_thread,
                             **{t.name.split(" ")[0]: t for t in self._threads}})
+        writer_cpu_s = writer.cpu_s()
+        if writer_cpu_s is not None:
+            cpu["log_writer"] = writer_cpu_s
         self._io_stop.set()
         for t in self._threads:
             t.join(timeout=1.0)

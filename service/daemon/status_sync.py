@@ -5,10 +5,11 @@ On the schedule a status waits on average half a period (up to one) before the l
 here the control thread reads the CAN socket itself (no ``can-rx`` thread): it waits on the
 bus's file descriptor (or in its ``recv``, for a bus without one) until every wheel has sent
 a status since the last loop, or until ``TIMEOUT_PERIODS`` after the previous loop's trigger,
-drains what is waiting (``EmaBus.drain``) and runs the loop at once. The loop's deadline is one period after its
-trigger: the receive time of the last wheel's status, or the timeout's time when a status is
-missing (the staleness checks then fault that wheel, as on the schedule) or when the control
-thread read the statuses only after the timeout (a stall is late against the timeout).
+drains what is waiting (``EmaBus.drain``) and runs the loop at once. The loop's deadline is
+one period after its trigger: the receive time of the last wheel's status (the kernel's stamp
+with ``EmaBus.kernel_timestamps``), or the timeout's time when a status is missing (the
+staleness checks then fault that wheel, as on the schedule) or when the control thread read
+the statuses only after the timeout (a stall is late against the timeout).
 
 The waiting is the driver's (``StatusSync.drive``), not the loop's: ``Service.loop`` stays a
 generator, and is sent the ``Trigger`` of each loop it runs.

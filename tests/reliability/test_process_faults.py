@@ -21,8 +21,10 @@ RESUME_BOUND_S = 1.0
 """Control must resume within this long after the kill [s] (issue 7). Marginal here: a
 restarted service spends ~0.8 s importing (0.35 s of it the generated dialect module); measured
 0.94-1.13 s from the kill to the first BRAKING loop on a loaded 2-core machine."""
-LOG_AT_RISK_S = 1.0
-"""The killed run's log must be readable up to at most this long before the kill [s]."""
+LOG_AT_RISK_S = 0.25
+"""The killed run's log must be readable up to at most this long before the kill [s]: its
+writer process outlives the service and writes every record that reached its pipe, so only
+the loop in flight is lost (0.25 s leaves room for a loaded machine)."""
 
 RESTART_LOCK_BOUND_S = 0.1
 """Wheel lock allowed in the SIGKILL landing [s]. Issue 7 wants none; measured 0, 68, 0 and
@@ -66,7 +68,7 @@ def test_sigkill_mid_landing_keeps_the_log_and_the_landing_safe(killed_landing: 
     kill_ns = killed_landing["kill_s"] * 1e9
     (killed,) = killed_landing["first_logs"]
     msgs, loss = read_log(killed)
-    assert loss.truncated and not loss.complete
+    assert loss.complete, loss  # the writer process finished the file after the kill
     assert loss.last_good_log_time_ns is not None
     lost_s = (kill_ns - loss.last_good_log_time_ns) / 1e9
     print(f"\nsigkill: killed log good up to {lost_s:.3f} s before the kill")
