@@ -64,6 +64,7 @@ class BrakeFault(enum.IntFlag):
     LOG_DEGRADED = dialect.UAVBRAKE_FAULT_LOG_DEGRADED
     DEADLINE_MISS = dialect.UAVBRAKE_FAULT_DEADLINE_MISS
     CAN_BUS_ERROR = dialect.UAVBRAKE_FAULT_CAN_BUS_ERROR
+    MAVLINK_SIGNING_MISMATCH = dialect.UAVBRAKE_FAULT_MAVLINK_SIGNING_MISMATCH
 
 
 class LandedState(enum.IntEnum):
@@ -439,15 +440,21 @@ class _MAVLink(dialect.MAVLink):
     pymavlink 2.4.50 stores a message's timestamp for its (link, system, component) stream
     before comparing the signature, so one forged message with a far-future timestamp would make
     every genuine message of that stream 'old' and rejected. Checking the hash first keeps
-    forgeries from touching the replay state.
+    forgeries from touching the replay state. ``stale_timestamp`` tells the two failures apart:
+    True after a correctly keyed message whose timestamp was refused.
     """
+
+    stale_timestamp = False
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         assert self.signing.secret_key is not None
         digest = hashlib.sha256(self.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        self.stale_timestamp = False
         if digest != bytes(msgbuf[-6:]):
             return False
-        return super().check_signature(msgbuf, srcSystem, srcComponent)
+        ok = bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+        self.stale_timestamp = not ok
+        return ok
 
 
 @dataclass(slots=True)
@@ -455,6 +462,8 @@ class MavlinkCounters:
     """What a MavlinkEndpoint accepted and rejected, by cause."""
 
     accepted: int = 0
+    signed_accepted: int = 0
+    """Of ``accepted``: messages with a valid signature (with signing configured)."""
     bad_crc: int = 0
     garbage_bytes: int = 0
     """Bytes skipped while looking for a frame start."""
@@ -462,6 +471,10 @@ class MavlinkCounters:
     """Unsigned messages dropped because signing is configured."""
     bad_signature: int = 0
     """Signed messages with a wrong signature, or a replayed/old timestamp."""
+    stale_timestamp: int = 0
+    """Of ``bad_signature``: signed with our key, but the timestamp was not newer than the last
+    one of its (link, system, component) stream (a replay), or a new stream's was more than
+    60 s behind ours (a sender whose clock or persisted timestamp is behind)."""
     malformed: int = 0
     """Frames with a bad length, bad flags or a payload that does not unpack."""
     unknown_id: int = 0
@@ -552,6 +565,7 @@ class MavlinkEndpoint:
                           and msg.data[2] & dialect.MAVLINK_IFLAG_SIGNED)
                 if signed:
                     self.counters.bad_signature += 1
+                    self.counters.stale_timestamp += int(self._mav.stale_timestamp)
                 else:
                     self.counters.unsigned_rejected += 1
             else:
@@ -560,4 +574,5 @@ class MavlinkEndpoint:
             self.counters.unknown_id += 1
         else:
             self.counters.accepted += 1
+            self.counters.signed_accepted += int(msg.get_signed())
             out.append(msg)

@@ -38,6 +38,9 @@
       <entry value="128" name="UAVBRAKE_FAULT_LOG_DEGRADED"/>
       <entry value="256" name="UAVBRAKE_FAULT_DEADLINE_MISS"/>
       <entry value="512" name="UAVBRAKE_FAULT_CAN_BUS_ERROR"/>
+      <entry value="1024" name="UAVBRAKE_FAULT_MAVLINK_SIGNING_MISMATCH">
+        <description>For at least 1 s every message on one of the brake controller's links failed signing (unsigned, or a bad signature), and no correctly signed one arrived since. On the autopilot link the brake controller refuses to arm while this holds (STANDBY, brakes released); on a ground-station link it is reported only.</description>
+      </entry>
     </enum>
     <enum name="UAVBRAKE_ARM">
       <description>BRAKE_COMMAND arm field.</description>

@@ -397,8 +397,10 @@ UAVBRAKE_FAULT_DEADLINE_MISS = 256
 enums["UAVBRAKE_FAULT"][256] = EnumEntry("UAVBRAKE_FAULT_DEADLINE_MISS", """""")
 UAVBRAKE_FAULT_CAN_BUS_ERROR = 512
 enums["UAVBRAKE_FAULT"][512] = EnumEntry("UAVBRAKE_FAULT_CAN_BUS_ERROR", """""")
-UAVBRAKE_FAULT_ENUM_END = 513
-enums["UAVBRAKE_FAULT"][513] = EnumEntry("UAVBRAKE_FAULT_ENUM_END", """""")
+UAVBRAKE_FAULT_MAVLINK_SIGNING_MISMATCH = 1024
+enums["UAVBRAKE_FAULT"][1024] = EnumEntry("UAVBRAKE_FAULT_MAVLINK_SIGNING_MISMATCH", """For at least 1 s every message on one of the brake controller's links failed signing (unsigned, or a bad signature), and no correctly signed one arrived since. On the autopilot link the brake controller refuses to arm while this holds (STANDBY, brakes released); on a ground-station link it is reported only.""")
+UAVBRAKE_FAULT_ENUM_END = 1025
+enums["UAVBRAKE_FAULT"][1025] = EnumEntry("UAVBRAKE_FAULT_ENUM_END", """""")
 
 # UAVBRAKE_ARM
 enums["UAVBRAKE_ARM"] = Enum()

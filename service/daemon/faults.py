@@ -1,10 +1,13 @@
 """Fault and mode-change reporting: each fault is raised (an event with STATUSTEXT, counted)
-once when it appears and cleared after ``FAULT_HOLD_S`` without it; each wheel's mode change
-is an event. Time comes in as arguments; what is said goes to a ``Say`` (``Events.say``)."""
+once when it appears and cleared after ``FAULT_HOLD_S`` without it; a link's signing mismatch
+(``SigningMismatchReporter``) when every message on it failed signing for
+``SIGNING_MISMATCH_S``, cleared by the first correctly signed one; each wheel's mode change is
+an event. Time comes in as arguments; what is said goes to a ``Say`` (``Events.say``)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 from protocols import mavlink_codec as mc
@@ -12,6 +15,7 @@ from protocols.generated import uavbrake as dialect
 from service.core.modes import Mode
 from service.core.pipeline import WheelOutput
 from service.daemon.counters import Counters
+from service.daemon.inputs import Inputs
 from service.runtime.transports import MavlinkLink
 
 FAULT_HOLD_S = 1.0
@@ -22,6 +26,15 @@ MAVLINK_REJECTS = "MAVLINK_REJECTS"
 BRAKE_STATUS has no bit for it, so it is an event and a counter only."""
 HELD_BITS = (mc.BrakeFault.CAN_REJECTS, mc.BrakeFault.CAN_BUS_ERROR)
 """Faults seen in counters, not in one loop's inputs: their bit stays up while they are raised."""
+
+SIGNING_MISMATCH_S = 1.0
+"""A link has a signing mismatch once every message it delivered failed signing (unsigned, or
+a bad signature) for this long, with no correctly signed one in between [s]: long enough that
+one stray or forged frame raises nothing, short enough to be named before anyone looks
+elsewhere (the autopilot streams at 10 Hz or more)."""
+LINK_ROLES = ("autopilot", "gcs")
+"""What each of the service's links is, in ``make_links`` order: ``[mavlink] connection``,
+then ``gcs_connection``."""
 
 Say = Callable[[int, str, str], None]
 """(MAV_SEVERITY, text, source): an event."""
@@ -119,3 +132,127 @@ class ModeReporter:
                             else dialect.MAV_SEVERITY_INFO)
                 self.say(severity, f"wheel {w}: {old} -> {new} faults 0x{faults:x}", "service")
         self._modes = modes
+
+
+@dataclass(slots=True)
+class _SigningTally:
+    """One link's signing counts, taken from its endpoint's counters."""
+
+    signed: int = 0
+    """Correctly signed messages."""
+    unsigned: int = 0
+    bad_signature: int = 0
+    stale_timestamp: int = 0
+    """Of ``bad_signature``: our key, but an old or replayed timestamp."""
+
+    @classmethod
+    def of(cls, c: mc.MavlinkCounters) -> _SigningTally:
+        return cls(c.signed_accepted, c.unsigned_rejected, c.bad_signature, c.stale_timestamp)
+
+    def failed(self) -> int:
+        return self.unsigned + self.bad_signature
+
+    def minus(self, other: _SigningTally) -> _SigningTally:
+        return _SigningTally(self.signed - other.signed, self.unsigned - other.unsigned,
+                             self.bad_signature - other.bad_signature,
+                             self.stale_timestamp - other.stale_timestamp)
+
+
+@dataclass(slots=True)
+class _LinkSigning:
+    """The mismatch state of one signed link."""
+
+    role: str
+    """``LINK_ROLES``"""
+    link: MavlinkLink
+    seen: _SigningTally
+    """The counts at the last look."""
+    failing_since_s: float | None = None
+    """When the first failure after the last correctly signed message was seen [s]."""
+    at_first_failure: _SigningTally | None = None
+    """The counts just before it."""
+    raised_s: float | None = None
+    """When the mismatch was raised [s]; None while it is not."""
+
+
+class SigningMismatchReporter:
+    """Names a signing-key mismatch per signed link: ``MAVLINK_SIGNING_MISMATCH``, raised when
+    a link has delivered messages for ``SIGNING_MISMATCH_S`` and every one of them failed
+    signing (the text counts the unsigned and the badly signed ones apart and says what to
+    check), and cleared as soon as a correctly signed message arrives on it. While it holds on
+    the autopilot link, ``inputs.arm_refused`` is set: the service does not arm (STANDBY, the
+    brakes released). On the gcs link it is reported only: a ground station without the key
+    must never keep the aircraft from braking. Each raise counts in
+    ``counters.fault_onsets``."""
+
+    NAME = mc.BrakeFault.MAVLINK_SIGNING_MISMATCH.name
+
+    def __init__(self, links: Sequence[MavlinkLink], inputs: Inputs, say: Say,
+                 counters: Counters) -> None:
+        self.inputs = inputs
+        self.say = say
+        self.counters = counters
+        self._links = [_LinkSigning(role, link, _SigningTally.of(link.endpoint.counters))
+                       for role, link in zip(LINK_ROLES, links, strict=False)
+                       if link.endpoint.signing_enabled]
+
+    def report(self, now_s: float) -> int:
+        """Look at every signed link's counts at ``now_s`` [s]; returns the
+        ``MAVLINK_SIGNING_MISMATCH`` bit while some link's mismatch holds, else 0."""
+        holds = refuse = False
+        for state in self._links:
+            self._update(state, now_s)
+            if state.raised_s is not None:
+                holds = True
+                refuse = refuse or state.role == "autopilot"
+        self.inputs.arm_refused = refuse
+        return int(mc.BrakeFault.MAVLINK_SIGNING_MISMATCH) if holds else 0
+
+    def _update(self, state: _LinkSigning, now_s: float) -> None:
+        tally = _SigningTally.of(state.link.endpoint.counters)
+        seen, state.seen = state.seen, tally
+        if tally.signed > seen.signed:  # a correctly signed message: whatever else came too
+            if state.raised_s is not None and state.at_first_failure is not None:
+                self._say_cleared(state, tally.minus(state.at_first_failure), now_s)
+            state.failing_since_s = state.at_first_failure = state.raised_s = None
+        elif tally.failed() > seen.failed():
+            if state.failing_since_s is None:
+                state.failing_since_s, state.at_first_failure = now_s, seen
+            if state.raised_s is None and now_s - state.failing_since_s >= SIGNING_MISMATCH_S:
+                assert state.at_first_failure is not None
+                state.raised_s = now_s
+                onsets = self.counters.fault_onsets
+                onsets[self.NAME] = onsets.get(self.NAME, 0) + 1
+                self._say_raised(state, tally.minus(state.at_first_failure),
+                                 now_s - state.failing_since_s)
+
+    def _say_raised(self, state: _LinkSigning, failed: _SigningTally, window_s: float) -> None:
+        autopilot = state.role == "autopilot"
+        sender = "the autopilot" if autopilot else "the ground station"
+        causes = []
+        if failed.unsigned:
+            causes.append(f"{sender} does not sign")
+        if failed.bad_signature > failed.stale_timestamp:
+            causes.append(f"{sender} signs with another key")
+        if failed.stale_timestamp:
+            causes.append(f"{sender} has our key but its timestamps are old (its clock or its "
+                          f"stored signing timestamp more than 60 s behind ours, or a replay)")
+        consequence = ("arming refused, brakes released until a correctly signed message "
+                       "arrives" if autopilot else
+                       "reported only: braking is unaffected, but this ground station gets no "
+                       "parameters and its commands are dropped")
+        self.say(dialect.MAV_SEVERITY_ERROR if autopilot else dialect.MAV_SEVERITY_WARNING,
+                 f"fault {self.NAME} ({state.role} link {state.link.connection}: every "
+                 f"message for {window_s:.1f} s failed signing: {failed.unsigned} unsigned, "
+                 f"{failed.bad_signature} bad signature ({failed.stale_timestamp} of them "
+                 f"with our key but an old timestamp); {consequence}; "
+                 f"{', or '.join(causes)}: give {sender} the key of [mavlink] "
+                 f"signing_key_file, docs/service.md#signing)", "fault")
+
+    def _say_cleared(self, state: _LinkSigning, failed: _SigningTally, now_s: float) -> None:
+        assert state.raised_s is not None
+        self.say(dialect.MAV_SEVERITY_INFO,
+                 f"fault {self.NAME} cleared ({state.role} link {state.link.connection}: a "
+                 f"correctly signed message arrived {now_s - state.raised_s:.1f} s after the "
+                 f"fault was raised; {failed.unsigned} unsigned, {failed.bad_signature} bad "
+                 f"signature in all)", "fault")

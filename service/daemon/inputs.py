@@ -55,6 +55,9 @@ class Inputs:
         high-rate stream that ties the autopilot's clock to ours. A ground-speed sample measured
         at sender time t was measured at local ``rx - (sender - t)``: only the clocks' rates
         must agree over the sample's latency, never their offset."""
+        self.arm_refused = False
+        """Written by the control thread (``SigningMismatchReporter``): True while the
+        autopilot link's signing mismatch holds; no wheel arms and every one is in STANDBY."""
         self._seq = itertools.count(1)
 
     def stamp(self, value: T, rx_s: float) -> Stamped[T]:

@@ -46,7 +46,12 @@ from service.daemon.control import BrakeControl, ControlStep
 from service.daemon.counters import Counters, counters_text
 from service.daemon.ema_bus import EmaBus
 from service.daemon.events import Events, StatusListener
-from service.daemon.faults import FaultReporter, ModeReporter, mavlink_rejects
+from service.daemon.faults import (
+    FaultReporter,
+    ModeReporter,
+    SigningMismatchReporter,
+    mavlink_rejects,
+)
 from service.daemon.inputs import Inputs, MavlinkInputs
 from service.daemon.params import ParamServer, ParamTable
 from service.daemon.run_log import RunLog
@@ -112,6 +117,8 @@ class Service:
         self.events = Events(links, self.run_log, self.run_time_s, status)
         self.fault_report = FaultReporter(self.events.say, self.counters)
         self.mode_report = ModeReporter(n, self.events.say, self.counters)
+        self.signing_report = SigningMismatchReporter(links, self.inputs, self.events.say,
+                                                      self.counters)
         self.status_sync = None if cfg.loop.step_on == "schedule" else StatusSync.for_bus(
             self.ema, self.period_s, clock_s)
         """Set when the loop steps on the EMA statuses (``run`` then waits on the bus)."""
@@ -289,13 +296,14 @@ class Service:
 
     def _report(self, step: ControlStep, now_s: float) -> int:
         """Mode changes and faults said; returns the fault bits to report (the inputs', the
-        log's and the held CAN ones)."""
+        log's, the held CAN ones and a link's signing mismatch)."""
         faults = step.inputs.faults
         self.mode_report.report(step.outputs, faults)
         if self.run_log.degraded():
             faults |= int(mc.BrakeFault.LOG_DEGRADED)
         return self.fault_report.report(faults, now_s, self.ema,
-                                  mavlink_rejects(self.links, self.counters.mavlink_implausible))
+                                  mavlink_rejects(self.links, self.counters.mavlink_implausible)
+                                  ) | self.signing_report.report(now_s)
 
     def _controller_states(self) -> list[dict[str, float]]:
         return [c.state() for c in self.pipeline.controllers]

@@ -149,6 +149,10 @@ class InputCheck:
                        and br.value[0] > BRAKE_DEMAND_THRESHOLD and not coasting_too_long)
         if coasting_too_long and on_ground:
             usable = (False,) * self.n_wheels
+        if inputs.arm_refused:
+            # The autopilot's key does not match: released, and STANDBY rather than a FAULT of
+            # the inputs the key keeps out (the fault bits still say which are missing).
+            allowed, usable = False, (True,) * self.n_wheels
         return CheckedInputs(
             sensors=sensors, usable=usable, accel_mps2=accel, braking_allowed=allowed,
             ground_speed_mps=gs.sample_mps, ground_speed_age_s=gs.sample_age_s,

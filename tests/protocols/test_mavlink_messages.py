@@ -210,6 +210,7 @@ def test_signing_accepts_the_right_key_and_rejects_unsigned_and_wrong_keys() -> 
     assert rx.feed(mavlink1) == []  # a MAVLink 1 frame cannot be signed at all
     c = rx.counters
     assert (c.accepted, c.unsigned_rejected, c.bad_signature) == (1, 2, 1)
+    assert (c.signed_accepted, c.stale_timestamp) == (1, 0)  # the wrong key: not a timestamp
 
 
 def test_signing_rejects_a_replay() -> None:
@@ -218,6 +219,18 @@ def test_signing_rejects_a_replay() -> None:
     assert len(rx.feed(frame)) == 1
     assert rx.feed(frame) == []
     assert rx.counters.bad_signature == 1
+    assert rx.counters.stale_timestamp == 1
+
+
+def test_a_new_stream_more_than_a_minute_behind_is_a_stale_timestamp_not_a_key() -> None:
+    rx = _receiver()
+    behind = mc.SIGNING_TICKS_PER_S * 61
+    assert rx.feed(_signed(KEY, T0 - behind)) == []
+    assert rx.feed(_signed(os.urandom(32), T0 - behind, system=2)) == []
+    c = rx.counters
+    assert (c.bad_signature, c.stale_timestamp, c.signed_accepted) == (2, 1, 0)
+    assert len(rx.feed(_signed(KEY, T0 - 1000, system=3))) == 1  # within the minute
+    assert c.signed_accepted == 1
 
 
 def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream() -> None:
@@ -241,6 +254,8 @@ def test_allow_unsigned_ids_lets_only_those_through() -> None:
     tx = mc.MavlinkEndpoint(1, 1)
     assert len(rx.feed(tx.pack(mc.build_heartbeat()))) == 1
     assert rx.feed(tx.pack(mc.build_brake_command(mc.BrakeCommand(1, 191, 0, 1.0, True)))) == []
+    # accepted unsigned: not a correctly signed message (it cannot clear a signing mismatch)
+    assert (rx.counters.accepted, rx.counters.signed_accepted) == (1, 0)
 
 
 def test_outgoing_messages_are_signed_with_increasing_timestamps() -> None:
