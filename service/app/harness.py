@@ -13,6 +13,7 @@ processes is ``service.app.process_harness``.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import os
 import socket
 import sys
@@ -39,6 +40,22 @@ LOOP_FIFO_PRIORITY = 40
 """SCHED_FIFO priority of both loop threads of a landing in real time when run as root."""
 SETTLE_S = 0.2
 """After the emulator's result the service runs on this long [s], so its log holds the stop."""
+
+
+class SameKey(enum.Enum):
+    """``run_landing``'s default emulator key: the service's own."""
+
+    SERVICE = "service"
+
+
+def emulator_signing_key(cfg: ServiceConfig) -> bytes | None:
+    """The key the emulator signs with for a service built from ``cfg``: the service's own
+    (``[mavlink] signing_key_file``), None when the service does not sign. The emulator plays
+    the autopilot, which shares the service's key; every harness that starts an emulator in
+    this process takes it from here (``service.app.process_harness.emulator_argv`` hands the
+    file to ``uavbrake emulator``)."""
+    path = cfg.mavlink.signing_key_file
+    return read_signing_key(path) if path else None
 
 
 def emulator_endpoint(signing_key: bytes | None) -> mc.MavlinkEndpoint:
@@ -108,7 +125,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
                 wrap_service: Callable[[Service], None] | None = None,
                 virtual_time: bool = False, gcs_connection: str = "",
                 status: Callable[[str], None] | None = None,
-                progress: Callable[[float, float], None] | None = None) -> LandingRun:
+                progress: Callable[[float, float], None] | None = None,
+                emulator_key: bytes | SameKey | None = SameKey.SERVICE) -> LandingRun:
     """Fly ``scenario`` against a service built from ``cfg`` (its MAVLink and CAN endpoints
     are replaced by loopback ones; ``gcs_connection`` is its ground-station endpoint, empty:
     none), with ``faults`` in the emulator. The service logs to ``log_dir``.
@@ -125,7 +143,9 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     ``wrap_service(service)`` runs before the service starts (tests wrap its controllers);
     ``on_tick(node, service)`` after every emulator tick (faults added at run time);
     ``status(line)`` with each service event as it happens; ``progress(t_s, speed_mps)`` once
-    per plant second."""
+    per plant second. ``emulator_key``: the emulator's MAVLink key, by default the
+    service's (``emulator_signing_key``); None for an unsigned emulator, or another key (the
+    signing-mismatch tests)."""
     port = free_udp_port()
     # In real time as root both loops run SCHED_FIFO, as they would on the aircraft: a loaded
     # machine then distorts the landing far less.
@@ -142,8 +162,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     links = make_links(cfg)
     bus = open_can_bus("virtual", cfg.can.channel)
     emu_bus = open_can_bus("virtual", cfg.can.channel)
-    key = read_signing_key(cfg.mavlink.signing_key_file) if cfg.mavlink.signing_key_file \
-        else None
+    key = emulator_signing_key(cfg) if emulator_key is SameKey.SERVICE \
+        else emulator_key
     emu_link = MavlinkLink(f"udpout:127.0.0.1:{port}", emulator_endpoint(key))
     events: list[tuple[float, str]] = []
 

@@ -7,8 +7,9 @@ process is ``service.app.harness``.
 channel). ``ServiceProcess`` starts ``uavbrake service`` with ``NOTIFY_SOCKET`` on a
 ``NotifySocket``, waits for its READY=1 (``wait_ready``: an error with its exit status and
 stderr if it exits first or never says it) and stops it (``stop``: SIGTERM, reaped with its
-resource usage). ``emulator_argv`` is the matching ``uavbrake emulator`` command and
-``run_emulator`` runs it to its end. For udp_multicast, run all of it inside a private network
+resource usage). ``emulator_argv`` is the matching ``uavbrake emulator`` command (with the
+service's signing key file, ``service_signing_key_file``, when it signs) and ``run_emulator``
+runs it to its end. For udp_multicast, run all of it inside a private network
 namespace (``service.app.namespaces``); for socketcan, on vcan.
 """
 
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from service.app.harness import free_udp_port
-from service.config import DEFAULT_CONFIG
+from service.config import DEFAULT_CONFIG, load_service_config
 
 UAVBRAKE = (sys.executable, "-m", "service.app.cli")
 """The ``uavbrake`` command line of this interpreter."""
@@ -61,18 +62,27 @@ class Buses:
                 f"can.interface={self.can_interface}", f"can.channel={self.can_channel}"]
 
 
+def service_signing_key_file(settings: Sequence[str], config: Path = DEFAULT_CONFIG) -> str:
+    """The ``[mavlink] signing_key_file`` of a ``ServiceProcess`` started with ``settings``
+    over ``config`` (empty: it does not sign), for the emulator that plays its autopilot."""
+    return load_service_config(config, list(settings)).mavlink.signing_key_file
+
+
 def emulator_argv(buses: Buses, scenario: str, rate_hz: float, *, sched_fifo_priority: int = 0,
-                  result: Path | None = None, command_timeout_s: float | None = None
-                  ) -> list[str]:
+                  result: Path | None = None, command_timeout_s: float | None = None,
+                  signing_key_file: str = "") -> list[str]:
     """``uavbrake emulator`` landing ``scenario`` once on ``buses`` at ``rate_hz``; it prints
-    its result as JSON (and writes it to ``result``, if given)."""
+    its result as JSON (and writes it to ``result``, if given). ``signing_key_file``: the
+    service's (``service_signing_key_file``), so that the emulator signs as the autopilot
+    does; empty: unsigned."""
     return [*UAVBRAKE, "emulator", "--scenario", scenario,
             "--mavlink", f"udpout:127.0.0.1:{buses.mavlink_port}",
             "--can-interface", buses.can_interface, "--can-channel", buses.can_channel,
             "--rate-hz", f"{rate_hz:g}", "--sched-fifo-priority", str(sched_fifo_priority),
             *(["--result", str(result)] if result is not None else []),
             *(["--command-timeout-s", f"{command_timeout_s:g}"]
-              if command_timeout_s is not None else [])]
+              if command_timeout_s is not None else []),
+            *(["--signing-key-file", signing_key_file] if signing_key_file else [])]
 
 
 def run_emulator(argv: Sequence[str], timeout_s: float) -> subprocess.CompletedProcess[str]:

@@ -19,10 +19,15 @@ from plant_emulator.faults import FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario, load_scenario, with_controller_rate
 from protocols.errors import ConfigError
-from service.app.harness import LOOP_FIFO_PRIORITY, emulator_endpoint, free_udp_port, run_landing
+from service.app.harness import (
+    LOOP_FIFO_PRIORITY,
+    emulator_endpoint,
+    emulator_signing_key,
+    free_udp_port,
+    run_landing,
+)
 from service.config import DEFAULT_CONFIG, ServiceConfig, load_service_config, override
 from service.daemon.service import Service, install_signal_handlers, make_links
-from service.daemon.signing import read_signing_key
 from service.runtime.realtime import realtime_setup
 from service.runtime.sdnotify import SdNotify
 from service.runtime.transports import MavlinkLink, open_can_bus
@@ -158,8 +163,7 @@ def _land_across_processes(scenario: Scenario, cfg: ServiceConfig, config_path: 
     work = Path(tempfile.mkdtemp(prefix="uavbrake-demo-"))
     buses = Buses(free_udp_port(), "unix_dgram", str(work / "can"))
     fifo = LOOP_FIFO_PRIORITY if os.geteuid() == 0 else 0
-    key = read_signing_key(cfg.mavlink.signing_key_file) if cfg.mavlink.signing_key_file \
-        else None
+    key = emulator_signing_key(cfg)  # the emulator plays the autopilot: the service's key
     try:
         with NotifySocket(work / "notify") as notify:
             service = ServiceProcess(

@@ -8,7 +8,8 @@ emulator's result and the service's exit status and log.
 
 ``--set`` goes to the service (after this script's own settings, so it wins: ``--set
 loop.rate_hz=50`` runs the service slower than the emulator's RATE_HZ); ``--command-timeout-s``
-to the emulator.
+to the emulator. With ``--set mavlink.signing_key_file=FILE`` the emulator signs with that key,
+as the autopilot does.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from service.app.process_harness import (
     ServiceProcess,
     emulator_argv,
     run_emulator,
+    service_signing_key_file,
 )
 
 
@@ -44,15 +46,15 @@ def main() -> int:
     # As root both loops run SCHED_FIFO, as on the aircraft: a loaded CI machine then cannot
     # starve them.
     fifo = LOOP_FIFO_PRIORITY if os.geteuid() == 0 else 0
+    settings = [f"loop.rate_hz={args.rate_hz}", f"loop.sched_fifo_priority={fifo}", *args.set]
     with NotifySocket(out / "notify") as notify:
-        service = ServiceProcess(
-            buses, [f"loop.rate_hz={args.rate_hz}", f"loop.sched_fifo_priority={fifo}",
-                    *args.set], out / "logs", notify, out / "service.err")
+        service = ServiceProcess(buses, settings, out / "logs", notify, out / "service.err")
         try:
             service.wait_ready()
             emulator = run_emulator(emulator_argv(
                 buses, args.scenario, args.rate_hz, sched_fifo_priority=fifo,
-                result=out / "emulator.json", command_timeout_s=args.command_timeout_s),
+                result=out / "emulator.json", command_timeout_s=args.command_timeout_s,
+                signing_key_file=service_signing_key_file(settings)),
                 args.timeout_s)
         finally:
             service_rc = service.stop()
