@@ -63,6 +63,18 @@ def test_fresh_plausible_inputs_are_usable_and_report_no_fault() -> None:
     assert checked.ages.wheel_speed_s == 0.0 and checked.ages.ema_s == (0.0, 0.0)
 
 
+def test_an_arm_refused_by_a_signing_mismatch_keeps_every_wheel_in_standby() -> None:
+    inp = fresh_inputs()
+    inp.arm_refused = True
+    checked = InputCheck(CFG, PERIOD_S).check(inp, NOW_S)
+    assert not checked.braking_allowed and checked.usable == (True, True)
+    stale = Inputs(CFG.model.braked_wheels)  # nothing accepted on the link: STANDBY, not FAULT
+    stale.arm_refused = True
+    checked = InputCheck(CFG, PERIOD_S).check(stale, NOW_S)
+    assert not checked.braking_allowed and checked.usable == (True, True)
+    assert checked.faults & F.WHEEL_SPEED_STALE  # the bits still say what is missing
+
+
 def test_a_ground_speed_sample_is_used_once() -> None:
     check, inp = InputCheck(CFG, PERIOD_S), fresh_inputs()
     assert check.check(inp, NOW_S).ground_speed_mps == 57.0
