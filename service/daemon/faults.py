@@ -237,6 +237,8 @@ class SigningMismatchReporter:
         if failed.stale_timestamp:
             causes.append(f"{sender} has our key but its timestamps are old (its clock or its "
                           f"stored signing timestamp more than 60 s behind ours, or a replay)")
+        stale = (f" ({failed.stale_timestamp} of them with our key but an old timestamp)"
+                 if failed.bad_signature else "")
         consequence = ("arming refused, brakes released until a correctly signed message "
                        "arrives" if autopilot else
                        "reported only: braking is unaffected, but this ground station gets no "
@@ -244,8 +246,7 @@ class SigningMismatchReporter:
         self.say(dialect.MAV_SEVERITY_ERROR if autopilot else dialect.MAV_SEVERITY_WARNING,
                  f"fault {self.NAME} ({state.role} link {state.link.connection}: every "
                  f"message for {window_s:.1f} s failed signing: {failed.unsigned} unsigned, "
-                 f"{failed.bad_signature} bad signature ({failed.stale_timestamp} of them "
-                 f"with our key but an old timestamp); {consequence}; "
+                 f"{failed.bad_signature} bad signature{stale}; {consequence}; "
                  f"{', or '.join(causes)}: give {sender} the key of [mavlink] "
                  f"signing_key_file, docs/service.md#signing)", "fault")
 
