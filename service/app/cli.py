@@ -315,7 +315,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "SCHED_FIFO.",
         epilog="examples:\n  uavbrake demo --scenario wet --out out/\n"
                "  uavbrake demo --nodes threads     # both nodes as threads of this process\n"
-               "While it runs, the printed MAVProxy command reaches the service.",
+               "  uavbrake demo --set mavlink.signing_key_file=/path/to/signing.key\n"
+               "      # signed: the emulator, playing the autopilot, signs with the same key\n"
+               "While it runs, the printed MAVProxy command reaches the service; with signing,\n"
+               "make the key file from a passphrase and give MAVProxy the same one: `module\n"
+               "load signing`, then `signing key PASSPHRASE` (docs/service.md#signing).",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     demo.add_argument("--scenario", default="dry", help="scenario name or path (default: dry)")
     demo.add_argument("--controller", choices=controllers.names(),

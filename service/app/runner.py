@@ -119,6 +119,11 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
              f"127.0.0.1:{gcs_port} --target-system {cfg.mavlink.system_id} --target-component "
              f"{cfg.mavlink.component_id}` (pymavlink: mavutil.mavlink_connection("
              f"'udpout:127.0.0.1:{gcs_port}'))")
+    if cfg.mavlink.signing_key_file:
+        progress(f"signing: the service and the emulator sign with {cfg.mavlink.signing_key_file};"
+                 f" a ground station needs the same key (MAVProxy: `module load signing`, then "
+                 f"`signing key PASSPHRASE`; pymavlink: setup_signing(key)), or it gets "
+                 f"nothing (docs/service.md#signing)")
 
     def speed(t_s: float, speed_mps: float) -> None:
         progress(f"  t = {t_s:5.1f} s  v = {speed_mps:5.1f} m/s")
