@@ -6,6 +6,7 @@ an event. Time comes in as arguments; what is said goes to a ``Say`` (``Events.s
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -35,6 +36,8 @@ elsewhere (the autopilot streams at 10 Hz or more)."""
 LINK_ROLES = ("autopilot", "gcs")
 """What each of the service's links is, in ``make_links`` order: ``[mavlink] connection``,
 then ``gcs_connection``."""
+
+_MISMATCH_BIT = int(mc.BrakeFault.MAVLINK_SIGNING_MISMATCH)
 
 Say = Callable[[int, str, str], None]
 """(MAV_SEVERITY, text, source): an event."""
@@ -166,7 +169,7 @@ class _LinkSigning:
     """``LINK_ROLES``"""
     link: MavlinkLink
     seen: _SigningTally
-    """The counts at the last look."""
+    """The counts at the last look (updated in place)."""
     failing_since_s: float | None = None
     """When the first failure after the last correctly signed message was seen [s]."""
     at_first_failure: _SigningTally | None = None
@@ -197,8 +200,9 @@ class SigningMismatchReporter:
                        if link.endpoint.signing_enabled]
 
     def report(self, now_s: float) -> int:
-        """Look at every signed link's counts at ``now_s`` [s]; returns the
-        ``MAVLINK_SIGNING_MISMATCH`` bit while some link's mismatch holds, else 0."""
+        """Look at every signed link's counts at ``now_s`` [s] (once a loop: a few integer
+        comparisons while nothing fails); returns the ``MAVLINK_SIGNING_MISMATCH`` bit while
+        some link's mismatch holds, else 0."""
         holds = refuse = False
         for state in self._links:
             self._update(state, now_s)
@@ -206,25 +210,30 @@ class SigningMismatchReporter:
                 holds = True
                 refuse = refuse or state.role == "autopilot"
         self.inputs.arm_refused = refuse
-        return int(mc.BrakeFault.MAVLINK_SIGNING_MISMATCH) if holds else 0
+        return _MISMATCH_BIT if holds else 0
 
     def _update(self, state: _LinkSigning, now_s: float) -> None:
-        tally = _SigningTally.of(state.link.endpoint.counters)
-        seen, state.seen = state.seen, tally
-        if tally.signed > seen.signed:  # a correctly signed message: whatever else came too
+        c, seen = state.link.endpoint.counters, state.seen
+        if c.signed_accepted > seen.signed:  # a correctly signed message, whatever else came
             if state.raised_s is not None and state.at_first_failure is not None:
-                self._say_cleared(state, tally.minus(state.at_first_failure), now_s)
+                self._say_cleared(state, _SigningTally.of(c).minus(state.at_first_failure),
+                                  now_s)
             state.failing_since_s = state.at_first_failure = state.raised_s = None
-        elif tally.failed() > seen.failed():
+        elif c.unsigned_rejected + c.bad_signature > seen.failed():
             if state.failing_since_s is None:
-                state.failing_since_s, state.at_first_failure = now_s, seen
+                state.failing_since_s = now_s
+                state.at_first_failure = dataclasses.replace(seen)
             if state.raised_s is None and now_s - state.failing_since_s >= SIGNING_MISMATCH_S:
                 assert state.at_first_failure is not None
                 state.raised_s = now_s
                 onsets = self.counters.fault_onsets
                 onsets[self.NAME] = onsets.get(self.NAME, 0) + 1
-                self._say_raised(state, tally.minus(state.at_first_failure),
+                self._say_raised(state, _SigningTally.of(c).minus(state.at_first_failure),
                                  now_s - state.failing_since_s)
+        else:
+            return
+        seen.signed, seen.unsigned = c.signed_accepted, c.unsigned_rejected
+        seen.bad_signature, seen.stale_timestamp = c.bad_signature, c.stale_timestamp
 
     def _say_raised(self, state: _LinkSigning, failed: _SigningTally, window_s: float) -> None:
         autopilot = state.role == "autopilot"
