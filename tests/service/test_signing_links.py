@@ -22,9 +22,9 @@ from service.config import ServiceConfig, override
 from tests.service.support import REAL_TIME_LOCK_BOUND_S, RunningService
 
 MISMATCH = mc.BrakeFault.MAVLINK_SIGNING_MISMATCH
-UNSIGNED_LISTEN_S = 1.6
-"""How long the unsigned ground station asks and listens [s]: past the 1 s after which its
-link is named."""
+UNSIGNED_TIMEOUT_S = 10.0
+"""How long the unsigned ground station asks and listens at most [s]: until its link is named
+(after 1 s) and it has read the fault bit; a loaded machine can take a few seconds longer."""
 
 
 def _key_file(tmp_path: Path) -> Path:
@@ -61,8 +61,13 @@ def test_a_signed_ground_station_lists_and_sets_parameters_and_an_unsigned_one_g
         unsigned = _ground_station(cfg, None)
         params: list[Any] = []
         status_faults: list[int] = []
-        deadline = time.monotonic() + UNSIGNED_LISTEN_S
-        while time.monotonic() < deadline:
+        deadline = time.monotonic() + UNSIGNED_TIMEOUT_S
+
+        def named() -> bool:
+            return any(f"fault {MISMATCH.name} (gcs link" in ln for ln in rs.lines)
+
+        while time.monotonic() < deadline and not (
+                named() and status_faults and status_faults[-1] & MISMATCH):
             unsigned.mav.heartbeat_send(6, 8, 0, 0, 0)
             unsigned.mav.param_request_list_send(sys_id, comp_id)
             unsigned.mav.param_set_send(sys_id, comp_id, pid.encode(), 1.0,
