@@ -287,7 +287,8 @@ class Service:
                                 t.native_id)
         cfg = self.cfg
         self.events.say(dialect.MAV_SEVERITY_INFO,
-                        f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up")
+                        f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up, "
+                        f"{'on the schedule' if self.status_sync is None else 'on EMA status'}")
         self.events.say_deferred()
         self.notifier.notify("READY=1\nSTATUS=control loop running")
 

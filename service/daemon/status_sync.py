@@ -3,7 +3,7 @@ EMA status from every braked wheel is in, instead of at a fixed phase of the sch
 
 On the schedule a status waits on average half a period (up to one) before the loop reads it;
 here the control thread reads the CAN socket itself (no ``can-rx`` thread): it waits on the
-bus's file descriptor (or in its ``recv``, for a bus without one) until every wheel has sent
+bus's file descriptor until every wheel has sent
 a status since the last loop, or until ``TIMEOUT_PERIODS`` after the previous loop's trigger,
 drains what is waiting (``EmaBus.drain``) and runs the loop at once. The loop's deadline is
 one period after its trigger: the receive time of the last wheel's status (the kernel's stamp
@@ -62,17 +62,19 @@ class StatusSync:
         """The ``seq`` of each wheel's status when the last loop started."""
 
     @classmethod
-    def for_bus(cls, ema: EmaBus, period_s: float, clock_s: Callable[[], float]) -> StatusSync:
-        """A ``StatusSync`` that waits on the bus's file descriptor (socketcan, unix_dgram,
-        udp_multicast), or, for a bus without one (python-can's ``virtual``), in the bus's
-        own ``recv``, taking the frame it returns."""
+    def for_bus(cls, ema: EmaBus, period_s: float, clock_s: Callable[[], float]
+                ) -> StatusSync | None:
+        """A ``StatusSync`` on the bus's file descriptor (socketcan, unix_dgram,
+        udp_multicast); None for a bus without one (python-can's ``virtual``, whose timed
+        ``recv`` wakes up to a millisecond late on a busy machine): the loop then runs on its
+        schedule, and its start-up line says so."""
         try:
             fd = ema.bus.fileno()
         except NotImplementedError:
             fd = -1
-        if isinstance(fd, int) and fd >= 0:
-            return cls(ema, period_s, clock_s, functools.partial(wait_readable, fd))
-        return cls(ema, period_s, clock_s, functools.partial(_receive_one, ema))
+        if not isinstance(fd, int) or fd < 0:
+            return None
+        return cls(ema, period_s, clock_s, functools.partial(wait_readable, fd))
 
     def wait(self) -> Trigger:
         """Read the bus until every wheel has a status newer than the last loop's, or until
@@ -116,13 +118,3 @@ class StatusSync:
         finally:
             steps.close()
 
-
-def _receive_one(ema: EmaBus, timeout_s: float) -> bool:
-    """Wait up to ``timeout_s`` [s] in the bus's ``recv`` and take the frame it returns;
-    whether there was one."""
-    with contextlib.suppress(can.CanError):
-        msg = ema.bus.recv(timeout=max(timeout_s, 0.0))
-        if msg is not None:
-            ema.take(msg)
-            return True
-    return False

@@ -41,7 +41,8 @@ def test_status_lines_on_the_journal_stream_carry_their_priority(tmp_path: Path)
     lines = err_path.read_text().splitlines()
     assert lines, "nothing on stderr"
     assert all(re.match(r"<[0-7]>", line) for line in lines), lines
-    assert re.fullmatch(r"<6>\[ *\d+\.\d{3}\] uavbrake \S+ 500 Hz up", lines[0]), lines
+    assert re.fullmatch(r"<6>\[ *\d+\.\d{3}\] uavbrake \S+ 500 Hz up, on the schedule",
+                        lines[0]), lines
     assert any(re.fullmatch(r"<5>\[ *\d+\.\d{3}\] uavbrake stopping: brakes released", line)
                for line in lines), lines
     assert re.fullmatch(r"<6>uavbrake service: [1-9]\d* loops, \d+ deadline misses, \d+ overruns; "

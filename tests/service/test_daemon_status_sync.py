@@ -4,7 +4,6 @@ bus or on ``unix_dgram``."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -148,24 +147,23 @@ def test_the_loop_runs_on_the_triggers_and_counts_the_timeouts(
     assert any("status_timeouts=1" in m.data["text"] for m in msgs[TOPIC_EVENT])
 
 
-def test_a_bus_without_a_file_descriptor_steps_in_its_recv(buses) -> None:
-    """python-can's ``virtual`` bus has no file descriptor: the wait is its ``recv`` (real
-    time here, with margins for a slow machine: only the order of events is asserted)."""
-    ours, theirs = buses
-    validator = cc.FrameValidator(NODES, kinds={cc.FrameKind.STATUS}, max_age_s=1.0)
-    ema = EmaBus(ours, NODES, validator, Inputs(len(NODES)), Counters(), time.monotonic)
-    sync = StatusSync.for_bus(ema, PERIOD_S, time.monotonic)
-    for node in NODES:
-        arb, data = cc.encode_status(node, STATUS, 0)
-        theirs.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-    sent_s = time.monotonic()
-    trigger = sync.wait()
-    assert not trigger.timed_out and trigger.time_s >= sent_s
-    assert [s is not None and s.value == STATUS for s in ema.inputs.ema] == [True, True]
-    arb, data = cc.encode_status(0, STATUS, 1)  # wheel 1 stays silent: the timeout
-    theirs.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-    assert sync.wait() == Trigger(pytest.approx(trigger.time_s + TIMEOUT_PERIODS * PERIOD_S),
-                                  timed_out=True)
+def test_a_bus_without_a_file_descriptor_runs_on_the_schedule_and_says_so(
+        service_config: ServiceConfig, tmp_path: Path) -> None:
+    cfg = _config(service_config, tmp_path, "virtual")
+    lines: list[str] = []
+    links = make_links(cfg)
+    bus = open_can_bus(cfg.can.interface, cfg.can.channel)
+    try:
+        service = Service(cfg, links, bus, tmp_path / "logs", status=lines.append)
+        assert service.status_sync is None and service.counters.status_timeouts is None
+        service.start_io()
+        service.run(max_loops=1)
+    finally:
+        service.stop()
+        bus.shutdown()
+        for link in links:
+            link.close()
+    assert any(line.endswith("500 Hz up, on the schedule") for line in lines), lines
 
 
 def test_step_on_is_optional_and_checked(tmp_path: Path) -> None:
