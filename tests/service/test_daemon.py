@@ -22,7 +22,7 @@ from protocols.errors import ConfigError
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
 from service.app.harness import free_udp_port
 from service.app.runner import run_demo
-from service.config import ServiceConfig, load_service_config
+from service.config import ServiceConfig, load_service_config, override
 from service.daemon.signing import read_signing_key
 from service.daemon.timing import LoopHealth
 from service.runtime.sdnotify import SdNotify
@@ -137,7 +137,10 @@ def test_sd_notify_ready_then_watchdog_then_silence_when_stalled(
     sock.bind(sock_path)
     sock.settimeout(2.0)
     monkeypatch.setenv("WATCHDOG_USEC", "200000")  # ping every 0.1 s
-    rs = RunningService(service_config, tmp_path / "logs", notifier=SdNotify(sock_path))
+    # At 100 Hz a busy 2-core machine rarely makes a loop miss (a ping needs 10 loops without
+    # one); the stall below (20 ms a step) misses every deadline.
+    cfg = override(service_config, loop={"rate_hz": 100.0})
+    rs = RunningService(cfg, tmp_path / "logs", notifier=SdNotify(sock_path))
     rs.start()
     try:
         assert b"READY=1" in sock.recv(256)
@@ -295,11 +298,11 @@ def test_sigterm_releases_and_closes_the_log(tmp_path: Path) -> None:
     assert service_events[-1].startswith("uavbrake stopping: brakes released")
     assert len(msgs[TOPIC_LOOP]) > 50
     # Every thread's CPU time, read while it still ran (a receive thread that had already seen
-    # the stop went missing, in 1 of 3 stops). As shipped (step_on = "ema_status") the control
-    # thread reads the CAN bus: there is no can-rx thread.
+    # the stop went missing, in 1 of 3 stops), and the log writer process's. On this virtual
+    # bus the loop runs on the schedule, so can-rx reads the bus.
     (cpu,) = [m.data["text"] for m in msgs[TOPIC_EVENT] if m.data["source"] == "cpu"]
     assert set(dict(item.split("=") for item in cpu.split()[1:])) == {
-        "control", "log_writer", "mavlink-rx-0"}, cpu
+        "control", "log_writer", "can-rx", "mavlink-rx-0"}, cpu
 
 
 def test_log_rotates_past_max_file_bytes_and_every_file_is_complete(
