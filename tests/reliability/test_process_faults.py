@@ -40,11 +40,13 @@ def _skip_unless_unshare(flag: str) -> None:
 
 @pytest.fixture(scope="module")
 def killed_landing(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """One dry landing across processes, the service SIGKILLed 3 s in and restarted at once."""
+    """One dry landing across processes, the service SIGKILLed 4.5 s after the emulator
+    starts and restarted at once: mid-braking whether the emulator takes 0.5 s to start
+    (braking then runs from about 1 to 7 s) or, on a busy machine, 2.5 s."""
     _skip_unless_unshare("-n")
     out = tmp_path_factory.mktemp("sigkill")
     r = subprocess.run(namespaces.in_private_network(
-        [sys.executable, "-m", "tests.reliability.kill_restart_processes", str(out), "3.0"]),
+        [sys.executable, "-m", "tests.reliability.kill_restart_processes", str(out), "4.5"]),
         capture_output=True, text=True, timeout=300, check=False, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout.strip().splitlines()[-1])
