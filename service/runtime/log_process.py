@@ -210,7 +210,9 @@ def child_main(path: str, settings_json: str) -> int:
     if fifo:
         with contextlib.suppress(OSError):  # not permitted: SCHED_OTHER, still written
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
-    writer = LogWriter(path, LogWriterConfig(**settings))
+    # This side may wait for its writer thread: the pipe is the buffer, and the service's side
+    # is the one that drops (and counts) when it is full.
+    writer = LogWriter(path, LogWriterConfig(**{**settings, "drop_when_full": False}))
     os.set_blocking(0, False)
     os.set_blocking(1, False)
     buf = bytearray()
