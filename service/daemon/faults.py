@@ -26,6 +26,9 @@ MAVLINK_REJECTS = "MAVLINK_REJECTS"
 """Name of the fault reported when a link drops frames (bad CRC, garbage, bad signature...);
 BRAKE_STATUS has no bit for it, so it is an event and a counter only."""
 HELD_BITS = (mc.BrakeFault.CAN_REJECTS, mc.BrakeFault.CAN_BUS_ERROR)
+_NAMED_BITS = tuple((int(bit), bit.name) for bit in mc.BrakeFault if bit.name)
+"""(bit, name) of every fault bit: iterating the Flag costs about 18 us a loop."""
+_HELD = tuple((int(bit), str(bit.name)) for bit in HELD_BITS)
 """Faults seen in counters, not in one loop's inputs: their bit stays up while they are raised."""
 
 SIGNING_MISMATCH_S = 1.0
@@ -94,16 +97,16 @@ class FaultReporter:
                 del self._seen_s[name]
                 self.say(dialect.MAV_SEVERITY_INFO, f"fault {name} cleared", "fault")
         self._rejects_seen = (can_rejects, mavlink_rejects)
-        for held in HELD_BITS:
-            if held.name in self._seen_s:
-                faults |= int(held)
+        for held, name in _HELD:
+            if name in self._seen_s:
+                faults |= held
         return faults
 
     def _present(self, faults: int, can: CanHealth, can_rejects: int,
                  mavlink_rejects: int) -> list[str]:
         """The names of the faults present in this loop (and the CAN error count, noted for
         the next)."""
-        present = [bit.name for bit in mc.BrakeFault if faults & bit and bit.name]
+        present = [name for bit, name in _NAMED_BITS if faults & bit] if faults else []
         if can_rejects > self._rejects_seen[0]:
             present.append(mc.BrakeFault.CAN_REJECTS.name)
         if mavlink_rejects > self._rejects_seen[1]:
