@@ -119,3 +119,28 @@ def test_a_release_longer_than_the_threshold_restarts_the_controller() -> None:
     assert run(0.2, False) == Mode.FAULT
     assert run(0.1, True) == Mode.BRAKING and counting.restarts == 1
     assert counting.steps > 0
+
+
+def test_rearm_starts_a_new_landing_as_built() -> None:
+    """After a landing, ``rearm`` gives fresh controllers and no reference speed: the next
+    landing's first ground-speed sample is taken as it is, not blended into the last stop."""
+    cfg = PipelineConfig.load(DEFAULT_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+    made: list[_CountingController] = []
+
+    def make() -> _CountingController:
+        made.append(_CountingController())
+        return made[-1]
+
+    pipe = BrakePipeline(model, cfg, make, 2)
+    rolling = [WheelSensors(50.0 / model.wheel_radius_m * 0.95, 0.0, 0.0, 0.0)] * 2
+    for _ in range(100):
+        pipe.step(rolling, 0.0, 0.002, True, 50.0, 0.0)
+    first = list(pipe.controllers)
+    assert all(c.steps > 0 for c in first) and pipe.reference.speed_mps == pytest.approx(50.0)
+    pipe.rearm()
+    assert pipe.reference.speed_mps is None
+    assert pipe.modes == [Mode.STANDBY, Mode.STANDBY]
+    assert not set(map(id, pipe.controllers)) & set(map(id, first)) and len(made) == 4
+    (out, _) = pipe.step(rolling, 0.0, 0.002, False, 70.0, 0.0)
+    assert out.mode == Mode.STANDBY and pipe.reference.speed_mps == pytest.approx(70.0)

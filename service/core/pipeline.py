@@ -155,12 +155,20 @@ class BrakePipeline:
         self.model = model
         self.config = config
         self.make_controller = make_controller
-        self.controllers = [make_controller() for _ in range(n_wheels)]
+        self.n_wheels = n_wheels
+        self.lock_releases = [0] * n_wheels
+        """Loops in which locked-wheel protection overrode the controller, per wheel."""
+        self.rearm()
+
+    def rearm(self) -> None:
+        """A new landing: fresh controllers and reference speed, every wheel in STANDBY, as
+        built; nothing estimated on the last runway carries over (the daemon calls it once the
+        aircraft is in the air after a landing). ``lock_releases`` keeps counting."""
+        n_wheels, config = self.n_wheels, self.config
+        self.controllers = [self.make_controller() for _ in range(n_wheels)]
         self.reference = ReferenceSpeedEstimator(config.ground_speed_gain,
                                                  config.ground_speed_history_s)
         self.modes = [Mode.STANDBY] * n_wheels
-        self.lock_releases = [0] * n_wheels
-        """Loops in which locked-wheel protection overrode the controller, per wheel."""
         self._hold_force_n = [0.0] * n_wheels
         self._stepped = [False] * n_wheels
         """Whether wheel w's controller has run: from then on a re-entry may restart it."""
