@@ -34,9 +34,12 @@ class BrakeControl:
         self.ema = ema
         self.inputs = inputs
         self.period_s = period_s
+        self._landed_since_armed = False
+        """Whether the aircraft reported itself on the ground since the pipeline was armed."""
 
     def step(self, now_s: float) -> ControlStep:
         """The loop at ``now_s`` [s]: the EMAs have their commands when it returns."""
+        self._rearm_in_the_air()
         checked = self.check.check(self.inputs, now_s)
         outputs = tuple(self.pipeline.step(
             checked.sensors, checked.accel_mps2, self.period_s, checked.braking_allowed,
@@ -45,6 +48,20 @@ class BrakeControl:
         self.check.track_stuck_wheels(outputs, v_ref)
         self.ema.send_commands(outputs)
         return ControlStep(checked, outputs, v_ref)
+
+    def _rearm_in_the_air(self) -> None:
+        """A daemon outlives its landings: once the aircraft is in the air after one, the
+        pipeline is armed afresh (``BrakePipeline.rearm``), so that the next runway starts from
+        nothing the last one taught. In the air every wheel is in STANDBY, released, so
+        re-arming changes no command."""
+        landed = self.inputs.landed
+        if landed is None:
+            return
+        if landed.value:
+            self._landed_since_armed = True
+        elif self._landed_since_armed:
+            self.pipeline.rearm()
+            self._landed_since_armed = False
 
     def set_gains(self, gains: Any) -> None:
         """New gains for every wheel's controller, between two steps."""
