@@ -6,6 +6,7 @@ emulator share one way to open a link and one way to wait on it.
 
 from __future__ import annotations
 
+import contextlib
 import select
 import threading
 import time
@@ -23,7 +24,11 @@ class MavlinkLink:
     """One MAVLink link: pymavlink's transport (UDP, TCP, serial) with our endpoint's codec.
 
     ``send`` and ``poll`` may be called from different threads: packing and parsing share the
-    endpoint (sequence numbers, signing timestamps), so both hold one short lock.
+    endpoint (sequence numbers, signing timestamps), so both hold one short lock. On a UDP
+    server (``udpin``) the transport's own reads and writes hold a second one: pymavlink adds
+    each new peer to a set in ``recv`` that ``write`` iterates, so a peer that appears while
+    another thread sends (a new autopilot or ground-station port) would raise in the sender.
+    That socket does not block, so the lock is never held across a wait.
     """
 
     def __init__(self, connection: str, endpoint: MavlinkEndpoint) -> None:
@@ -34,6 +39,9 @@ class MavlinkLink:
         self.connection = connection
         self.endpoint = endpoint
         self._lock = threading.Lock()
+        self._io_lock: threading.Lock | contextlib.nullcontext[None] = \
+            threading.Lock() if getattr(self.conn, "udp_server", False) \
+            else contextlib.nullcontext()
         self.bytes_in = 0
         self.bytes_out = 0
         self.send_errors = 0
@@ -54,7 +62,8 @@ class MavlinkLink:
             if not readable:
                 return []
         try:
-            data = self.conn.recv(65535)
+            with self._io_lock:
+                data = self.conn.recv(65535)
         except OSError:
             data = b""
         if not data:
@@ -70,7 +79,8 @@ class MavlinkLink:
         with self._lock:
             data = self.endpoint.pack(msg)
         try:
-            self.conn.write(data)
+            with self._io_lock:
+                self.conn.write(data)
         except OSError:
             self.send_errors += 1
             return False
