@@ -1,6 +1,6 @@
 """One emulator-in-the-loop landing in this process (``run_landing``): the harness of
-``uavbrake demo`` (``runner.run_demo``), of the reliability tests (tests/reliability/) and of
-the soak benchmark (``service/app/soak_bench.py``).
+``uavbrake demo --nodes threads`` (``runner.run_demo``) and of the reliability tests
+(tests/reliability/).
 
 The emulator and the service, CAN on a python-can ``virtual`` bus, MAVLink over UDP loopback
 (and a ground-station port if asked for), faults injected in the emulator if given. The
@@ -115,7 +115,7 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
 
     Real time (the default): the service's I/O and control threads and the emulator's loop
     run as on the aircraft (as root, both SCHED_FIFO), so scheduling is part of what is
-    measured (the demo, the soak).
+    measured (``uavbrake demo --nodes threads``).
     ``virtual_time``: both loops run in lockstep on this thread on a virtual clock, the
     service reading its links with ``poll_io`` before each loop; the same code, the same
     bytes on the same virtual bus and UDP sockets, but a slow or busy machine changes nothing

@@ -1,7 +1,7 @@
 """The emulator and the service as two ``uavbrake`` processes on real buses: the harness of the
 cross-process tests (tests/service/landing_processes.py, tests/reliability/
-kill_restart_processes.py) and of ``uavbrake bench --only service``. The same landing in one
-process is ``service.app.harness``.
+kill_restart_processes.py) and of ``uavbrake bench --only service`` and ``--only soak``. The
+same landing in one process is ``service.app.harness``.
 
 ``Buses`` says where the two meet (MAVLink on a UDP loopback port, a CAN interface and
 channel). ``ServiceProcess`` starts ``uavbrake service`` with ``NOTIFY_SOCKET`` on a
