@@ -86,13 +86,17 @@ def scenario_of(k: int) -> str:
     return "dry" if k % 2 == 0 else OTHER_SCENARIOS[(k // 2) % len(OTHER_SCENARIOS)]
 
 
-def service_rss_mb(pid: int) -> float:
-    """Resident set size of process ``pid`` now [MB] (``/proc/PID/status`` VmRSS)."""
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024 / 1e6
-    raise RuntimeError(f"no VmRSS for process {pid}")
+def service_rss_mb(pid: int) -> float | None:
+    """Resident set size of process ``pid`` now [MB] (``/proc/PID/status`` VmRSS); None if it
+    has exited (a zombie has no VmRSS)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024 / 1e6
+    except FileNotFoundError:
+        pass
+    return None
 
 
 def lockstep_stop_m(scenario: str, seed: int) -> float:
@@ -120,9 +124,10 @@ def _progress_line(k: int, landings: int, d: dict[str, Any], elapsed_s: float) -
     outcome = (f"{d['stopping_distance_m']:.1f} m (x{d['stop_ratio_to_lockstep']:.3f} of "
                f"lockstep), lock {d['wheel_lock_time_s']:.3f} s" if d["emulator"]
                else f"emulator failed ({d['emulator_exit']})")
+    rss = d["service_rss_mb"]
+    service = f"service RSS {rss:.1f} MB" if rss is not None else "the service has exited"
     return (f"soak: landing {k + 1} of {landings} ({d['scenario']}, seed {d['seed']}): "
-            f"{outcome}, service RSS {d['service_rss_mb']:.1f} MB; elapsed "
-            f"{_minutes(elapsed_s)}, ETA {_minutes(eta_s)}")
+            f"{outcome}, {service}; elapsed {_minutes(elapsed_s)}, ETA {_minutes(eta_s)}")
 
 
 def soak(landings: int, hog: bool, work: Path, wall_s: float = MAX_WALL_S[False],
@@ -160,13 +165,20 @@ def soak(landings: int, hog: bool, work: Path, wall_s: float = MAX_WALL_S[False]
                     buses, scenario, RATE_HZ, sched_fifo_priority=emulator_fifo),
                     "--seed", str(seed), "--quiet"], EMULATOR_TIMEOUT_S)
                 windows.append((start_ns, time.monotonic_ns()))
+                rss_mb = service_rss_mb(service.popen.pid)
                 out.append(_landing(scenario, seed, emulator.returncode, emulator.stdout,
-                                    emulator.stderr, lockstep[(scenario, seed)],
-                                    service_rss_mb(service.popen.pid),
+                                    emulator.stderr, lockstep[(scenario, seed)], rss_mb,
                                     (windows[-1][1] - start_ns) / 1e9))
                 progress(_progress_line(k, landings, out[-1], time.monotonic() - t0))
+                if rss_mb is None:  # the service has exited: say so below
+                    break
         finally:
-            service_exit = service.stop()
+            # A service that exited by itself is reaped here (ServiceProcess.stop would signal
+            # it, and Popen.send_signal reaps it first, out of stop's sight).
+            service_exit = service.popen.poll()
+            if service_exit is None:
+                service_exit = service.stop()
+            service_stderr = service.stderr() if service_exit != 0 else None
     log = _read_logs(sorted(log_dir.glob("*.mcap")), windows, RATE_HZ)
     for d, complete, loops, misses in zip(out, log.pop("per_landing_complete"),
                                           log.pop("per_landing_loops"),
@@ -174,11 +186,13 @@ def soak(landings: int, hog: bool, work: Path, wall_s: float = MAX_WALL_S[False]
         d.update(log_complete=complete, loops=loops, deadline_misses=misses,
                  deadline_misses_pct=100.0 * misses / loops if loops else None)
     rss = [d["service_rss_mb"] for d in out]
-    growth = rss[LANDINGS - 1] - rss[RSS_FROM_LANDING - 1] if len(rss) >= LANDINGS else None
+    growth = rss[LANDINGS - 1] - rss[RSS_FROM_LANDING - 1] \
+        if len(rss) >= LANDINGS and None not in rss else None
     locks = [d["wheel_lock_time_s"] for d in out if d["emulator"]]
     ratios = [d["stop_ratio_to_lockstep"] for d in out if d["emulator"]]
     misses_pct = [d["deadline_misses_pct"] for d in out if d["deadline_misses_pct"] is not None]
-    all_landed = len(out) == landings and all(d["emulator"] for d in out)
+    all_landed = len(out) == landings and all(d["emulator"] for d in out) \
+        and service_exit == 0
     criteria = {
         "no_lock": all_landed and max(locks, default=0.0) == 0.0,
         "logs_complete": all_landed and log["complete"] and all(d["log_complete"] for d in out),
@@ -192,6 +206,7 @@ def soak(landings: int, hog: bool, work: Path, wall_s: float = MAX_WALL_S[False]
         "sched_fifo_priority": {"service": service_fifo, "emulator": emulator_fifo},
         "transports": "MAVLink udp 127.0.0.1, CAN unix_dgram",
         "service_exit": service_exit,
+        "service_stderr": service_stderr,
         "rss_growth_mb_5_to_50": growth,
         "max_wheel_lock_time_s": max(locks, default=None),
         "logs_complete": criteria["logs_complete"],
@@ -208,7 +223,7 @@ def soak(landings: int, hog: bool, work: Path, wall_s: float = MAX_WALL_S[False]
 
 
 def _landing(scenario: str, seed: int, exit_status: int, stdout: str, stderr: str,
-             lockstep_m: float, rss_mb: float, wall_s: float) -> dict[str, Any]:
+             lockstep_m: float, rss_mb: float | None, wall_s: float) -> dict[str, Any]:
     """One landing's figures from its emulator's output (the log's come later)."""
     emulator = json.loads(stdout) if exit_status == 0 else None
     head = {"scenario": scenario, "seed": seed, "emulator_exit": exit_status,
