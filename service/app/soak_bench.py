@@ -5,10 +5,11 @@ One ``uavbrake service`` process runs through the whole soak, as a deployed daem
 landing is a new ``uavbrake emulator`` process, as a new aircraft touching down (``pre_roll_s``
 in the air first, so the service sees the aircraft airborne between two landings and re-arms
 its pipeline). MAVLink on UDP loopback, CAN on ``unix_dgram`` (``process_harness``), so the
-soak needs neither root nor SocketCAN. As root, the service runs SCHED_FIFO
-``SERVICE_FIFO_PRIORITY`` and each emulator ``EMULATOR_FIFO_PRIORITY``, as in
-``uavbrake bench --only service``; with the hog (the full run and ``--quick``), one busy-loop
-process per core at normal priority (``CpuHog``) runs for the whole soak.
+soak needs neither root nor SocketCAN. The service runs the shipped config at the product's
+500 Hz. As root, the service runs SCHED_FIFO ``SERVICE_FIFO_PRIORITY`` and each emulator
+``EMULATOR_FIFO_PRIORITY``, as in ``uavbrake bench --only service``; with the hog (the full run
+and ``--quick``), one busy-loop process per core at normal priority (``CpuHog``) runs for the
+whole soak.
 
 Full run: ``LANDINGS`` landings, the even ones on ``dry``, the odd ones cycling through
 ``OTHER_SCENARIOS``; landing k has seed k. ``--quick``: ``QUICK_LANDINGS``. Each landing is
@@ -69,10 +70,9 @@ RSS_FROM_LANDING = 5
 scenario's code path."""
 MAX_RSS_GROWTH_MB = 5.0
 """Allowed growth of the service's RSS from landing 5 to landing 50 [MB, 1e6 bytes]."""
-LOG_FILE_BYTES = 32_000_000
-"""The service's ``[log] max_file_bytes`` here [bytes]: a new file about every 2 minutes at
-500 Hz (the shipped 200 MB is about 40 minutes), so the soak exercises the log rotation of a
-long-running daemon and each file is read back on its own."""
+LOG_FILE_BYTES: int | None = None
+"""The service's ``[log] max_file_bytes`` [bytes]; None: the shipped config's (200 MB, about
+40 minutes at 500 Hz, so a full soak writes one file)."""
 EMULATOR_TIMEOUT_S = 300.0
 """Longest a landing may take before its emulator is killed [s] (the scenarios stop in 5-9 s
 of braking; their ``max_time_s`` is 120 s)."""
@@ -151,10 +151,10 @@ def soak(landings: int, hog: bool, work: Path, wall_s: float = MAX_WALL_S[False]
             cpus = len(stack.enter_context(CpuHog(wall_s + EMULATOR_TIMEOUT_S + 60.0)).procs)
             time.sleep(0.5)  # the hogs are spinning before anything is measured
         notify = stack.enter_context(NotifySocket(work / "notify"))
-        service = ServiceProcess(buses, [f"loop.rate_hz={RATE_HZ:g}",
-                                         f"loop.sched_fifo_priority={service_fifo}",
-                                         f"log.max_file_bytes={LOG_FILE_BYTES}"],
-                                 log_dir, notify, work / "service.stderr")
+        settings = [f"loop.rate_hz={RATE_HZ:g}", f"loop.sched_fifo_priority={service_fifo}"]
+        if LOG_FILE_BYTES is not None:
+            settings.append(f"log.max_file_bytes={LOG_FILE_BYTES}")
+        service = ServiceProcess(buses, settings, log_dir, notify, work / "service.stderr")
         try:
             service.wait_ready()
             for k, (scenario, seed) in enumerate(plan):
