@@ -26,7 +26,8 @@ soak:
   one per loop (indices 0, 1, 2, ... with no gap, as many as the service's final ``loops``
   counter), and every landing has its loops in it.
 
-``criteria`` says which of the three hold, ``passed`` whether all that were judged do.
+``criteria`` says which of the three hold, ``passed`` whether all that were judged do; a soak
+that did not pass keeps its files (``kept``).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 import time
@@ -288,7 +290,17 @@ def _read_logs(paths: list[Path], windows: list[tuple[int, int]], rate_hz: float
 
 def run(quick: bool) -> dict[str, Any]:
     """The ``uavbrake bench`` section: ``LANDINGS`` (``QUICK_LANDINGS``) landings with the hog;
-    progress on stderr."""
-    with tempfile.TemporaryDirectory(prefix="uavbrake-soak-") as tmp:
-        return soak(QUICK_LANDINGS if quick else LANDINGS, hog=True, work=Path(tmp),
-                    wall_s=MAX_WALL_S[quick])
+    progress on stderr. A soak that did not pass keeps its directory (the service's log and
+    stderr), named under ``kept``; one that passed leaves nothing."""
+    # A short directory: the unix_dgram bus's socket paths must fit in 107 bytes.
+    work = Path(tempfile.mkdtemp(prefix="uavbrake-soak-"))
+    result: dict[str, Any] = {}
+    try:
+        result = soak(QUICK_LANDINGS if quick else LANDINGS, hog=True, work=work,
+                      wall_s=MAX_WALL_S[quick])
+    finally:
+        if result.get("passed"):
+            shutil.rmtree(work, ignore_errors=True)
+        else:
+            _stderr(f"soak: not passed; its files are kept in {work}")
+    return {**result, "kept": None if result.get("passed") else str(work)}
