@@ -159,7 +159,9 @@ class ServiceProcess:
         returns its exit status (-N: killed by signal N) and keeps its ``rusage``."""
         if self.popen.returncode is not None:
             return self.popen.returncode
-        self.popen.send_signal(sig)
+        # os.kill, not Popen.send_signal: that one reaps a service that has already exited,
+        # and its rusage with it (a signal to a zombie is harmless).
+        os.kill(self.popen.pid, sig)
         deadline = time.monotonic() + timeout_s
         while True:
             pid, status, usage = os.wait4(self.popen.pid, os.WNOHANG)
