@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from protocols.errors import ConfigError
 from service.core.controllers.base import NominalModel, SlipReference, WheelCommand, WheelInput
@@ -134,25 +135,50 @@ class LoopGains:
     """Anti-windup bound on |integral part of mu2| [rad/s^2]."""
 
 
+@dataclass(frozen=True, slots=True)
+class AdaptiveOptimalGains(LoopGains):
+    """``adaptive-optimal``'s gains."""
+
+    sigma_h_per_s: float
+    """sigma of eq. (23), exponential part [1/(s G unit)]."""
+    sigma_ft_nps: float
+    """sigma of eq. (23), finite-time part [N/(s G unit)]."""
+
+
+@dataclass(frozen=True, slots=True)
+class GradientAdaptiveGains(LoopGains):
+    """``gradient-adaptive``'s gains."""
+
+    gamma_gradient: float
+    """Gradient-law gain [N^2 s kg^2 m^2 ... see docs/derivation.md]."""
+
+
+@dataclass(frozen=True, slots=True)
+class CriticActorGains(LoopGains):
+    """``critic-actor``'s gains."""
+
+    sigma_h_per_s: float
+    """sigma of eq. (23), exponential part [1/(s G unit)]."""
+    sigma_ft_nps: float
+    """sigma of eq. (23), finite-time part [N/(s G unit)]."""
+    actor_rate_per_s: float
+    """Rate at which the actor's weights follow the critic's [1/s]."""
+
+
 class AdaptiveOptimalController:
     """``adaptive-optimal``: auxiliary-filter estimation, backstepping + RISE, single critic."""
 
     _g: LoopGains
     """The gains in use (``gains``)."""
 
-    @dataclass(frozen=True, slots=True)
-    class Gains(LoopGains):
-        sigma_h_per_s: float
-        """sigma of eq. (23), exponential part [1/(s G unit)]."""
-        sigma_ft_nps: float
-        """sigma of eq. (23), finite-time part [N/(s G unit)]."""
-
-    _USE_H = True
-    POSITIVE_GAINS = frozenset({"alpha_filter_s", "filter_time_constant_s",
-                                "model_slip_filter_s", "critic_q", "critic_r",
-                                "critic_scale_radps"})
+    # Module-level classes named here: mypyc compiles no class nested in a class.
+    Gains: ClassVar[type[LoopGains]] = AdaptiveOptimalGains
+    _USE_H: ClassVar[bool] = True
+    POSITIVE_GAINS: ClassVar[frozenset[str]] = frozenset({
+        "alpha_filter_s", "filter_time_constant_s", "model_slip_filter_s", "critic_q",
+        "critic_r", "critic_scale_radps"})
     """Gains divided by (the filters' time constants) or required positive by the critic."""
-    CONSTRUCTION_GAINS = frozenset({
+    CONSTRUCTION_GAINS: ClassVar[frozenset[str]] = frozenset({
         "critic_q", "critic_r", "critic_powers", "critic_scale_radps", "critic_learning_rate",
         "critic_forgetting_per_s", "filter_time_constant_s", "forgetting_per_s", "bank_c1",
         "bank_c2", "falloff_ratio_min", "falloff_ratio_max", "sigma_h_per_s", "sigma_ft_nps",
@@ -542,12 +568,8 @@ class GradientAdaptiveController(AdaptiveOptimalController):
     """``gradient-adaptive``: the same loop; Theta_hat from the prediction-error gradient law
     ``Theta_hat_dot = gamma*Psi_f*(y - Theta_hat^T Psi_f)``, with no G, Q or H."""
 
-    @dataclass(frozen=True, slots=True)
-    class Gains(LoopGains):
-        gamma_gradient: float
-        """Gradient-law gain [N^2 s kg^2 m^2 ... see docs/derivation.md]."""
-
-    _USE_H = False
+    Gains: ClassVar[type[LoopGains]] = GradientAdaptiveGains
+    _USE_H: ClassVar[bool] = False
 
 
 def _sgn(x: float) -> float:
@@ -558,16 +580,9 @@ class CriticActorController(AdaptiveOptimalController):
     """``critic-actor``: the same loop and estimator; ``u_o`` from a critic-actor ADP (the
     paper's comparison, ref. [31]) instead of the single critic (``critic.ActorCritic``)."""
 
-    @dataclass(frozen=True, slots=True)
-    class Gains(LoopGains):
-        sigma_h_per_s: float
-        """sigma of eq. (23), exponential part [1/(s G unit)]."""
-        sigma_ft_nps: float
-        """sigma of eq. (23), finite-time part [N/(s G unit)]."""
-        actor_rate_per_s: float
-        """Rate at which the actor's weights follow the critic's [1/s]."""
-
-    CONSTRUCTION_GAINS = AdaptiveOptimalController.CONSTRUCTION_GAINS | {"actor_rate_per_s"}
+    Gains: ClassVar[type[LoopGains]] = CriticActorGains
+    CONSTRUCTION_GAINS: ClassVar[frozenset[str]] = (
+        AdaptiveOptimalController.CONSTRUCTION_GAINS | {"actor_rate_per_s"})
 
     @staticmethod
     def _make_critic(model: NominalModel, gains: LoopGains,

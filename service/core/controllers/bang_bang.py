@@ -11,27 +11,32 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from protocols.errors import ConfigError
 from service.core.controllers.base import NominalModel, SlipReference, WheelCommand, WheelInput
 
 
+@dataclass(frozen=True, slots=True)
+class BangBangGains:
+    force_rate_nps: float
+    """Clamp-force set-point ramp rate, up and down [N/s] (the demo's pressure rate)."""
+    actuator_lag_s: float
+    """First-order lag of the set point, the demo's hydraulic lag [s]."""
+    force_kp_apn: float
+    """Force servo proportional gain [A/N]."""
+    motor_damping_asprad: float
+    """Force servo motor-speed damping [A s/rad]."""
+
+
 class BangBangController:
-    POSITIVE_GAINS = frozenset({"actuator_lag_s"})
+    POSITIVE_GAINS: ClassVar[frozenset[str]] = frozenset({"actuator_lag_s"})
     """The set point's lag divides by its time constant."""
+    # A module-level class named here: mypyc compiles no class nested in a class.
+    Gains: ClassVar[type[BangBangGains]] = BangBangGains
 
-    @dataclass(frozen=True, slots=True)
-    class Gains:
-        force_rate_nps: float
-        """Clamp-force set-point ramp rate, up and down [N/s] (the demo's pressure rate)."""
-        actuator_lag_s: float
-        """First-order lag of the set point, the demo's hydraulic lag [s]."""
-        force_kp_apn: float
-        """Force servo proportional gain [A/N]."""
-        motor_damping_asprad: float
-        """Force servo motor-speed damping [A s/rad]."""
-
-    def __init__(self, model: NominalModel, slip_reference: SlipReference, gains: Gains) -> None:
+    def __init__(self, model: NominalModel, slip_reference: SlipReference,
+                 gains: BangBangGains) -> None:
         if slip_reference.mode != "fixed":
             raise ConfigError("bang-bang has no friction estimate: use --slip-reference "
                               "fixed:VALUE")

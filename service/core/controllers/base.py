@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 from protocols.errors import ConfigError
 
@@ -102,7 +102,6 @@ class WheelCommand:
     """The slip the controller is tracking this loop [-] (for logging)."""
 
 
-@runtime_checkable
 class WheelController(Protocol):
     """A per-wheel slip controller. Implementations register in ``service.core.controllers``.
 

@@ -4,17 +4,23 @@ locks the wheel, which the physical-consistency tests rely on)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from service.core.controllers.base import NominalModel, SlipReference, WheelCommand, WheelInput
 
 
-class OpenLoopController:
-    @dataclass(frozen=True, slots=True)
-    class Gains:
-        current_a: float
-        """The constant current command [A], clipped to the EMA limit."""
+@dataclass(frozen=True, slots=True)
+class OpenLoopGains:
+    current_a: float
+    """The constant current command [A], clipped to the EMA limit."""
 
-    def __init__(self, model: NominalModel, slip_reference: SlipReference, gains: Gains) -> None:
+
+class OpenLoopController:
+    # A module-level class named here: mypyc compiles no class nested in a class.
+    Gains: ClassVar[type[OpenLoopGains]] = OpenLoopGains
+
+    def __init__(self, model: NominalModel, slip_reference: SlipReference,
+                 gains: OpenLoopGains) -> None:
         self.limit_a = model.current_limit_a
         self.gains = gains
         self.slip_reference = slip_reference.value if slip_reference.mode == "fixed" else 0.0

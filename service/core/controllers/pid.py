@@ -11,6 +11,7 @@ Anti-windup: the integrator stops while the force demand is saturated in the dir
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from protocols.errors import ConfigError
 from service.core.controllers.base import (
@@ -22,19 +23,24 @@ from service.core.controllers.base import (
 )
 
 
-class PidController:
-    @dataclass(frozen=True, slots=True)
-    class Gains:
-        kp_n_per_mps: float
-        """Proportional clamp force per unit slip error, per m/s of speed [N s/m]."""
-        ki_n_per_m: float
-        """Integral clamp-force rate per unit slip error, per m/s of speed [N/m]."""
-        force_kp_apn: float
-        """Inner loop: current per newton of clamp-force error [A/N]."""
-        motor_damping_as: float
-        """Inner loop: current per rad/s of motor speed [A s/rad]."""
+@dataclass(frozen=True, slots=True)
+class PidGains:
+    kp_n_per_mps: float
+    """Proportional clamp force per unit slip error, per m/s of speed [N s/m]."""
+    ki_n_per_m: float
+    """Integral clamp-force rate per unit slip error, per m/s of speed [N/m]."""
+    force_kp_apn: float
+    """Inner loop: current per newton of clamp-force error [A/N]."""
+    motor_damping_as: float
+    """Inner loop: current per rad/s of motor speed [A s/rad]."""
 
-    def __init__(self, model: NominalModel, slip_reference: SlipReference, gains: Gains) -> None:
+
+class PidController:
+    # A module-level class named here: mypyc compiles no class nested in a class.
+    Gains: ClassVar[type[PidGains]] = PidGains
+
+    def __init__(self, model: NominalModel, slip_reference: SlipReference,
+                 gains: PidGains) -> None:
         if slip_reference.mode != "fixed":
             raise ConfigError("pid has no friction estimate: use --slip-reference fixed:VALUE")
         self.model = model
