@@ -109,8 +109,13 @@ def _ext_modules() -> list[object]:
     # -O2, not mypyc's default -O3: as fast here (docs/benchmarks.md) and the build is shorter.
     # The project's [tool.mypy] applies; only its check for unused sections is off (this build
     # reads a subset of the modules, so the pymavlink section is unused here).
-    return list(mypycify(["--no-warn-unused-configs", *COMPILED], opt_level="2",
-                         group_name="service._compiled"))
+    extensions = list(mypycify(["--no-warn-unused-configs", *COMPILED], opt_level="2",
+                               group_name="service._compiled"))
+    for ext in extensions:
+        # IEEE arithmetic as CPython does it: no fused multiply-add where the CPU has one, so
+        # the compiled and the pure core agree to the last bit (tests/test_compiled.py).
+        ext.extra_compile_args.append("-ffp-contract=off")
+    return extensions
 
 
 setup(ext_modules=_ext_modules(), cmdclass={"build_ext": OptionalBuildExt})

@@ -15,7 +15,8 @@ def test_bench_quick_json_has_every_cheap_section(capsys: pytest.CaptureFixture[
     argv = ["bench", "--quick", "--json"] + [a for s in sections for a in ("--only", s)]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"machine", *sections}
+    assert set(out) == {"machine", "build", *sections}
+    assert set(out["build"].values()) <= {"compiled", "pure"}  # which path made the figures
     assert out["plant_realtime"]["plant_step_us"]["median_us"] > 0
     assert out["controller_step"]["adaptive-optimal auto"]["median_us"] > 0
 

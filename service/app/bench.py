@@ -67,6 +67,16 @@ def _plant_step_us(scenario: object, steps: int) -> dict[str, float]:
     return {"median_us": statistics.median(blocks), "min_us": min(blocks)}
 
 
+def build_info() -> dict[str, str]:
+    """Which path runs: ``"compiled"`` (mypyc C extensions, ``setup.py``) or ``"pure"`` Python,
+    for the core (pipeline, controllers) and for the plant (plant, sensors, lockstep loop)."""
+    import plant_emulator
+    from service import core
+
+    return {"core": "compiled" if core.compiled() else "pure",
+            "plant": "compiled" if plant_emulator.compiled() else "pure"}
+
+
 def run_benchmarks(quick: bool, only: list[str] | None = None,
                    progress: Callable[[str], None] | None = None) -> dict[str, object]:
     names = only or list(SECTIONS)
@@ -76,7 +86,8 @@ def run_benchmarks(quick: bool, only: list[str] | None = None,
                           f"{', '.join(SECTIONS)}")
     results: dict[str, object] = {"machine": {"python": platform.python_version(),
                                               "machine": platform.machine(),
-                                              "quick": quick}}
+                                              "quick": quick},
+                               "build": build_info()}
     for name in names:
         if progress:
             progress(f"bench {name} ...")

@@ -191,6 +191,20 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _version() -> str:
+    """``uavbrake 0.1.0 (core: compiled, plant: compiled)``: figures say which path made them."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from service.app.bench import build_info
+
+    try:
+        number = version("uavbrake")
+    except PackageNotFoundError:
+        number = "unknown"
+    info = build_info()
+    return f"uavbrake {number} (core: {info['core']}, plant: {info['plant']})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavbrake",
@@ -200,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "benchmarks.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="Run `uavbrake COMMAND --help` for each command's options and examples.")
+    parser.add_argument("--version", action="version", version=_version(),
+                        help="the version, and whether the core and the plant are compiled")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sim = sub.add_parser(

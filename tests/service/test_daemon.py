@@ -129,6 +129,27 @@ def test_ground_station_lists_sets_and_reads_back_a_parameter(
     assert running_service.service.counters.param_rejects == 1
 
 
+class _SlowPipeline:
+    """The service's pipeline with ``delay_s`` of sleep before each step. A wrapper, not a
+    patched method: the pipeline is a compiled class (mypyc), whose methods cannot be replaced
+    on an instance."""
+
+    def __init__(self, inner: Any, delay_s: float) -> None:
+        self._inner = inner
+        self._delay_s = delay_s
+
+    def step(self, *args: Any, **kwargs: Any) -> Any:
+        time.sleep(self._delay_s)
+        return self._inner.step(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
+def _slow_down(rs: RunningService, delay_s: float) -> None:
+    rs.service.control.pipeline = _SlowPipeline(rs.service.control.pipeline, delay_s)
+
+
 def test_sd_notify_ready_then_watchdog_then_silence_when_stalled(
         service_config: ServiceConfig, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
@@ -150,13 +171,7 @@ def test_sd_notify_ready_then_watchdog_then_silence_when_stalled(
         assert 0.05 < period < 0.3, f"watchdog period {period} s"
         assert pings[-1] - t0 < 2.0
         # Stall the loop: every step now overruns its deadline.
-        step = rs.service.pipeline.step
-
-        def slow_step(*args, **kwargs):
-            time.sleep(0.02)
-            return step(*args, **kwargs)
-
-        rs.service.pipeline.step = slow_step  # type: ignore[method-assign]
+        _slow_down(rs, 0.02)
         time.sleep(0.3)
         while True:  # drain what was sent before the stall took hold
             sock.settimeout(0.01)
@@ -365,13 +380,7 @@ def test_loop_health_names_an_overrunning_second_and_its_end() -> None:
 
 def test_an_overrunning_loop_says_so(service_config: ServiceConfig, tmp_path: Path) -> None:
     rs = RunningService(service_config, tmp_path)
-    step = rs.service.pipeline.step
-
-    def slow_step(*args: Any, **kwargs: Any) -> Any:
-        time.sleep(rs.service.period_s * 2.0)  # compute twice the period
-        return step(*args, **kwargs)
-
-    rs.service.pipeline.step = slow_step  # type: ignore[method-assign]
+    _slow_down(rs, rs.service.period_s * 2.0)  # compute twice the period
     rs.start()
     try:
         deadline = time.monotonic() + 10.0
