@@ -106,11 +106,17 @@ def _ext_modules() -> list[object]:
     from mypyc.build import mypycify
 
     _say(f"compiling {len(COMPILED)} modules with mypyc (UAVBRAKE_PURE_PYTHON=1 skips it)")
-    # -O2, not mypyc's default -O3: as fast here (docs/benchmarks.md) and the build is shorter.
-    # The project's [tool.mypy] applies; only its check for unused sections is off (this build
-    # reads a subset of the modules, so the pymavlink section is unused here).
-    extensions = list(mypycify(["--no-warn-unused-configs", *COMPILED], opt_level="2",
-                               group_name="service._compiled"))
+    # -O2, not mypyc's default -O3: a shorter build.
+    # The project's [tool.mypy] applies, but for two flags: this build reads a subset of the
+    # modules (so the pymavlink section is unused here), and a build environment may lack the
+    # run-time dependencies (numpy, which the compiled code only hands arrays to).
+    try:
+        extensions = list(mypycify(
+            ["--no-warn-unused-configs", "--ignore-missing-imports", *COMPILED],
+            opt_level="2", group_name="service._compiled"))
+    except (Exception, SystemExit) as e:  # mypyc reports a type error with sys.exit(1)
+        _say(f"mypyc failed ({e!r}, its messages above): installing pure Python")
+        return []
     for ext in extensions:
         # IEEE arithmetic as CPython does it: no fused multiply-add where the CPU has one, so
         # the compiled and the pure core agree to the last bit (tests/test_compiled.py).

@@ -7,6 +7,7 @@ Each control tick: sample the sensors, run ``BrakePipeline.step``, hold the comm
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -101,11 +102,23 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     dt_ctrl = n_sub * dt_plant
     nw = plant.n_wheels
 
-    rec: dict[str, list[Any]] = {k: [] for k in (
-        "t_s", "speed_mps", "position_m", "v_ref_mps", "slip", "slip_measured",
-        "slip_reference", "current_cmd_a", "motor_current_a", "clamp_force_n", "mu", "load_n",
-        "mode")}
-    states: dict[str, list[list[float]]] = {}
+    # Per tick: the scalars, and nw values a tick of each per-wheel column in one flat list,
+    # shaped [n, nw] at the end. A list per tick and column would be ~40 objects a tick for
+    # the garbage collector to scan again and again (docs/profile.md); floats are not tracked.
+    t_rec: list[float] = []
+    speed_rec: list[float] = []
+    position_rec: list[float] = []
+    v_ref_rec: list[float] = []
+    slip_rec: list[float] = []
+    slip_measured_rec: list[float] = []
+    slip_reference_rec: list[float] = []
+    current_cmd_rec: list[float] = []
+    motor_current_rec: list[float] = []
+    clamp_force_rec: list[float] = []
+    mu_rec: list[float] = []
+    load_rec: list[float] = []
+    mode_rec: list[str] = []
+    states: dict[str, list[float]] = {}
     currents = [0.0] * nw
     onset_index: int | None = None
     onset_state = (0.0, 0.0, 0.0)
@@ -130,22 +143,25 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         currents = [plant.release_current_a(w) if o.command.current_a < 0.0
                     else o.command.current_a for w, o in enumerate(outputs)]
         v_ref = pipeline.reference.speed_mps
-        rec["t_s"].append(plant.t_s)
-        rec["speed_mps"].append(plant.speed_mps)
-        rec["position_m"].append(plant.position_m)
-        rec["v_ref_mps"].append(np.nan if v_ref is None else v_ref)
-        rec["slip"].append(list(plant.slip))
-        rec["slip_measured"].append([o.slip for o in outputs])
-        rec["slip_reference"].append([o.command.slip_reference for o in outputs])
-        rec["current_cmd_a"].append([o.command.current_a for o in outputs])
-        rec["motor_current_a"].append(list(plant.motor_current_a))
-        rec["clamp_force_n"].append(list(plant.clamp_force_n))
-        rec["mu"].append(list(plant.mu))
-        rec["load_n"].append([plant.load_per_wheel_n] * nw)
-        rec["mode"].append([o.mode for o in outputs])
+        t_rec.append(plant.t_s)
+        speed_rec.append(plant.speed_mps)
+        position_rec.append(plant.position_m)
+        v_ref_rec.append(math.nan if v_ref is None else v_ref)
+        slip_rec.extend(plant.slip)
+        motor_current_rec.extend(plant.motor_current_a)
+        clamp_force_rec.extend(plant.clamp_force_n)
+        mu_rec.extend(plant.mu)
+        for o in outputs:
+            slip_measured_rec.append(o.slip)
+            slip_reference_rec.append(o.command.slip_reference)
+            current_cmd_rec.append(o.command.current_a)
+            load_rec.append(plant.load_per_wheel_n)
+            mode_rec.append(o.mode)
         wheel_states = [c.state() for c in pipeline.controllers]
         for key in wheel_states[0]:
-            states.setdefault(key, []).append([s[key] for s in wheel_states])
+            column = states.setdefault(key, [])
+            for s in wheel_states:
+                column.append(s[key])
         if loop_sink is not None:
             loop_sink(_loop_record(tick, plant, frame, v_ref, outputs, wheel_states))
         if (onset_index is not None and plant.speed_mps <= STOP_SPEED_MPS) or \
@@ -159,9 +175,18 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
             next_progress += 1.0
     wall = time.perf_counter() - wall0
 
-    trace = {k: np.asarray(v) for k, v in rec.items()}
+    trace: dict[str, np.ndarray] = {
+        "t_s": np.asarray(t_rec), "speed_mps": np.asarray(speed_rec),
+        "position_m": np.asarray(position_rec), "v_ref_mps": np.asarray(v_ref_rec)}
+    for key, flat in (("slip", slip_rec), ("slip_measured", slip_measured_rec),
+                      ("slip_reference", slip_reference_rec),
+                      ("current_cmd_a", current_cmd_rec),
+                      ("motor_current_a", motor_current_rec),
+                      ("clamp_force_n", clamp_force_rec), ("mu", mu_rec), ("load_n", load_rec),
+                      ("mode", mode_rec)):
+        trace[key] = np.asarray(flat).reshape(-1, nw)
     for key, values in states.items():
-        trace[f"state.{key}"] = np.asarray(values, dtype=float)
+        trace[f"state.{key}"] = np.asarray(values, dtype=float).reshape(-1, nw)
     onset = onset_index if onset_index is not None else len(trace["t_s"]) - 1
     ideal = ideal_stop(params, *onset_state)
     metrics: dict[str, Any] = {"scenario": scenario.name, "controller": controller,

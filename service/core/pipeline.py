@@ -89,45 +89,56 @@ class ReferenceSpeedEstimator:
         self.history_s = history_s
         self.t_s = 0.0
         self.speed_mps: float | None = None
-        self._history: deque[tuple[float, float]] = deque()
+        # The history as two deques of floats, times and estimates, not one of tuples: a
+        # float is not tracked by the garbage collector, a tuple is.
+        self._times: deque[float] = deque()
+        self._speeds: deque[float] = deque()
 
     def step(self, accel_mps2: float, dt_s: float, ground_speed_mps: float | None = None,
              ground_speed_age_s: float = 0.0) -> float | None:
         """Advance by ``dt_s``; ``ground_speed_mps`` is a new sample measured ``age`` ago.
         Returns the estimate [m/s], or None until the first sample."""
         self.t_s += dt_s
-        if self.speed_mps is not None:
-            self.speed_mps = max(self.speed_mps + accel_mps2 * dt_s, 0.0)
-            self._history.append((self.t_s, self.speed_mps))
-            while self._history and self._history[0][0] < self.t_s - self.history_s:
-                self._history.popleft()
+        times, speeds = self._times, self._speeds
+        speed = self.speed_mps
+        if speed is not None:
+            speed = max(speed + accel_mps2 * dt_s, 0.0)
+            self.speed_mps = speed
+            times.append(self.t_s)
+            speeds.append(speed)
+            oldest = self.t_s - self.history_s
+            while times and times[0] < oldest:
+                times.popleft()
+                speeds.popleft()
         if ground_speed_mps is not None:
             measured_at = self.t_s - ground_speed_age_s
-            if self.speed_mps is None:
-                self.speed_mps = ground_speed_mps + accel_mps2 * ground_speed_age_s
-                self._history.append((self.t_s, self.speed_mps))
+            if speed is None:
+                speed = ground_speed_mps + accel_mps2 * ground_speed_age_s
+                self.speed_mps = speed
+                times.append(self.t_s)
+                speeds.append(speed)
             else:
                 then = self._at(measured_at)
                 correction = self.gain * (ground_speed_mps - then)
-                self.speed_mps = max(self.speed_mps + correction, 0.0)
-                self._history = deque((t, v + correction) for t, v in self._history)
+                self.speed_mps = max(speed + correction, 0.0)
+                self._speeds = deque([v + correction for v in speeds])
         return self.speed_mps
 
     def _at(self, t_s: float) -> float:
         """The estimate at time ``t_s``, from the history (clamped to its ends)."""
-        h = self._history
-        if not h or t_s >= h[-1][0]:
+        times, speeds = self._times, self._speeds
+        if not times or t_s >= times[-1]:
             return self.speed_mps if self.speed_mps is not None else 0.0
-        if t_s <= h[0][0]:
-            return h[0][1]
-        lo, hi = 0, len(h) - 1
+        if t_s <= times[0]:
+            return speeds[0]
+        lo, hi = 0, len(times) - 1
         while hi - lo > 1:
             mid = (lo + hi) // 2
-            if h[mid][0] <= t_s:
+            if times[mid] <= t_s:
                 lo = mid
             else:
                 hi = mid
-        (t0, v0), (t1, v1) = h[lo], h[hi]
+        t0, v0, t1, v1 = times[lo], speeds[lo], times[hi], speeds[hi]
         return v0 + (v1 - v0) * (t_s - t0) / (t1 - t0)
 
 
