@@ -9,31 +9,52 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass
+from typing import Final
 
 from plant_emulator.params import SensorParams
 from plant_emulator.plant import Plant
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(init=False, unsafe_hash=True, slots=True)
 class GroundSpeedSample:
-    speed_mps: float
+    speed_mps: Final[float]
     """Measured ground speed [m/s]."""
-    measured_at_s: float
+    measured_at_s: Final[float]
     """Plant time at which it was measured [s]; it arrives ``latency`` later."""
 
+    # Final fields and an explicit __init__, not frozen=True: mypyc compiles this __init__
+    # (a frozen dataclass's is generated at run time, 0.4-1.1 us a call); compiled, the
+    # fields are read-only at run time too, and mypy holds them read-only everywhere.
+    def __init__(self, speed_mps: float, measured_at_s: float) -> None:
+        self.speed_mps = speed_mps
+        self.measured_at_s = measured_at_s
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(init=False, unsafe_hash=True, slots=True)
 class SensorFrame:
     """One controller tick's worth of measurements."""
 
-    t_s: float
-    wheel_speed_radps: tuple[float, ...]
-    motor_current_a: tuple[float, ...]
-    clamp_force_n: tuple[float, ...]
-    motor_speed_radps: tuple[float, ...]
-    accel_mps2: float
-    ground_speed: GroundSpeedSample | None
+    t_s: Final[float]
+    wheel_speed_radps: Final[tuple[float, ...]]
+    motor_current_a: Final[tuple[float, ...]]
+    clamp_force_n: Final[tuple[float, ...]]
+    motor_speed_radps: Final[tuple[float, ...]]
+    accel_mps2: Final[float]
+    ground_speed: Final[GroundSpeedSample | None]
     """A ground-speed sample that arrived since the last tick, or None."""
+
+    # Final fields and a compiled __init__, as GroundSpeedSample.
+    def __init__(self, t_s: float, wheel_speed_radps: tuple[float, ...],
+                 motor_current_a: tuple[float, ...], clamp_force_n: tuple[float, ...],
+                 motor_speed_radps: tuple[float, ...], accel_mps2: float,
+                 ground_speed: GroundSpeedSample | None) -> None:
+        self.t_s = t_s
+        self.wheel_speed_radps = wheel_speed_radps
+        self.motor_current_a = motor_current_a
+        self.clamp_force_n = clamp_force_n
+        self.motor_speed_radps = motor_speed_radps
+        self.accel_mps2 = accel_mps2
+        self.ground_speed = ground_speed
 
 
 class Sensors:

@@ -26,7 +26,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from service.core.controllers.base import (
     NominalModel,
@@ -142,20 +142,36 @@ class ReferenceSpeedEstimator:
         return v0 + (v1 - v0) * (t_s - t0) / (t1 - t0)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(init=False, unsafe_hash=True, slots=True)
 class WheelSensors:
-    wheel_speed_radps: float
-    motor_current_a: float
-    clamp_force_n: float
-    motor_speed_radps: float
+    wheel_speed_radps: Final[float]
+    motor_current_a: Final[float]
+    clamp_force_n: Final[float]
+    motor_speed_radps: Final[float]
+
+    # Final fields and an explicit __init__, not frozen=True: mypyc compiles this __init__
+    # (a frozen dataclass's is generated at run time, 0.4-1.1 us a call); compiled, the
+    # fields are read-only at run time too, and mypy holds them read-only everywhere.
+    def __init__(self, wheel_speed_radps: float, motor_current_a: float, clamp_force_n: float,
+                 motor_speed_radps: float) -> None:
+        self.wheel_speed_radps = wheel_speed_radps
+        self.motor_current_a = motor_current_a
+        self.clamp_force_n = clamp_force_n
+        self.motor_speed_radps = motor_speed_radps
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(init=False, unsafe_hash=True, slots=True)
 class WheelOutput:
-    mode: str
-    slip: float
+    mode: Final[str]
+    slip: Final[float]
     """Measured slip against the reference speed [-] (NaN without a reference speed)."""
-    command: WheelCommand
+    command: Final[WheelCommand]
+
+    # Final fields and a compiled __init__, as WheelSensors.
+    def __init__(self, mode: str, slip: float, command: WheelCommand) -> None:
+        self.mode = mode
+        self.slip = slip
+        self.command = command
 
 
 class BrakePipeline:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 from protocols.errors import ConfigError
 
@@ -76,30 +76,48 @@ class NominalModel:
         return self.viscous_damping_nmps / self.rotor_inertia_kgm2
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(init=False, unsafe_hash=True, slots=True)
 class WheelInput:
     """Everything a wheel controller sees in one loop, already validated by the caller."""
 
-    aircraft_speed_mps: float
+    aircraft_speed_mps: Final[float]
     """Reference (aircraft) ground speed estimate [m/s]."""
-    aircraft_accel_mps2: float
+    aircraft_accel_mps2: Final[float]
     """Longitudinal acceleration, positive forward [m/s^2]."""
-    wheel_speed_radps: float
+    wheel_speed_radps: Final[float]
     """This wheel's angular speed [rad/s]."""
-    motor_current_a: float
+    motor_current_a: Final[float]
     """EMA motor current [A]."""
-    clamp_force_n: float
+    clamp_force_n: Final[float]
     """EMA clamp force, the paper's 'pressure' P_A [N]."""
-    motor_speed_radps: float
+    motor_speed_radps: Final[float]
     """EMA motor speed [rad/s]."""
 
+    # Final fields and an explicit __init__, not frozen=True: mypyc compiles this __init__
+    # (a frozen dataclass's is generated at run time, 0.4-1.1 us a call); compiled, the
+    # fields are read-only at run time too, and mypy holds them read-only everywhere.
+    def __init__(self, aircraft_speed_mps: float, aircraft_accel_mps2: float,
+                 wheel_speed_radps: float, motor_current_a: float, clamp_force_n: float,
+                 motor_speed_radps: float) -> None:
+        self.aircraft_speed_mps = aircraft_speed_mps
+        self.aircraft_accel_mps2 = aircraft_accel_mps2
+        self.wheel_speed_radps = wheel_speed_radps
+        self.motor_current_a = motor_current_a
+        self.clamp_force_n = clamp_force_n
+        self.motor_speed_radps = motor_speed_radps
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(init=False, unsafe_hash=True, slots=True)
 class WheelCommand:
-    current_a: float
+    current_a: Final[float]
     """Motor-current command [A], within the EMA current limit."""
-    slip_reference: float
+    slip_reference: Final[float]
     """The slip the controller is tracking this loop [-] (for logging)."""
+
+    # Final fields and a compiled __init__, as WheelInput.
+    def __init__(self, current_a: float, slip_reference: float) -> None:
+        self.current_a = current_a
+        self.slip_reference = slip_reference
 
 
 class WheelController(Protocol):
