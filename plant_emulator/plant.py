@@ -80,6 +80,34 @@ class Plant:
     def __init__(self, params: PlantParams) -> None:
         self.params = params
         a, w, e = params.aircraft, params.wheel, params.ema
+        dist = params.disturbance
+        # The parameters a step reads, as plain attributes: the parameter classes are not
+        # compiled (mypyc cannot compile their ClassVar fields), and reading them from compiled
+        # code costs a generic attribute lookup each. Lift and drag are v^2 times these
+        # coefficients, computed by AircraftParams itself at 1 m/s (exact: x*1.0 == x).
+        self._mass_kg = a.mass_kg
+        self._braked_load_fraction = a.braked_load_fraction
+        self._braked_wheels = a.braked_wheels
+        self._rolling_resistance = a.rolling_resistance
+        self._drag_n_per_v2 = a.drag_n(1.0)
+        self._lift_n_per_v2 = a.lift_n(1.0, -math.inf)          # lift dumpers retracted
+        self._lift_dumped_n_per_v2 = a.lift_n(1.0, math.inf)    # deployed
+        self._lift_dumper_delay_s = a.lift_dumper_delay_s
+        self._radius_m = w.radius_m
+        self._wheel_inertia_kgm2 = w.inertia_kgm2
+        self._axle_friction_nmps = w.axle_friction_nmps
+        self._kb = e.torque_per_force_m
+        self._kt = e.torque_constant_nmpa
+        self._rotor_inertia_kgm2 = e.rotor_inertia_kgm2
+        self._viscous_damping_nmps = e.viscous_damping_nmps
+        self._gear_efficiency = e.gear_efficiency
+        self._tau_e_s = e.electrical_time_constant_s
+        self._pad_clearance_m = e.pad_clearance_m
+        self._disc_stiffness_npm = e.disc_stiffness_npm
+        self._d1_amplitude_nps = dist.clamp_force_rate_amplitude_nps
+        self._d1_frequency_hz = dist.clamp_force_rate_frequency_hz
+        self._d2_amplitude_radps2 = dist.motor_accel_amplitude_radps2
+        self._d2_frequency_hz = dist.motor_accel_frequency_hz
         self.n_wheels = a.braked_wheels
         self.tracks = [RunwayTrack(p) for p in params.runway.patches_by_wheel]
         self.t_s = 0.0
@@ -108,10 +136,15 @@ class Plant:
         v = self.speed_mps
         return (v - self.params.wheel.radius_m * omega) / max(v, SLIP_SPEED_FLOOR_MPS)
 
+    def _lift_n(self, speed_mps: float, t_s: float) -> float:
+        """``AircraftParams.lift_n`` from the coefficients taken in ``__init__`` [N]."""
+        k = self._lift_dumped_n_per_v2 if t_s >= self._lift_dumper_delay_s \
+            else self._lift_n_per_v2
+        return k * speed_mps * speed_mps
+
     def _load_n(self) -> float:
-        a = self.params.aircraft
-        weight = a.mass_kg * GRAVITY_MPS2 - a.lift_n(self.speed_mps, self.t_s)
-        return max(weight, 0.0) * a.braked_load_fraction / a.braked_wheels
+        weight = self._mass_kg * GRAVITY_MPS2 - self._lift_n(self.speed_mps, self.t_s)
+        return max(weight, 0.0) * self._braked_load_fraction / self._braked_wheels
 
     def kinetic_energy_j(self) -> float:
         """Aircraft translation plus braked-wheel rotation [J]."""
@@ -134,9 +167,9 @@ class Plant:
     def _powers(self, drag_n: float, rolling_n: float) -> tuple[float, float, float, float, float]:
         """Instantaneous dissipation [W]: brake, tyre slip, axle, drag, rolling."""
         v = self.speed_mps
-        r = self.params.wheel.radius_m
-        kb = self.params.ema.torque_per_force_m
-        bw = self.params.wheel.axle_friction_nmps
+        r = self._radius_m
+        kb = self._kb
+        bw = self._axle_friction_nmps
         load = self.load_per_wheel_n
         brake = tyre = axle = 0.0
         for w in range(self.n_wheels):
@@ -148,28 +181,25 @@ class Plant:
 
     def step(self, current_cmd_a: list[float], dt_s: float) -> None:
         """Advance by ``dt_s`` with the motor-current commands held (zero-order hold)."""
-        p = self.params
-        ac, wh, ema, dist = p.aircraft, p.wheel, p.ema, p.disturbance
         v = self.speed_mps
-        r, jw, bw = wh.radius_m, wh.inertia_kgm2, wh.axle_friction_nmps
-        kb = ema.torque_per_force_m
+        r, jw, bw = self._radius_m, self._wheel_inertia_kgm2, self._axle_friction_nmps
+        kb = self._kb
         load = self.load_per_wheel_n
-        drag = ac.drag_n(v)
-        unbraked_load = max(ac.mass_kg * GRAVITY_MPS2 - ac.lift_n(v, self.t_s), 0.0) * (
-            1.0 - ac.braked_load_fraction)
-        rolling = ac.rolling_resistance * unbraked_load if v > 0.0 else 0.0
+        drag = self._drag_n_per_v2 * v * v
+        unbraked_load = max(self._mass_kg * GRAVITY_MPS2 - self._lift_n(v, self.t_s), 0.0) * (
+            1.0 - self._braked_load_fraction)
+        rolling = self._rolling_resistance * unbraked_load if v > 0.0 else 0.0
         p_before = self._powers(drag, rolling)
 
         vden = max(v, SLIP_SPEED_FLOOR_MPS)
         travel = self._travel_m_per_rad
         limit = self.current_limit_a
-        kt, jm, bv, eta = (ema.torque_constant_nmpa, ema.rotor_inertia_kgm2,
-                           ema.viscous_damping_nmps, ema.gear_efficiency)
-        d1 = dist.clamp_force_rate_amplitude_nps * math.sin(
-            2.0 * math.pi * dist.clamp_force_rate_frequency_hz * self.t_s)
-        d2 = dist.motor_accel_amplitude_radps2 * math.sin(
-            2.0 * math.pi * dist.motor_accel_frequency_hz * self.t_s)
-        tau_e = ema.electrical_time_constant_s
+        kt, jm, bv, eta = (self._kt, self._rotor_inertia_kgm2, self._viscous_damping_nmps,
+                           self._gear_efficiency)
+        d1 = self._d1_amplitude_nps * math.sin(2.0 * math.pi * self._d1_frequency_hz * self.t_s)
+        d2 = self._d2_amplitude_radps2 * math.sin(
+            2.0 * math.pi * self._d2_frequency_hz * self.t_s)
+        tau_e = self._tau_e_s
         friction_force = 0.0
         for w in range(self.n_wheels):
             # EMA: current loop, then motor and screw (semi-implicit Euler).
@@ -188,8 +218,8 @@ class Plant:
             self.motor_speed_radps[w] = om
             self.motor_angle_rad[w] = th
             self.disturbance_force_n[w] += dt_s * d1
-            gap = travel * th - ema.pad_clearance_m
-            clamp = ema.disc_stiffness_npm * gap + self.disturbance_force_n[w] if gap > 0.0 \
+            gap = travel * th - self._pad_clearance_m
+            clamp = self._disc_stiffness_npm * gap + self.disturbance_force_n[w] if gap > 0.0 \
                 else 0.0
             clamp = max(clamp, 0.0)
             self.clamp_force_n[w] = clamp
@@ -218,7 +248,7 @@ class Plant:
             friction_force += mu_next * load
 
         # Aircraft: explicit in the forces just computed, trapezoid for position.
-        accel = -(friction_force + drag + rolling) / ac.mass_kg if v > 0.0 else 0.0
+        accel = -(friction_force + drag + rolling) / self._mass_kg if v > 0.0 else 0.0
         v_next = max(v + dt_s * accel, 0.0)
         self.position_m += 0.5 * dt_s * (v + v_next)
         self.speed_mps = v_next

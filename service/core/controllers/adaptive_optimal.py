@@ -237,6 +237,8 @@ class AdaptiveOptimalController:
             self._critic = self._make_critic(model, gains, powers)
         except ValueError as e:
             raise ConfigError(str(e)) from None
+        self._critic_keys = tuple(f"critic_w{k}" for k in range(len(powers)))
+        """The state's names of the critic weights, made once (the state is logged each loop)."""
         self._auto = slip_reference.mode == "auto"
         fixed = gains.slip_initial if self._auto else slip_reference.value
         self._k2_model = model.k2
@@ -559,8 +561,8 @@ class AdaptiveOptimalController:
             "hold_force_n": self._hold_force_n,
             "critic_xi_norm": self._critic.xi_norm,
         }
-        for k, wk in enumerate(w):
-            out[f"critic_w{k}"] = wk
+        for key, wk in zip(self._critic_keys, w, strict=True):
+            out[key] = wk
         return out
 
 
