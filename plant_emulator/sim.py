@@ -133,9 +133,9 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
             onset_index = tick
             onset_state = (plant.t_s, plant.position_m, plant.speed_mps)
         outputs = pipeline.step(
-            [WheelSensors(*vals) for vals in zip(frame.wheel_speed_radps, frame.motor_current_a,
-                                                  frame.clamp_force_n, frame.motor_speed_radps,
-                                                  strict=True)],
+            [WheelSensors(frame.wheel_speed_radps[w], frame.motor_current_a[w],
+                          frame.clamp_force_n[w], frame.motor_speed_radps[w])
+             for w in range(nw)],
             frame.accel_mps2, dt_ctrl, allowed,
             None if gs is None else gs.speed_mps,
             0.0 if gs is None else plant.t_s - gs.measured_at_s)
