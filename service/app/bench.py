@@ -31,7 +31,8 @@ REALTIME_CASES = (("paper", "pid", "fixed:0.1"), ("dry", "pid", "fixed:0.1"),
 def plant_realtime(quick: bool) -> dict[str, object]:
     """Real-time factor of a full lockstep landing (plant at 2 kHz, controller at 500 Hz): pid
     under the scenario's name (``paper``, ``dry``), the product's controller under
-    ``dry adaptive-optimal auto``."""
+    ``dry adaptive-optimal auto``. ``realtime_factor`` is simulated time over the loop's wall
+    time (``simulate``'s own figure); ``cpu_realtime_factor`` over the call's CPU time."""
     from plant_emulator.scenario import load_scenario
     from plant_emulator.sim import simulate
 
@@ -39,14 +40,20 @@ def plant_realtime(quick: bool) -> dict[str, object]:
     out: dict[str, object] = {}
     for name, controller, reference in REALTIME_CASES:
         scenario = load_scenario(name)
-        factors = []
+        factors, cpu_factors = [], []
         for seed in range(repeats):
+            cpu0 = time.process_time()
             m = simulate(scenario, controller, SlipReference.parse(reference), seed).metrics
+            cpu_s = time.process_time() - cpu0
             factors.append(m["realtime_factor"])
+            cpu_factors.append(m["realtime_factor"] * m["wall_time_s"] / cpu_s)  # plant time
         key = name if controller == "pid" else f"{name} {controller} {reference}"
         out[key] = {"realtime_factor_median": statistics.median(factors),
-                    "realtime_factor_min": min(factors), "runs": repeats,
-                    "simulated_s": m["stopping_time_s"]}
+                    "realtime_factor_min": min(factors),
+                    # On CPU time for the whole call (set-up, oracle and metrics too): what a
+                    # core of its own would give, a lower bound that a busy host does not move.
+                    "cpu_realtime_factor_median": statistics.median(cpu_factors),
+                    "runs": repeats, "simulated_s": m["stopping_time_s"]}
     out["plant_step_us"] = _plant_step_us(load_scenario("dry"), 2000 if quick else 20000)
     return out
 
