@@ -58,7 +58,7 @@ def _why_not_compiled() -> str | None:
     header = Path(sysconfig.get_paths()["include"]) / "Python.h"
     if not header.is_file():
         return f"no Python headers ({header} is missing; Debian: apt-get install python3-dev)"
-    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    cc = (os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc").split()[0]
     if shutil.which(cc) is None:
         return f"no C compiler ({cc!r} not found; Debian: apt-get install gcc)"
     return None
@@ -106,21 +106,20 @@ def _ext_modules() -> list[object]:
     from mypyc.build import mypycify
 
     _say(f"compiling {len(COMPILED)} modules with mypyc (UAVBRAKE_PURE_PYTHON=1 skips it)")
-    # -O2, not mypyc's default -O3: a shorter build.
     # The project's [tool.mypy] applies, but for two flags: this build reads a subset of the
     # modules (so the pymavlink section is unused here), and a build environment may lack the
     # run-time dependencies (numpy, which the compiled code only hands arrays to).
     try:
         extensions = list(mypycify(
             ["--no-warn-unused-configs", "--ignore-missing-imports", *COMPILED],
-            opt_level="2", group_name="service._compiled"))
+            group_name="service._compiled"))
     except (Exception, SystemExit) as e:  # mypyc reports a type error with sys.exit(1)
         _say(f"mypyc failed ({e!r}, its messages above): installing pure Python")
         return []
     for ext in extensions:
         # IEEE arithmetic as CPython does it: no fused multiply-add where the CPU has one, so
         # the compiled and the pure core agree to the last bit (tests/test_compiled.py).
-        ext.extra_compile_args.append("-ffp-contract=off")
+        ext.extra_compile_args = [*ext.extra_compile_args, "-ffp-contract=off"]  # a shared list
     return extensions
 
 
