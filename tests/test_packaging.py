@@ -14,6 +14,9 @@ from pathlib import Path
 
 import pytest
 
+import plant_emulator
+from service import core
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -33,6 +36,11 @@ def test_wheel_installed_in_a_fresh_venv_lands_dry_from_another_directory(tmp_pa
     assert "service/configs/service.toml" in names
     assert "service/configs/scenarios/dry.toml" in names
     assert not any(n.startswith("configs/") for n in names)  # no top-level `configs` package
+    # Where this checkout's install compiled the core and the plant, the wheel carries them too.
+    compiled_here = core.compiled() and plant_emulator.compiled()
+    if compiled_here:
+        for module in ("service/core/pipeline", "plant_emulator/plant"):
+            assert any(n.startswith(module + ".") and n.endswith(".so") for n in names), module
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True)
     python = env_dir / "bin" / "python"
@@ -55,6 +63,10 @@ def test_wheel_installed_in_a_fresh_venv_lands_dry_from_another_directory(tmp_pa
     where = subprocess.check_output(
         [str(python), "-c", "import service; print(service.__file__)"], text=True, cwd=elsewhere)
     assert str(env_dir) in where and str(ROOT) not in where
+    version = subprocess.check_output([str(env_dir / "bin" / "uavbrake"), "--version"],
+                                      text=True, cwd=elsewhere)
+    if compiled_here:
+        assert "core: compiled, plant: compiled" in version, version
 
 
 def test_every_declared_dependency_is_pinned_in_the_lock_file_within_its_range() -> None:
