@@ -118,7 +118,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     mu_rec: list[float] = []
     load_rec: list[float] = []
     mode_rec: list[str] = []
-    states: dict[str, list[float]] = {}
+    states: dict[str, list[object]] = {}
     currents = [0.0] * nw
     onset_index: int | None = None
     onset_state = (0.0, 0.0, 0.0)
@@ -161,7 +161,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         for key in wheel_states[0]:
             column = states.setdefault(key, [])
             for s in wheel_states:
-                column.append(s[key])
+                row: Mapping[str, object] = s  # the float objects as they are, not re-boxed
+                column.append(row[key])
         if loop_sink is not None:
             loop_sink(_loop_record(tick, plant, frame, v_ref, outputs, wheel_states))
         if (onset_index is not None and plant.speed_mps <= STOP_SPEED_MPS) or \
