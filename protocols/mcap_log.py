@@ -153,6 +153,9 @@ class _CountingSink:
 
 
 _STOP = object()
+WRITER_PERIOD_S = 0.02
+"""The writer thread takes what is queued this often [s] (chunks still close on
+``chunk_age_s``, so a crash loses at most that plus this)."""
 
 
 class LogWriter:
@@ -169,6 +172,8 @@ class LogWriter:
         self.config = config or LogWriterConfig()
         self._clock_s = clock_s
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=self.config.queue_size)
+        self._wake = threading.Event()
+        """Set by ``close``: the writer thread takes its batch at once."""
         self._drop_lock = threading.Lock()
         self._dropped = 0
         self._written = 0
@@ -235,6 +240,13 @@ class LogWriter:
                           time.time_ns() if log_time_ns is None else log_time_ns,
                           (t_s, msg_id, bytes(data), direction)))
 
+    def write_encoded(self, topic: str, log_time_ns: int, data: bytes) -> bool:
+        """Enqueue a record of ``topic`` that is already encoded (``encode_record``), for a
+        producer in another process (``service.runtime.log_process``)."""
+        if topic not in SCHEMA_FILES:
+            raise ProtocolError(f"no channel {topic!r}")
+        return self._put((topic, log_time_ns, bytes(data)))
+
     @property
     def writer_thread(self) -> threading.Thread:
         """The thread that encodes and writes (for CPU accounting)."""
@@ -259,6 +271,7 @@ class LogWriter:
             self._closed = True
             with contextlib.suppress(queue.Full):
                 self._queue.put(_STOP, timeout=timeout_s)
+            self._wake.set()
             self._thread.join(timeout_s)
         return self.health()
 
@@ -279,17 +292,20 @@ class LogWriter:
         chunk_opened_s: float | None = None
         last_fsync_s = self._clock_s()
         unsynced = False
-        while True:
-            now_s = self._clock_s()
-            deadline_s = (chunk_opened_s + self.config.chunk_age_s if chunk_opened_s is not None
-                          else now_s + self.config.chunk_age_s)
-            try:
-                item = self._queue.get(timeout=max(0.0, deadline_s - now_s))
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                break
-            if item is not None:
+        stopping = False
+        while not stopping:
+            # A batch every WRITER_PERIOD_S, not a wake-up per record: each wake-up takes the
+            # GIL from a control loop that is about to run (docs/profile.md).
+            self._wake.wait(WRITER_PERIOD_S)
+            self._wake.clear()
+            while True:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if item is _STOP:
+                    stopping = True
+                    break
                 if writer is not None and self._error is None:
                     self._add(writer, item)
                     if chunk_opened_s is None:
@@ -334,15 +350,18 @@ class LogWriter:
     def _add(self, writer: Writer, item: tuple[Any, ...]) -> None:
         topic, log_time_ns, payload = item
         try:
-            if topic == TOPIC_CAN_RAW:
-                t_s, arbitration_id, data, direction, extended = payload
-                payload = {"t_s": t_s, "id": arbitration_id, "extended": extended,
-                           "data_hex": data.hex(), "direction": direction}
-            elif topic == TOPIC_MAVLINK_RAW:
-                t_s, msg_id, data, direction = payload
-                payload = {"t_s": t_s, "id": msg_id, "data_hex": data.hex(),
-                           "direction": direction}
-            data = encode_record(payload)
+            if isinstance(payload, bytes):  # encoded by the producer (write_encoded)
+                data = payload
+            else:
+                if topic == TOPIC_CAN_RAW:
+                    t_s, arbitration_id, raw, direction, extended = payload
+                    payload = {"t_s": t_s, "id": arbitration_id, "extended": extended,
+                               "data_hex": raw.hex(), "direction": direction}
+                elif topic == TOPIC_MAVLINK_RAW:
+                    t_s, msg_id, raw, direction = payload
+                    payload = {"t_s": t_s, "id": msg_id, "data_hex": raw.hex(),
+                               "direction": direction}
+                data = encode_record(payload)
         except (TypeError, ValueError, RecursionError):
             self._unencodable += 1
             return

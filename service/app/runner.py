@@ -19,10 +19,15 @@ from plant_emulator.faults import FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario, load_scenario, with_controller_rate
 from protocols.errors import ConfigError
-from service.app.harness import LOOP_FIFO_PRIORITY, emulator_endpoint, free_udp_port, run_landing
+from service.app.harness import (
+    LOOP_FIFO_PRIORITY,
+    emulator_endpoint,
+    emulator_signing_key,
+    free_udp_port,
+    run_landing,
+)
 from service.config import DEFAULT_CONFIG, ServiceConfig, load_service_config, override
 from service.daemon.service import Service, install_signal_handlers, make_links
-from service.daemon.signing import read_signing_key
 from service.runtime.realtime import realtime_setup
 from service.runtime.sdnotify import SdNotify
 from service.runtime.transports import MavlinkLink, open_can_bus
@@ -36,7 +41,7 @@ def run_service(cfg: ServiceConfig, log_dir: Path) -> int:
     realtime_setup(mlockall=cfg.loop.mlockall, gc_freeze=cfg.loop.gc_freeze)
     links = make_links(cfg)
     bus = open_can_bus(cfg.can.interface, cfg.can.channel)
-    service = Service(cfg, links, bus, log_dir, notifier=SdNotify())
+    service = Service(cfg, links, bus, log_dir, notifier=SdNotify(), kernel_timestamps=True)
     install_signal_handlers(service)
     service.start_io()
     try:
@@ -114,6 +119,11 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
              f"127.0.0.1:{gcs_port} --target-system {cfg.mavlink.system_id} --target-component "
              f"{cfg.mavlink.component_id}` (pymavlink: mavutil.mavlink_connection("
              f"'udpout:127.0.0.1:{gcs_port}'))")
+    if cfg.mavlink.signing_key_file:
+        progress(f"signing: the service and the emulator sign with {cfg.mavlink.signing_key_file};"
+                 f" a ground station needs the same key (MAVProxy: `module load signing`, then "
+                 f"`signing key PASSPHRASE`; pymavlink: setup_signing(key)), or it gets "
+                 f"nothing (docs/service.md#signing)")
 
     def speed(t_s: float, speed_mps: float) -> None:
         progress(f"  t = {t_s:5.1f} s  v = {speed_mps:5.1f} m/s")
@@ -158,8 +168,7 @@ def _land_across_processes(scenario: Scenario, cfg: ServiceConfig, config_path: 
     work = Path(tempfile.mkdtemp(prefix="uavbrake-demo-"))
     buses = Buses(free_udp_port(), "unix_dgram", str(work / "can"))
     fifo = LOOP_FIFO_PRIORITY if os.geteuid() == 0 else 0
-    key = read_signing_key(cfg.mavlink.signing_key_file) if cfg.mavlink.signing_key_file \
-        else None
+    key = emulator_signing_key(cfg)  # the emulator plays the autopilot: the service's key
     try:
         with NotifySocket(work / "notify") as notify:
             service = ServiceProcess(

@@ -36,7 +36,6 @@ from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ProtocolError
 from protocols.generated import uavbrake as dialect
-from protocols.mcap_log import LogWriter
 from service.config import ServiceConfig
 from service.core import controllers
 from service.core.loop_record import loop_record
@@ -46,7 +45,12 @@ from service.daemon.control import BrakeControl, ControlStep
 from service.daemon.counters import Counters, counters_text
 from service.daemon.ema_bus import EmaBus
 from service.daemon.events import Events, StatusListener
-from service.daemon.faults import FaultReporter, ModeReporter, mavlink_rejects
+from service.daemon.faults import (
+    FaultReporter,
+    ModeReporter,
+    SigningMismatchReporter,
+    mavlink_rejects,
+)
 from service.daemon.inputs import Inputs, MavlinkInputs
 from service.daemon.params import ParamServer, ParamTable
 from service.daemon.run_log import RunLog
@@ -55,6 +59,7 @@ from service.daemon.status_sync import StatusSync, Trigger
 from service.daemon.telemetry import brake_status
 from service.daemon.timing import Deadlines, Every, LoopHealth, Watchdog
 from service.daemon.validation import InputCheck
+from service.runtime.log_process import LogProcess
 from service.runtime.realtime import (
     restore_thread_scheduling,
     run_in_real_time,
@@ -72,12 +77,14 @@ IDLE_GC_PERIOD_S = 5.0
 
 class Service:
     """Everything but process set-up: built by ``run_service`` (or a test) with injected links
-    and bus. ``status``: also receives every status line (they are logged regardless)."""
+    and bus. ``status``: also receives every status line (they are logged regardless).
+    ``kernel_timestamps``: EMA statuses are timed by the kernel's receive stamp (``EmaBus``);
+    for a real clock and a bus that stamps (every one ``run_service`` opens)."""
 
     def __init__(self, cfg: ServiceConfig, links: list[MavlinkLink], bus: can.BusABC,
                  log_dir: Path, clock_s: Callable[[], float] = time.monotonic,
                  notifier: SdNotify | None = None,
-                 status: StatusListener | None = None) -> None:
+                 status: StatusListener | None = None, kernel_timestamps: bool = False) -> None:
         self.cfg = cfg
         self.links = links
         self.bus = bus
@@ -98,20 +105,25 @@ class Service:
             cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT},
             max_age_s=cfg.can.max_status_age_loops * self.period_s)
         self.ema = EmaBus(bus, cfg.can.nodes, self.validator, self.inputs, self.counters,
-                          clock_s, cfg.can.command_validity_s)
+                          clock_s, cfg.can.command_validity_s, kernel_timestamps)
         self.control = BrakeControl(self.pipeline, InputCheck(cfg, self.period_s), self.ema,
                                     self.inputs, self.period_s)
         self.mavlink_inputs = MavlinkInputs(self.inputs, n, cfg.model.wheel_radius_m,
                                             cfg.mavlink.system_id, cfg.mavlink.component_id)
         self.param_server = ParamServer(self.params, cfg.mavlink.system_id,
                                         cfg.mavlink.component_id, links, self.counters)
-        self.run_log = RunLog(log_dir, cfg.log, self._run_info)
+        # The log's writer process runs SCHED_FIFO 1 beside a real-time loop: above any
+        # normal-priority load, below every real-time thread (it shares no interpreter lock).
+        self.run_log = RunLog(log_dir, cfg.log, self._run_info,
+                              1 if cfg.loop.sched_fifo_priority else 0)
         self.log_paths = self.run_log.paths
         self.events = Events(links, self.run_log, self.run_time_s, status)
         self.fault_report = FaultReporter(self.events.say, self.counters)
         self.mode_report = ModeReporter(n, self.events.say, self.counters)
+        self.signing_report = SigningMismatchReporter(links, self.inputs, self.events.say,
+                                                      self.counters)
         self.status_sync = None if cfg.loop.step_on == "schedule" else StatusSync.for_bus(
-            self.ema, self.period_s, clock_s, self.events.warning)
+            self.ema, self.period_s, clock_s)
         """Set when the loop steps on the EMA statuses (``run`` then waits on the bus)."""
         if self.status_sync is not None:
             self.counters.status_timeouts = 0
@@ -127,7 +139,7 @@ class Service:
         self.started_s = clock_s()
 
     @property
-    def log(self) -> LogWriter | None:
+    def log(self) -> LogProcess | None:
         """The log file being written (None before the loop opened one)."""
         return self.run_log.writer
 
@@ -232,6 +244,7 @@ class Service:
                 c.overruns += skipped
                 self._apply_gain_updates()
                 step = self.control.step(start_s)  # the EMAs have their commands
+                command_us = (time.perf_counter() - work_start_s) * 1e6
                 faults = self._report(step, start_s)
                 if status.due(start_s):
                     self._send_brake_status(step, faults, start_s)
@@ -239,7 +252,8 @@ class Service:
                     self._once_a_second(health)
                 end_s = clock()
                 compute_us = (time.perf_counter() - work_start_s) * 1e6
-                self._log_loop(step, index, start_s, compute_us, lateness_s, faults)
+                self._log_loop(step, index, start_s, compute_us, command_us, lateness_s,
+                               faults)
                 due_s = deadlines.advance() if trigger is None \
                     else trigger.time_s + self.period_s
                 missed = end_s > due_s
@@ -260,20 +274,21 @@ class Service:
         prio = self.cfg.loop.sched_fifo_priority
         set_thread_fifo(prio, self.events.warning)
         try:
-            writer = self.run_log.open()
+            self.run_log.open()
         except BaseException:
             self._io_stop.set()  # the loop's clean-up never runs: end the receive threads here
             raise
         # Every thread that can hold the GIL runs SCHED_FIFO just below the control thread:
         # a SCHED_OTHER thread holding the GIL while the machine is busy would stall the loop
         # (priority inversion through the GIL).
-        for t in (*self._threads, writer.writer_thread):
+        for t in self._threads:
             if t.native_id is not None:
                 set_thread_fifo(max(prio - 1, 1) if prio else 0, self.events.warning,
                                 t.native_id)
         cfg = self.cfg
         self.events.say(dialect.MAV_SEVERITY_INFO,
-                        f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up")
+                        f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up, "
+                        f"{'on the schedule' if self.status_sync is None else 'on EMA status'}")
         self.events.say_deferred()
         self.notifier.notify("READY=1\nSTATUS=control loop running")
 
@@ -285,13 +300,14 @@ class Service:
 
     def _report(self, step: ControlStep, now_s: float) -> int:
         """Mode changes and faults said; returns the fault bits to report (the inputs', the
-        log's and the held CAN ones)."""
+        log's, the held CAN ones and a link's signing mismatch)."""
         faults = step.inputs.faults
         self.mode_report.report(step.outputs, faults)
         if self.run_log.degraded():
             faults |= int(mc.BrakeFault.LOG_DEGRADED)
         return self.fault_report.report(faults, now_s, self.ema,
-                                  mavlink_rejects(self.links, self.counters.mavlink_implausible))
+                                  mavlink_rejects(self.links, self.counters.mavlink_implausible)
+                                  ) | self.signing_report.report(now_s)
 
     def _controller_states(self) -> list[dict[str, float]]:
         return [c.state() for c in self.pipeline.controllers]
@@ -315,11 +331,11 @@ class Service:
                             else dialect.MAV_SEVERITY_INFO, change, "loop")
 
     def _log_loop(self, step: ControlStep, index: int, start_s: float, compute_us: float,
-                  lateness_s: float, faults: int) -> None:
+                  command_us: float, lateness_s: float, faults: int) -> None:
         checked, ages = step.inputs, step.inputs.ages
         self.run_log.write_loop(loop_record(
             t_s=start_s - self.started_s, index=index, start_ns=time.monotonic_ns(),
-            compute_us=compute_us, lateness_us=lateness_s * 1e6,
+            compute_us=compute_us, command_us=command_us, lateness_us=lateness_s * 1e6,
             overruns=self.counters.overruns, reference_speed_mps=step.reference_speed_mps,
             speed_age_s=ages.ground_speed_s, accel_mps2=checked.accel_mps2,
             accel_age_s=ages.accel_s, mode=aircraft_mode(Mode(o.mode) for o in step.outputs),
@@ -340,11 +356,13 @@ class Service:
         self.events.say(dialect.MAV_SEVERITY_NOTICE, "uavbrake stopping: brakes released")
         writer = self.run_log.writer
         assert writer is not None
-        # Per-thread CPU, read while the threads still run: the logging overhead is the
-        # writer thread's share (uavbrake bench service).
+        # Per-thread CPU, read while the threads still run, and the log writer process's: the
+        # logging overhead (uavbrake bench service).
         cpu = thread_cpu_s({"control": threading.current_thread(),
-                            "log_writer": writer.writer_thread,
                             **{t.name.split(" ")[0]: t for t in self._threads}})
+        writer_cpu_s = writer.cpu_s()
+        if writer_cpu_s is not None:
+            cpu["log_writer"] = writer_cpu_s
         self._io_stop.set()
         for t in self._threads:
             t.join(timeout=1.0)

@@ -3,12 +3,13 @@ EMA status from every braked wheel is in, instead of at a fixed phase of the sch
 
 On the schedule a status waits on average half a period (up to one) before the loop reads it;
 here the control thread reads the CAN socket itself (no ``can-rx`` thread): it waits on the
-bus's file descriptor until every wheel has sent a status since the last loop, or until
-``TIMEOUT_PERIODS`` after the previous loop's trigger, drains what is waiting
-(``EmaBus.drain``) and runs the loop at once. The loop's deadline is one period after its
-trigger: the receive time of the last wheel's status, or the timeout's time when a status is
-missing (the staleness checks then fault that wheel, as on the schedule) or when the control
-thread read the statuses only after the timeout (a stall is late against the timeout).
+bus's file descriptor until every wheel has sent
+a status since the last loop, or until ``TIMEOUT_PERIODS`` after the previous loop's trigger,
+drains what is waiting (``EmaBus.drain``) and runs the loop at once. The loop's deadline is
+one period after its trigger: the receive time of the last wheel's status (the kernel's stamp
+with ``EmaBus.kernel_timestamps``), or the timeout's time when a status is missing (the
+staleness checks then fault that wheel, as on the schedule) or when the control thread read
+the statuses only after the timeout (a stall is late against the timeout).
 
 The waiting is the driver's (``StatusSync.drive``), not the loop's: ``Service.loop`` stays a
 generator, and is sent the ``Trigger`` of each loop it runs.
@@ -61,17 +62,17 @@ class StatusSync:
         """The ``seq`` of each wheel's status when the last loop started."""
 
     @classmethod
-    def for_bus(cls, ema: EmaBus, period_s: float, clock_s: Callable[[], float],
-                warn: Callable[[str], None]) -> StatusSync | None:
-        """A ``StatusSync`` on the bus's file descriptor; None, with a warning, for a bus
-        without one (python-can's ``virtual``): the loop then runs on its schedule."""
+    def for_bus(cls, ema: EmaBus, period_s: float, clock_s: Callable[[], float]
+                ) -> StatusSync | None:
+        """A ``StatusSync`` on the bus's file descriptor (socketcan, unix_dgram,
+        udp_multicast); None for a bus without one (python-can's ``virtual``, whose timed
+        ``recv`` wakes up to a millisecond late on a busy machine): the loop then runs on its
+        schedule, and its start-up line says so."""
         try:
             fd = ema.bus.fileno()
         except NotImplementedError:
             fd = -1
         if not isinstance(fd, int) or fd < 0:
-            warn(f"[loop] step_on = \"ema_status\": the CAN bus ({ema.bus.channel_info}) has "
-                 f"no file descriptor to wait on; the loop runs on its schedule")
             return None
         return cls(ema, period_s, clock_s, functools.partial(wait_readable, fd))
 
@@ -116,3 +117,4 @@ class StatusSync:
             return result
         finally:
             steps.close()
+

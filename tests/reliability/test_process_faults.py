@@ -21,8 +21,10 @@ RESUME_BOUND_S = 1.0
 """Control must resume within this long after the kill [s] (issue 7). Marginal here: a
 restarted service spends ~0.8 s importing (0.35 s of it the generated dialect module); measured
 0.94-1.13 s from the kill to the first BRAKING loop on a loaded 2-core machine."""
-LOG_AT_RISK_S = 1.0
-"""The killed run's log must be readable up to at most this long before the kill [s]."""
+LOG_AT_RISK_S = 0.25
+"""The killed run's log must be readable up to at most this long before the kill [s]: its
+writer process outlives the service and writes every record that reached its pipe, so only
+the loop in flight is lost (0.25 s leaves room for a loaded machine)."""
 
 RESTART_LOCK_BOUND_S = 0.1
 """Wheel lock allowed in the SIGKILL landing [s]. Issue 7 wants none; measured 0, 68, 0 and
@@ -38,11 +40,13 @@ def _skip_unless_unshare(flag: str) -> None:
 
 @pytest.fixture(scope="module")
 def killed_landing(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """One dry landing across processes, the service SIGKILLed 3 s in and restarted at once."""
+    """One dry landing across processes, the service SIGKILLed 4.5 s after the emulator
+    starts and restarted at once: mid-braking whether the emulator takes 0.5 s to start
+    (braking then runs from about 1 to 7 s) or, on a busy machine, 2.5 s."""
     _skip_unless_unshare("-n")
     out = tmp_path_factory.mktemp("sigkill")
     r = subprocess.run(namespaces.in_private_network(
-        [sys.executable, "-m", "tests.reliability.kill_restart_processes", str(out), "3.0"]),
+        [sys.executable, "-m", "tests.reliability.kill_restart_processes", str(out), "4.5"]),
         capture_output=True, text=True, timeout=300, check=False, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout.strip().splitlines()[-1])
@@ -66,7 +70,7 @@ def test_sigkill_mid_landing_keeps_the_log_and_the_landing_safe(killed_landing: 
     kill_ns = killed_landing["kill_s"] * 1e9
     (killed,) = killed_landing["first_logs"]
     msgs, loss = read_log(killed)
-    assert loss.truncated and not loss.complete
+    assert loss.complete, loss  # the writer process finished the file after the kill
     assert loss.last_good_log_time_ns is not None
     lost_s = (kill_ns - loss.last_good_log_time_ns) / 1e9
     print(f"\nsigkill: killed log good up to {lost_s:.3f} s before the kill")

@@ -147,7 +147,7 @@ def test_the_loop_runs_on_the_triggers_and_counts_the_timeouts(
     assert any("status_timeouts=1" in m.data["text"] for m in msgs[TOPIC_EVENT])
 
 
-def test_a_bus_without_a_file_descriptor_runs_on_the_schedule(
+def test_a_bus_without_a_file_descriptor_runs_on_the_schedule_and_says_so(
         service_config: ServiceConfig, tmp_path: Path) -> None:
     cfg = _config(service_config, tmp_path, "virtual")
     lines: list[str] = []
@@ -155,13 +155,15 @@ def test_a_bus_without_a_file_descriptor_runs_on_the_schedule(
     bus = open_can_bus(cfg.can.interface, cfg.can.channel)
     try:
         service = Service(cfg, links, bus, tmp_path / "logs", status=lines.append)
+        assert service.status_sync is None and service.counters.status_timeouts is None
+        service.start_io()
+        service.run(max_loops=1)
     finally:
+        service.stop()
         bus.shutdown()
         for link in links:
             link.close()
-    assert service.status_sync is None and service.counters.status_timeouts is None
-    assert any("no file descriptor to wait on; the loop runs on its schedule" in line
-               for line in lines)
+    assert any(line.endswith("500 Hz up, on the schedule") for line in lines), lines
 
 
 def test_step_on_is_optional_and_checked(tmp_path: Path) -> None:
