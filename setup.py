@@ -34,6 +34,8 @@ COMPILED = [
     "service/core/pipeline.py",
     "service/core/modes.py",
     "service/core/loop_record.py",
+    "service/daemon/validation.py",
+    "protocols/can_codec.py",
     "plant_emulator/friction.py",
     "plant_emulator/plant.py",
     "plant_emulator/sensors.py",
