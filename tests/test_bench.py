@@ -51,3 +51,19 @@ def test_the_cpu_hog_stops_by_itself() -> None:
     hog = CpuHog(limit_s=0.3)
     for proc in hog.procs:
         assert proc.wait(timeout=30) == 0
+
+
+def test_status_to_command_counts_each_status_once_at_its_first_loop() -> None:
+    from service.app.service_bench import status_to_command_us
+
+    def loop(t_s: float, ages_s: tuple[float, float], command_us: float) -> dict:
+        return {"t_s": t_s, "loop": {"command_us": command_us},
+                "wheels": [{"ema_age_s": a} for a in ages_s]}
+
+    loops = [loop(1.000, (0.0001, 0.0002), 50.0),
+             # wheel 1 silent: the loop ran on the timeout, its status is the one above
+             loop(1.003, (0.0001, 0.0032), 60.0),
+             # a status that waited 5 ms in the socket (a stall) counts, with its wait
+             loop(1.010, (0.005, 0.005), 70.0)]
+    assert status_to_command_us(loops) == pytest.approx(
+        [150.0, 250.0, 160.0, 5070.0, 5070.0])

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import json
+import math
 import os
 import re
 import resource
@@ -114,6 +115,26 @@ def _percentiles(values: list[float]) -> dict[str, float]:
             "p99_9": float(np.percentile(a, 99.9)), "max": float(a.max())}
 
 
+def status_to_command_us(loops: list[dict[str, Any]]) -> list[float]:
+    """Per EMA status, from its kernel receive stamp to the last command of the first loop that
+    used it [us] (its age at that loop's start plus the loop's ``command_us``). A status that a
+    later loop uses again (the loop ran on the timeout, or the EMA fell silent at the end of the
+    landing) is counted once: its receive time is the same in both loops."""
+    out: list[float] = []
+    last_rx_s: dict[int, float] = {}
+    for r in loops:
+        for w, wheel in enumerate(r["wheels"]):
+            age_s = wheel.get("ema_age_s")
+            if age_s is None or not math.isfinite(age_s):
+                continue
+            rx_s = r["t_s"] - age_s
+            if abs(rx_s - last_rx_s.get(w, math.nan)) < 1e-7:
+                continue
+            last_rx_s[w] = rx_s
+            out.append(age_s * 1e6 + r["loop"]["command_us"])
+    return out
+
+
 def _one_run(work: Path, scenario: str, rate_hz: float, fifo: int) -> dict[str, Any]:
     """Start the service, wait for READY, land once, stop, measure."""
     buses = Buses.on_loopback("unix_dgram", str(work / "can"))
@@ -139,8 +160,7 @@ def _one_run(work: Path, scenario: str, rate_hz: float, fifo: int) -> dict[str, 
     braking = [r for r in loops if r["aircraft"]["mode"] in (Mode.BRAKING, Mode.LOW_SPEED)]
     period_us = 1e6 / rate_hz
     lateness = [r["loop"]["lateness_us"] for r in braking]
-    latency = [w["ema_age_s"] * 1e6 + r["loop"]["command_us"] for r in braking
-               for w in r["wheels"] if w.get("ema_age_s") is not None]
+    latency = status_to_command_us(braking)
     cpu: dict[str, float] = {}
     for e in msgs.get(TOPIC_EVENT, []):
         if e.data["source"] == "cpu":
