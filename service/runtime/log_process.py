@@ -92,6 +92,9 @@ class LogProcess:
         self._unencodable = 0
         self._error: str | None = None
         self._closed = False
+        self._health: LogHealth | None = None
+        """The last ``health()``, read at ``_health_read_s`` [s, monotonic]."""
+        self._health_read_s = 0.0
 
     # --- producer side ------------------------------------------------------------------------
     def write_loop(self, record: dict[str, Any]) -> bool:
@@ -135,7 +138,13 @@ class LogProcess:
 
     # --- health ---------------------------------------------------------------------------------
     def health(self) -> LogHealth:
-        """The child's last report with this side's drops; cheap (one non-blocking read)."""
+        """The child's last report with this side's drops; cheap: the pipe and the child's
+        state are read at most every ``WRITER_PERIOD_S`` (the child reports no faster), and
+        the daemon asks each loop."""
+        now_s = time.monotonic()
+        if self._health is not None and now_s - self._health_read_s < WRITER_PERIOD_S:
+            return self._health
+        self._health_read_s = now_s
         with contextlib.suppress(BlockingIOError, OSError):
             while chunk := os.read(self._health_fd, 65536):
                 self._health_buf += chunk
@@ -148,7 +157,7 @@ class LogProcess:
         if self._error is None and self.poll() not in (None, 0):
             self._error = f"log writer process exited with {self.returncode}"
         error = self._error or last.get("error")
-        return LogHealth(
+        self._health = LogHealth(
             degraded=error is not None, error=error,
             records_written=int(last.get("records_written", 0)),
             records_dropped=self._dropped + int(last.get("records_dropped", 0)),
@@ -156,6 +165,7 @@ class LogProcess:
             records_unencodable=self._unencodable + int(last.get("records_unencodable", 0)),
             bytes_written=int(last.get("bytes_written", 0)), flushes=int(last.get("flushes", 0)),
             fsyncs=int(last.get("fsyncs", 0)), queue_depth=len(self._pending))
+        return self._health
 
     def poll(self) -> int | None:
         """The child's exit status, None while it runs."""
@@ -190,6 +200,7 @@ class LogProcess:
             while self.poll() is None and time.monotonic() < deadline_s:
                 self.health()  # keeps its pipe from filling while the child finishes
                 time.sleep(WRITER_PERIOD_S / 4)
+        self._health = None  # the final report, read now
         return self.health()
 
 
