@@ -32,10 +32,11 @@ from plant_emulator.oracle import ideal_stop
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import Sensors
+from plant_emulator.surfaces import runway_optimal_slip
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ProtocolError
-from service.core.metrics import STOP_SPEED_MPS, stop_and_lock_metrics
+from service.core.metrics import STOP_SPEED_MPS, lock_slip, stop_and_lock_metrics
 from service.runtime.realtime import restore_thread_scheduling, run_in_real_time, set_thread_fifo
 from service.runtime.transports import MavlinkLink, frame_kind
 
@@ -334,7 +335,8 @@ class EmulatorNode:
         ideal = ideal_stop(self.scenario.plant, float(t_s[onset]), float(position_m[onset]),
                            float(speed_mps[onset]))
         m = stop_and_lock_metrics(t_s, speed_mps, position_m, np.asarray(trace.slip), onset,
-                                  self.settings.cutoff_speed_mps, ideal.distance_m)
+                                  self.settings.cutoff_speed_mps, ideal.distance_m,
+                                  lock_slip(runway_optimal_slip(self.scenario.plant)))
         counts = self.validator.counts()
         return EmulatorResult(
             stopped=bool(m["stopped"]), stopping_distance_m=float(m["stopping_distance_m"]),

@@ -20,11 +20,12 @@ from plant_emulator.params import PlantParams
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorFrame, Sensors
+from plant_emulator.surfaces import runway_optimal_slip
 from service.config import DEFAULT_CONFIG
 from service.core import controllers
 from service.core.controllers.base import NominalModel, SlipReference
 from service.core.loop_record import loop_record
-from service.core.metrics import STOP_SPEED_MPS, controller_steps, landing_metrics
+from service.core.metrics import STOP_SPEED_MPS, controller_steps, landing_metrics, lock_slip
 from service.core.pipeline import BrakePipeline, PipelineConfig, WheelOutput, WheelSensors
 
 LoopSink = Callable[[dict[str, Any]], None]
@@ -169,7 +170,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     metrics.update(landing_metrics(
         trace["t_s"], trace["speed_mps"], trace["position_m"], trace["slip"],
         trace["slip_reference"], trace["motor_current_a"], trace["mode"], onset,
-        config.cutoff_speed_mps, ideal.distance_m))
+        config.cutoff_speed_mps, ideal.distance_m, lock_slip(runway_optimal_slip(params))))
     metrics.update({
         "controller_steps": controller_steps(trace["mode"]),
         "wall_time_s": wall,

@@ -20,6 +20,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "service": ("service.app.service_bench", "run"),
     "soak": ("service.app.soak_bench", "run"),
     "demo": ("service.app.demo_bench", "run"),
+    "surfaces": ("service.app.surfaces_bench", "run"),
 }
 
 

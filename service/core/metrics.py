@@ -4,8 +4,8 @@ emulator's result and the post-flight analysis of a log.
 All inputs are numpy arrays, one sample per loop (or emulator tick) from touchdown or before:
 ``t_s`` [n], ``speed_mps`` [n], ``position_m`` [n], and per wheel [n, wheels]: ``slip``,
 ``slip_reference``, ``motor_current_a`` and ``mode`` (strings). The stop is ``speed <= 0.5
-m/s``, measured from the brake onset; a wheel is locked above ``LOCK_SLIP`` once it has spun
-up (``spun_up``).
+m/s``, measured from the brake onset; a wheel is locked above ``lock_slip(optimal_slip)`` once it
+has spun up (``spun_up``).
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ from service.core.modes import Mode
 STOP_SPEED_MPS = 0.5
 """The stop: ground speed at or below this [m/s], measured from the brake onset."""
 LOCK_SLIP = 0.5
-"""A spun-up wheel above this slip counts as locked [-]."""
+"""A spun-up wheel above this slip counts as locked [-], on a surface whose optimal slip is
+unknown (a flight log) or at most 0 (``lock_slip``)."""
 SPIN_UP_SLIP = 0.2
 """A wheel has spun up once its slip has fallen below this [-]: R*omega >= 0.8 v, the
 pipeline's touchdown protection (``spin_up_ratio`` in configs/service.toml)."""
@@ -51,6 +52,16 @@ def find_stop(t_s: np.ndarray, speed_mps: np.ndarray, position_m: np.ndarray,
                      float(position_m[k - 1] + frac * (position_m[k] - position_m[k - 1])))
 
 
+def lock_slip(optimal_slip: float | None = None) -> float:
+    """The lock threshold [-]: ``max(LOCK_SLIP, (1 + optimal_slip)/2)``, half-way from the
+    surface's optimal slip to a wheel at rest, so that braking at a peak near 0.45 is not
+    called a lock. ``optimal_slip`` is the runway's largest true optimal slip; None (unknown,
+    a flight log) gives ``LOCK_SLIP``."""
+    if optimal_slip is None:
+        return LOCK_SLIP
+    return max(LOCK_SLIP, 0.5 * (1.0 + optimal_slip))
+
+
 def _integral(t_s: np.ndarray, y: np.ndarray) -> float:
     """Left-rectangle integral: each loop's value held for its period, as the ZOH applies it."""
     if len(t_s) < 2:
@@ -74,14 +85,16 @@ def spun_up(slip: np.ndarray) -> np.ndarray:
 
 def stop_and_lock_metrics(t_s: np.ndarray, speed_mps: np.ndarray, position_m: np.ndarray,
                           slip: np.ndarray, onset_index: int, cutoff_speed_mps: float,
-                          ideal_stopping_distance_m: float) -> dict[str, float | bool]:
+                          ideal_stopping_distance_m: float,
+                          lock_slip_threshold: float = LOCK_SLIP) -> dict[str, float | bool]:
     """The stop from the brake onset (``find_stop``) and wheel lock up to it:
 
     - ``stopping_distance_m``, ``stopping_time_s`` from the onset sample to the stop;
       ``braking_efficiency`` = ideal / actual distance (0 without a stop);
     - ``wheel_lock_time_s``: time [s] in which any wheel was locked (spun up, ``spun_up``, and
-      slip > ``LOCK_SLIP``) while ``speed_mps > cutoff_speed_mps`` (below it slip divides by a
-      small speed and the brake holds a force instead), each sample held until the next;
+      slip > ``lock_slip_threshold``, from ``lock_slip``) while ``speed_mps >
+      cutoff_speed_mps`` (below it slip divides by a small speed and the brake holds a force
+      instead), each sample held until the next;
     - ``max_slip``: the largest slip of a spun-up wheel in the same samples (0 if none); a
       wheel spinning up after touchdown counts from its first sample below ``SPIN_UP_SLIP``.
     A NaN slip (unknown in a flight log) is neither locked nor the maximum."""
@@ -90,7 +103,7 @@ def stop_and_lock_metrics(t_s: np.ndarray, speed_mps: np.ndarray, position_m: np
     t, lam = t_s[window], slip[window]
     counted = spun_up(slip)[window] & (speed_mps[window] > cutoff_speed_mps)[:, None] \
         & np.isfinite(lam)
-    locked_any = np.any(counted & (lam > LOCK_SLIP), axis=1)
+    locked_any = np.any(counted & (lam > lock_slip_threshold), axis=1)
     distance = stop.position_m - float(position_m[onset_index])
     return {
         "stopped": stop.stopped,
@@ -107,13 +120,16 @@ def stop_and_lock_metrics(t_s: np.ndarray, speed_mps: np.ndarray, position_m: np
 def landing_metrics(t_s: np.ndarray, speed_mps: np.ndarray, position_m: np.ndarray,
                     slip: np.ndarray, slip_reference: np.ndarray, motor_current_a: np.ndarray,
                     mode: np.ndarray, onset_index: int, cutoff_speed_mps: float,
-                    ideal_stopping_distance_m: float) -> dict[str, float | bool]:
-    """``stop_and_lock_metrics``, and how the controller did from the onset to the stop:
-    ``slip_rms_error`` over its BRAKING samples, ``control_energy_a2s`` (integral of the sum of
-    the squared currents), ``peak_current_a``, ``performance_index`` (J = integral(e^2 +
-    r*i^2) dt while BRAKING, ``PERFORMANCE_CURRENT_WEIGHT_PER_A2``)."""
+                    ideal_stopping_distance_m: float,
+                    lock_slip_threshold: float = LOCK_SLIP) -> dict[str, float | bool]:
+    """``stop_and_lock_metrics`` (lock above ``lock_slip_threshold``), and how the controller
+    did from the onset to the stop: ``slip_rms_error`` over its BRAKING samples,
+    ``control_energy_a2s`` (integral of the sum of the squared currents), ``peak_current_a``,
+    ``performance_index`` (J = integral(e^2 + r*i^2) dt while BRAKING,
+    ``PERFORMANCE_CURRENT_WEIGHT_PER_A2``)."""
     stop_and_lock = stop_and_lock_metrics(t_s, speed_mps, position_m, slip, onset_index,
-                                          cutoff_speed_mps, ideal_stopping_distance_m)
+                                          cutoff_speed_mps, ideal_stopping_distance_m,
+                                          lock_slip_threshold)
     window = slice(onset_index, find_stop(t_s, speed_mps, position_m, onset_index).index + 1)
     t = t_s[window]
     lam, ref, cur, md = slip[window], slip_reference[window], motor_current_a[window], mode[window]

@@ -1,0 +1,100 @@
+"""``uavbrake bench --only surfaces``: every controller on random Burckhardt surfaces.
+
+``SURFACE_COUNT`` surfaces are drawn with ``SURFACE_SEED`` (``plant_emulator.surfaces``: peak
+slip log-uniform in [0.03, 0.45], peak friction uniform in [0.05, 1.4], fall-off ``mu(1)/mu_peak``
+uniform in [0.4, 0.95]). Each becomes the whole runway of the ``dry`` scenario (same aircraft,
+60 m/s), and each is landed in lockstep (``plant_emulator.sim.simulate``, sensor seed = the
+surface's index) by every entry of ``CASES``: ``adaptive-optimal`` with ``auto``, the baselines,
+and ``true-optimum``, adaptive-optimal's loop on a fixed reference at the surface's true optimal
+slip. Per controller: the median, 5th percentile and minimum braking efficiency and the number
+of landings with any wheel lock (``service.core.metrics.lock_slip``). ``--quick`` lands the
+first ``QUICK_COUNT`` surfaces. Runs are independent and spread over a process pool; progress
+goes to stderr.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+SURFACE_COUNT = 200
+"""Surfaces in a full run."""
+QUICK_COUNT = 12
+"""Surfaces in a ``--quick`` run (the first of the same draw)."""
+SURFACE_SEED = 14
+"""Seed of the draw."""
+BASE_SCENARIO = "dry"
+"""The scenario whose runway each drawn surface replaces."""
+CASES: tuple[tuple[str, str, str], ...] = (
+    ("adaptive-optimal", "adaptive-optimal", "auto"),
+    ("gradient-adaptive", "gradient-adaptive", "auto"),
+    ("pid", "pid", "fixed:0.1"),
+    ("bang-bang", "bang-bang", "fixed:0.1"),
+    ("true-optimum", "adaptive-optimal", "fixed:TRUE"),
+)
+"""(key, registered controller, slip reference); ``fixed:TRUE`` is the surface's true optimum."""
+
+
+def _land(job: tuple[int, str, str, str, tuple[float, float, float]]) -> dict[str, Any]:
+    """One landing: ``job`` = (surface index, key, controller, reference, (c1, c2, c3))."""
+    from plant_emulator.params import FrictionPatch, Runway
+    from plant_emulator.scenario import load_scenario
+    from plant_emulator.sim import simulate
+    from plant_emulator.surfaces import runway_optimal_slip
+    from service.core.controllers.base import SlipReference
+
+    index, key, controller, reference, coefficients = job
+    base = load_scenario(BASE_SCENARIO)
+    patch = FrictionPatch(0.0, f"drawn-{index}", "burckhardt", (*coefficients, 0.0))
+    plant = dataclasses.replace(base.plant, runway=Runway(
+        tuple((patch,) for _ in range(base.plant.aircraft.braked_wheels))))
+    scenario = dataclasses.replace(base, name=f"surface-{index}", plant=plant)
+    if reference == "fixed:TRUE":
+        reference = f"fixed:{runway_optimal_slip(plant):.6f}"
+    m = simulate(scenario, controller, SlipReference.parse(reference), seed=index).metrics
+    return {"index": index, "key": key, "efficiency": float(m["braking_efficiency"]),
+            "lock_s": float(m["wheel_lock_time_s"]), "max_slip": float(m["max_slip"]),
+            "stopped": bool(m["stopped"])}
+
+
+def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    eff = np.array([r["efficiency"] for r in rows])
+    worst = min(rows, key=lambda r: r["efficiency"])
+    return {"efficiency_median": float(np.median(eff)),
+            "efficiency_p5": float(np.percentile(eff, 5.0)),
+            "efficiency_min": float(np.min(eff)),
+            "worst_surface": worst["index"],
+            "locks": sum(1 for r in rows if r["lock_s"] > 0.0),
+            "lock_time_max_s": max(r["lock_s"] for r in rows),
+            "not_stopped": sum(1 for r in rows if not r["stopped"]),
+            "landings": len(rows)}
+
+
+def run(quick: bool, count: int | None = None, workers: int | None = None) -> dict[str, Any]:
+    """The section's JSON: the draw, then one summary per ``CASES`` key, and per surface the
+    drawn numbers and each controller's efficiency."""
+    from plant_emulator.surfaces import draw_surfaces
+
+    n = count if count is not None else (QUICK_COUNT if quick else SURFACE_COUNT)
+    surfaces = draw_surfaces(n, SURFACE_SEED)
+    jobs = [(s.index, key, controller, reference, (s.c1, s.c2, s.c3))
+            for s in surfaces for key, controller, reference in CASES]
+    rows: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=workers or min(2, os.cpu_count() or 1)) as pool:
+        for k, row in enumerate(pool.map(_land, jobs, chunksize=1)):
+            rows.append(row)
+            if (k + 1) % len(CASES) == 0:
+                print(f"surfaces: {(k + 1) // len(CASES)}/{n}", file=sys.stderr, flush=True)
+    by_key = {key: [r for r in rows if r["key"] == key] for key, _, _ in CASES}
+    per_surface = [{"index": s.index, "peak_slip": s.peak_slip, "peak_mu": s.peak_mu,
+                    "falloff_ratio": s.falloff_ratio, "c1": s.c1, "c2": s.c2, "c3": s.c3,
+                    **{key: by_key[key][i]["efficiency"] for key, _, _ in CASES}}
+                   for i, s in enumerate(surfaces)]
+    return {"surfaces": n, "seed": SURFACE_SEED, "base_scenario": BASE_SCENARIO,
+            **{key: _summary(by_key[key]) for key, _, _ in CASES},
+            "per_surface": per_surface}
