@@ -16,12 +16,15 @@ Modes per wheel (SAE AIR1739 features in brackets):
   re-enters through ``SPIN_UP`` once the inputs are good again [fault detection]; after more
   than ``restart_after_release_s`` out of ``BRAKING`` its controller restarts (``restart``).
 
-In ``BRAKING``, a wheel whose slip exceeds ``lock_protection_slip`` is released for that loop,
-whatever the controller asks, and the controller is not stepped [locked-wheel protection].
+In ``BRAKING``, a wheel whose slip exceeds its lock threshold (``lock_threshold``: twice the
+slip the controller tracks, within [``lock_protection_slip``, ``lock_protection_slip_max``]) is
+released for that loop, whatever the controller asks, and the controller is not stepped
+[locked-wheel protection].
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -60,7 +63,13 @@ class PipelineConfig:
     ground_speed_history_s: float
     """How far back the reference-speed history reaches to meet late samples [s]."""
     lock_protection_slip: float
-    """Locked-wheel protection releases a braking wheel above this slip [-]."""
+    """Locked-wheel protection releases a braking wheel above this slip at least [-]: the
+    threshold before the controller has tracked a reference, and its floor."""
+    lock_protection_ratio: float
+    """... and above this multiple of the slip reference the controller tracked last [-], so
+    that the protection follows the estimated optimum of the surface ..."""
+    lock_protection_slip_max: float
+    """... up to this slip [-]."""
     restart_after_release_s: float
     """A wheel that was out of BRAKING longer than this re-enters with its controller
     restarted (``WheelController.restart``): its pads are open by then [s]."""
@@ -166,6 +175,8 @@ class BrakePipeline:
         """Whether wheel w's controller has run: from then on a re-entry may restart it."""
         self._released_s = [0.0] * n_wheels
         """How long wheel w has been out of BRAKING and LOW_SPEED [s]."""
+        self._tracked_slip = [float("nan")] * n_wheels
+        """The slip reference wheel w's controller returned last [-] (NaN: none yet)."""
 
     def set_gains(self, gains: object) -> None:
         """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
@@ -210,7 +221,7 @@ class BrakePipeline:
                                               - self._hold_force_n[w])
             if mode == Mode.BRAKING and ref_mps < cfg.cutoff_speed_mps:
                 mode = Mode.LOW_SPEED
-            if mode == Mode.BRAKING and lam > cfg.lock_protection_slip:
+            if mode == Mode.BRAKING and lam > self.lock_threshold(w):
                 self.lock_releases[w] += 1
                 cmd = release
             elif mode == Mode.BRAKING:
@@ -221,6 +232,8 @@ class BrakePipeline:
                     motor_current_a=sensors.motor_current_a,
                     clamp_force_n=sensors.clamp_force_n,
                     motor_speed_radps=sensors.motor_speed_radps), dt_s)
+                if not math.isnan(cmd.slip_reference):
+                    self._tracked_slip[w] = cmd.slip_reference
             elif mode == Mode.LOW_SPEED:
                 cmd = WheelCommand(self._force_hold_a(self._hold_force_n[w],
                                                       sensors.clamp_force_n), float("nan"))
@@ -229,6 +242,19 @@ class BrakePipeline:
             self.modes[w] = mode
             out.append(WheelOutput(mode, lam, cmd))
         return out
+
+    def lock_threshold(self, wheel: int) -> float:
+        """Slip above which locked-wheel protection releases ``wheel`` [-]:
+        ``lock_protection_ratio`` times the slip reference its controller tracked last, within
+        [``lock_protection_slip``, ``lock_protection_slip_max``] (the floor until it has
+        tracked one). A surface whose peak lies at 0.45 is braked at its peak, and a wheel far
+        past a low peak is still released early."""
+        cfg = self.config
+        tracked = self._tracked_slip[wheel]
+        if math.isnan(tracked):
+            return cfg.lock_protection_slip
+        return min(cfg.lock_protection_slip_max,
+                   max(cfg.lock_protection_slip, cfg.lock_protection_ratio * tracked))
 
     def _force_hold_a(self, target_n: float, measured_n: float) -> float:
         """Static torque balance K_T i = a P/eta as feed-forward, plus a proportional term."""

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from protocols.errors import ConfigError
 from service.core.controllers.base import NominalModel, SlipReference, WheelCommand, WheelInput
 from service.core.controllers.critic import ActorCritic, SingleCritic
-from service.core.controllers.estimator import EstimatorGains, SurfaceBank
+from service.core.controllers.estimator import EstimatorGains, SurfaceBank, log_spaced
+from service.core.controllers.peak_search import PeakSearch
 
 _GRAVITY_MPS2 = 9.80665
 
@@ -76,13 +77,19 @@ class LoopGains:
     """kappa of eq. (7) [s]."""
     forgetting_per_s: float
     """l of eq. (9) [1/s]."""
-    bank_c1: str
-    """Candidate surfaces' c1 (only to turn Theta1 into a load and mu for the state)."""
-    bank_c2: str
-    """Candidate surfaces' c2 [-], one 2-parameter estimator each."""
+    bank_c2_min: float
+    """Smallest c2 of the candidate grid [-] (the flattest curve, the highest peak slip)."""
+    bank_c2_max: float
+    """Largest c2 of the candidate grid [-]."""
+    bank_size: int
+    """Candidates, log-spaced in c2 from ``bank_c2_min`` to ``bank_c2_max``, one 2-parameter
+    estimator each [-]."""
+    switch_residual_ratio: float
+    """The best-fitting candidate replaces the one in use once its residual is below this
+    fraction of that one's [-]."""
     initial_load_fraction: float
-    """Theta_hat(0): the fraction of the aircraft's weight assumed on the braked wheels,
-    shared evenly, times each candidate's c1 and 0.4*c1 [-]."""
+    """Theta_hat(0): Theta1 is this fraction of the aircraft's weight, shared evenly by the
+    braked wheels (c1 = 1); Theta2 puts each candidate's optimum at ``slip_initial`` [-]."""
     slip_min: float
     """Lower bound of the auto slip reference [-]."""
     slip_max: float
@@ -92,7 +99,19 @@ class LoopGains:
     slip_reference_bandwidth_per_s: float
     """Bandwidth of the critically damped filter that shapes the auto reference [1/s]."""
     dither_amplitude: float
-    """Probing dither on the auto reference, amplitude [-]."""
+    """Probing dither on the auto reference, amplitude at least [-] ..."""
+    dither_fraction: float
+    """... or this fraction of the reference, if larger [-]: the same relative probe on every
+    curve, whose cost (curvature x amplitude^2) scales with the peak alike."""
+    search_highpass_s: float
+    """Peak search (``peak_search.PeakSearch``): high-pass time constant that leaves the
+    dither in slip and friction and removes the load's drift [s]."""
+    search_window_s: float
+    """Peak search: window of the measured-slope regression [s]."""
+    search_step_fraction: float
+    """Peak search: largest Newton step, as a fraction of the operating slip [-]."""
+    search_time_constant_s: float
+    """Peak search: time constant with which the estimate follows the Newton step [s]."""
     dither_hz: float
     """Probing dither frequency [Hz]."""
     excitation_min: float
@@ -103,10 +122,11 @@ class LoopGains:
     """Runway change: the threshold must be exceeded this long [s]."""
     force_floor_n: float
     """Below this clamp force the motor is not driven further open [N]."""
-    falloff_ratio_min: float
-    """Projection: lower bound of Theta2/Theta1 = c3/c1 [-]; bounds lambda* above."""
-    falloff_ratio_max: float
-    """Projection: upper bound of Theta2/Theta1 = c3/c1 [-]."""
+    peak_slip_min: float
+    """Projection: lower bound of every candidate's optimal slip [-]."""
+    peak_slip_max: float
+    """Projection: upper bound of every candidate's optimal slip [-]; above every peak the
+    controller is built for."""
     peak_margin_fraction: float
     """The auto reference sits this fraction of the estimated optimal slip below it [-] ..."""
     peak_margin_speed_mps: float
@@ -127,7 +147,10 @@ class LoopGains:
     model_fade_high_mps: float
     """Above this speed it is used in full [m/s]."""
     deep_slip_error: float
-    """Slip error above which the command is full release until the slip is back [-]."""
+    """Slip error above which the command is full release until the slip is back [-] ..."""
+    deep_slip_fraction: float
+    """... or above this fraction of the slip reference, if that is larger [-]: on a flat curve
+    with a high peak the same error is further from a lock."""
     rise1_integral_limit_per_s2: float
     """Anti-windup bound on |integral part of mu1| [1/s^2]."""
     rise2_integral_limit_radps2: float
@@ -154,9 +177,11 @@ class AdaptiveOptimalController:
     """Gains divided by (the filters' time constants) or required positive by the critic."""
     CONSTRUCTION_GAINS = frozenset({
         "critic_q", "critic_r", "critic_powers", "critic_scale_radps", "critic_learning_rate",
-        "critic_forgetting_per_s", "filter_time_constant_s", "forgetting_per_s", "bank_c1",
-        "bank_c2", "falloff_ratio_min", "falloff_ratio_max", "sigma_h_per_s", "sigma_ft_nps",
-        "gamma_gradient", "initial_load_fraction"})
+        "critic_forgetting_per_s", "filter_time_constant_s", "forgetting_per_s", "bank_c2_min",
+        "bank_c2_max", "bank_size", "peak_slip_min", "peak_slip_max", "sigma_h_per_s",
+        "sigma_ft_nps",
+        "gamma_gradient", "initial_load_fraction", "search_highpass_s", "search_window_s",
+        "search_step_fraction", "search_time_constant_s"})
     """Gains built into the estimator bank and the critic at construction: a live change
     (a MAVLink PARAM_SET) would not reach them, so they are not offered as parameters."""
 
@@ -188,27 +213,33 @@ class AdaptiveOptimalController:
         self._m = model
         self._ref = slip_reference
         self._g = gains
-        c1 = _parse_floats(gains.bank_c1, "bank_c1")
-        c2 = _parse_floats(gains.bank_c2, "bank_c2")
-        if len(c1) != len(c2):
-            raise ConfigError("bank_c1 and bank_c2 must have the same length")
+        try:
+            c2 = log_spaced(gains.bank_c2_min, gains.bank_c2_max, gains.bank_size)
+        except ValueError as e:
+            raise ConfigError(f"bank_c2_min, bank_c2_max, bank_size: {e}") from None
         powers = tuple(int(p) for p in _parse_floats(gains.critic_powers, "critic_powers"))
         est = EstimatorGains(
             filter_time_constant_s=gains.filter_time_constant_s,
             forgetting_per_s=gains.forgetting_per_s,
             sigma_h_per_s=getattr(gains, "sigma_h_per_s", 0.0),
             sigma_ft_nps=getattr(gains, "sigma_ft_nps", 0.0),
-            falloff_ratio_min=gains.falloff_ratio_min,
-            falloff_ratio_max=gains.falloff_ratio_max,
+            peak_slip_min=gains.peak_slip_min,
+            peak_slip_max=gains.peak_slip_max,
             gamma_gradient=getattr(gains, "gamma_gradient", 0.0))
         # Nominal load for Theta_hat(0) only.
         load0 = (gains.initial_load_fraction * model.mass_kg * _GRAVITY_MPS2
                  / model.braked_wheels)
-        self._bank = SurfaceBank(c1, c2, est, wheel_radius_m=model.wheel_radius_m,
-                                 wheel_inertia_kgm2=model.wheel_inertia_kgm2,
-                                 initial_load_n=load0, use_h=self._USE_H)
+        try:
+            self._bank = SurfaceBank(c2, est, wheel_radius_m=model.wheel_radius_m,
+                                     wheel_inertia_kgm2=model.wheel_inertia_kgm2,
+                                     initial_theta1_n=load0,
+                                     initial_peak_slip=gains.slip_initial, use_h=self._USE_H)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
         try:
             self._critic = self._make_critic(model, gains, powers)
+            self._search = PeakSearch(gains.search_highpass_s, gains.search_window_s,
+                                      gains.search_step_fraction, gains.search_time_constant_s)
         except ValueError as e:
             raise ConfigError(str(e)) from None
         self._auto = slip_reference.mode == "auto"
@@ -278,6 +309,7 @@ class AdaptiveOptimalController:
             # Runway change: forget the old surface, fall back to the safe reference and
             # re-identify. The slip loop itself releases at once on the slip error.
             bank.reset()
+            self._search.reset()
             self._trusted = False
             self._change_timer_s = 0.0
             self._changes += 1
@@ -286,7 +318,7 @@ class AdaptiveOptimalController:
         if bank.excitation(j) >= g.excitation_min:
             self._trusted = True
         if self._trusted:
-            lam_star = bank.optimal_slip(j, g.slip_max)
+            lam_star = self._optimal_slip(j, dt_s)
             margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
             self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
         else:
@@ -296,17 +328,33 @@ class AdaptiveOptimalController:
         self._lam_d_dot += dt_s * acc
         self._lam_d += dt_s * self._lam_d_dot
         w = 2.0 * math.pi * g.dither_hz
-        amp = g.dither_amplitude
+        amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
         s, c = math.sin(w * self._t_s), math.cos(w * self._t_s)
         return (self._lam_d + amp * s, self._lam_d_dot + amp * w * c,
                 acc - amp * w * w * s)
 
+    def _optimal_slip(self, j: int, dt_s: float) -> float:
+        """The optimal slip the reference follows: the peak search (``PeakSearch``) started at
+        candidate j's model optimum ln(Theta1*c2/Theta2)/c2, stepped with that candidate's
+        curvature F''/F at the slip being tracked."""
+        bank, g = self._bank, self._g
+        search = self._search
+        model_slip = bank.optimal_slip(j)
+        search.seed(model_slip)
+        lam = self._lam_d
+        t1, c2 = bank.theta1[j], bank.c2(j)
+        ex = math.exp(-c2 * lam)
+        force = t1 * (1.0 - ex) - bank.theta2[j] * lam
+        curvature = -t1 * c2 * c2 * ex / force if force > 0.0 else 0.0
+        return search.step(curvature, model_slip, g.peak_slip_min, g.peak_slip_max, dt_s)
+
     def _select(self) -> int:
-        """Best-fitting candidate; it must halve the residual of the one in use, because a
-        switch also changes the model in the control law."""
+        """Best-fitting candidate; its residual must be below ``switch_residual_ratio`` of the
+        one in use, because a switch also changes the model in the control law."""
         bank = self._bank
         best, cur = bank.best, self._selected
-        if best != cur and bank.residual[best] < 0.5 * bank.residual[cur]:
+        if best != cur and bank.residual[best] < self._g.switch_residual_ratio \
+                * bank.residual[cur]:
             self._selected = best
         return self._selected
 
@@ -324,6 +372,9 @@ class AdaptiveOptimalController:
         known = -(m.torque_per_force_m * x2 + m.axle_friction_nmps * omega) / jw  # F, eq. (6)
         bank = self._bank
         bank.update(x1, omega, known, dt_s)                            # eqs. (7)-(12), (23)
+        if self._auto:
+            amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
+            self._search.update(x1, bank.y, g.filter_time_constant_s, dt_s, 0.125 * amp * amp)
         if v < g.hold_speed_mps:
             return self._hold(x1, x2, x3, dt_s)
         # Clamp force the slip loop needs, averaged: the hold below hold_speed_mps uses it.
@@ -395,7 +446,7 @@ class AdaptiveOptimalController:
                  + u_o) / self._k3_model                               # eq. (28)
         limit = m.current_limit_a
         u = min(limit, max(-limit, u_raw))
-        deep = e1 > g.deep_slip_error
+        deep = e1 > max(g.deep_slip_error, g.deep_slip_fraction * lam_d)
         if deep:
             # Last line before a lock: the wheel is far past the peak, where slip diverges
             # faster (~1/v) than the loop can follow; release fully until it returns.
@@ -433,7 +484,7 @@ class AdaptiveOptimalController:
         if not self._holding:
             self._holding = True
             self._hold_force_n = g.hold_force_fraction * self._force_avg_n
-        if slip - self._lam_out > g.deep_slip_error:
+        if slip - self._lam_out > max(g.deep_slip_error, g.deep_slip_fraction * self._lam_out):
             self._hold_force_n *= 0.9
             self._deep_releases += 1
         u = (self._k4_model * self._hold_force_n / self._k3_model
@@ -499,10 +550,10 @@ class AdaptiveOptimalController:
         """Flat state for the log; units in the key names, see ``docs/derivation.md``."""
         bank = self._bank
         j = self._selected
-        g = self._g
         t1 = bank.theta1[j]
-        lam_star = bank.optimal_slip(j, g.slip_max)
-        load_n = t1 / bank.c1(j) if bank.c1(j) > 0.0 else math.nan
+        model_lam_star = bank.optimal_slip(j)
+        searched = self._search.estimate
+        lam_star = model_lam_star if math.isnan(searched) else searched
         peak_force_n = bank.friction_force_n(j, lam_star)
         w = self._critic.weights
         out = {
@@ -512,9 +563,10 @@ class AdaptiveOptimalController:
             "surface_index": float(j),
             "surface_c2": bank.c2(j),
             "optimal_slip": lam_star,
+            "model_optimal_slip": model_lam_star,
+            "measured_slope_per_slip": self._search.slope_per_slip,
             "peak_friction_force_n": peak_force_n,
-            "peak_mu": peak_force_n / load_n if load_n > 0.0 else math.nan,
-            "load_estimate_n": load_n,
+            "projection_active": 1.0 if bank.on_bound[j] else 0.0,
             "estimate_trusted": 1.0 if (self._trusted or not self._auto) else 0.0,
             "runway_changes": float(self._changes),
             "slip_target": self._target,

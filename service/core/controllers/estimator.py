@@ -18,9 +18,11 @@ The slip equation (1) is this one times ``-R/v`` plus known terms, so it carries
 grow as ``1/v`` and ``G`` keeps its scale over the whole landing.
 
 Each candidate ``c2`` has its own ``Psi_f``, ``G``, ``Q`` and ``Theta_hat``; the shared filtered
-derivative of ``omega`` and ``F_f`` are computed once. The best candidate is the one with the
-smallest windowed residual ``Theta^T G Theta - 2 Theta^T Q + R_yy`` (exact weighted least-squares
-residual over the same forgetting window as ``G``).
+derivative of ``omega`` and ``F_f`` are computed once. The candidates are a log-spaced grid in
+``c2`` (``log_spaced``), not a table of surfaces: any Burckhardt law lies between two of them.
+The best candidate is the one with the smallest windowed residual
+``Theta^T G Theta - 2 Theta^T Q + R_yy`` (exact weighted least-squares residual over the same
+forgetting window as ``G``).
 """
 
 from __future__ import annotations
@@ -39,10 +41,10 @@ class EstimatorGains:
     """Gain of the exponential part sigma*H of eq. (23) [1/(s * G unit)]."""
     sigma_ft_nps: float
     """Gain of the finite-time part sigma*G^T H/||H|| of eq. (23) [N/(s * G unit)]."""
-    falloff_ratio_min: float
-    """Lower bound of Theta2/Theta1 = c3/c1 in the projection [-]."""
-    falloff_ratio_max: float
-    """Upper bound of Theta2/Theta1 = c3/c1 in the projection [-]."""
+    peak_slip_min: float
+    """Projection: lower bound of each candidate's optimal slip ln(Theta1*c2/Theta2)/c2 [-]."""
+    peak_slip_max: float
+    """Projection: upper bound of each candidate's optimal slip [-]."""
     gamma_gradient: float
     """Gain of the prediction-error gradient law (the baseline) [N^2 kg m / s ...]; 0 in the
     auxiliary-filter estimator."""
@@ -54,7 +56,6 @@ class SurfaceBank:
     __slots__ = (
         "_a",
         "_b",
-        "_c1",
         "_c2",
         "_decay",
         "_f_f",
@@ -63,6 +64,8 @@ class SurfaceBank:
         "_last_dt",
         "_omega_prev",
         "_psi_scale",
+        "_ratio_max",
+        "_ratio_min",
         "_ryy",
         "_started",
         "_use_h",
@@ -72,6 +75,7 @@ class SurfaceBank:
         "g11",
         "g12",
         "g22",
+        "on_bound",
         "psi1",
         "psi2",
         "psi_f1",
@@ -84,12 +88,13 @@ class SurfaceBank:
         "y",
     )
 
-    def __init__(self, c1: tuple[float, ...], c2: tuple[float, ...], gains: EstimatorGains, *,
-                 wheel_radius_m: float, wheel_inertia_kgm2: float, initial_load_n: float,
-                 use_h: bool) -> None:
-        if len(c1) != len(c2) or not c2:
-            raise ValueError("surface bank: c1 and c2 lists must be equal-length, non-empty")
-        self._c1 = tuple(c1)
+    def __init__(self, c2: tuple[float, ...], gains: EstimatorGains, *,
+                 wheel_radius_m: float, wheel_inertia_kgm2: float, initial_theta1_n: float,
+                 initial_peak_slip: float, use_h: bool) -> None:
+        if not c2 or min(c2) <= 0.0:
+            raise ValueError("surface bank: c2 must be a non-empty list of positive numbers")
+        if not 0.0 < gains.peak_slip_min < gains.peak_slip_max:
+            raise ValueError("surface bank: need 0 < peak_slip_min < peak_slip_max")
         self._c2 = tuple(c2)
         self._gains = gains
         self._psi_scale = wheel_radius_m / wheel_inertia_kgm2
@@ -112,10 +117,19 @@ class SurfaceBank:
         self.g22 = [0.0] * n
         self.q1 = [0.0] * n
         self.q2 = [0.0] * n
-        # Start every candidate at the dry-asphalt ratio c3/c1 = 0.4 with the nominal load:
-        # Theta_hat(0) only needs to be finite; H removes its error.
-        self.theta1 = [initial_load_n * c for c in c1]
-        self.theta2 = [0.4 * initial_load_n * c for c in c1]
+        # Projection bounds on Theta2/Theta1 = c3/c1 per candidate: the optimal slip
+        # ln(c1*c2/c3)/c2 in [peak_slip_min, peak_slip_max] is c3/c1 in
+        # [c2*exp(-c2*peak_slip_max), c2*exp(-c2*peak_slip_min)], and mu(1) >= 0 (a locked
+        # wheel has no negative friction) is c3/c1 <= 1 - exp(-c2).
+        self._ratio_min = [c * math.exp(-c * gains.peak_slip_max) for c in c2]
+        self._ratio_max = [min(c * math.exp(-c * gains.peak_slip_min), 1.0 - math.exp(-c))
+                           for c in c2]
+        # Theta_hat(0): the curve of each candidate with its optimal slip at
+        # initial_peak_slip (inside the bounds). It only needs to be finite; H removes its error.
+        self.theta1 = [initial_theta1_n] * n
+        self.theta2 = [initial_theta1_n * min(max(c * math.exp(-c * initial_peak_slip), lo), hi)
+                       for c, lo, hi in zip(c2, self._ratio_min, self._ratio_max, strict=True)]
+        self.on_bound = [False] * n
         self.residual = [0.0] * n
         self.best = 0
         self.y = 0.0
@@ -163,7 +177,6 @@ class SurfaceBank:
         s = self._psi_scale
         sig_h_dt = g.sigma_h_per_s * dt_s
         sig_ft_dt = g.sigma_ft_nps * dt_s
-        r_min, r_max = g.falloff_ratio_min, g.falloff_ratio_max
         gam = g.gamma_gradient * dt_s
         use_h = self._use_h
         best = self.best
@@ -208,12 +221,14 @@ class SurfaceBank:
                 err = y - (t1 * f1 + t2 * f2)              # filtered prediction error
                 t1 += gam * f1 * err                       # gradient law (baseline)
                 t2 += gam * f2 * err
-            # Projection onto the physical set c1 >= 0 and r_min <= c3/c1 <= r_max: near the
-            # peak the fall-off c3 is the ill-excited direction, and an estimate drifting to
-            # c3 -> 0 would put the optimal slip at infinity. r_min bounds lambda* above by
-            # ln(c2/r_min)/c2, close to every surface's true peak (docs/derivation.md).
+            # Projection onto the physical set c1 >= 0 and an optimal slip in [peak_slip_min,
+            # peak_slip_max]: near the peak the fall-off c3 is the ill-excited direction, and
+            # an estimate drifting to c3 -> 0 would put the optimal slip at infinity. The
+            # bounds lie outside every surface's peak; on_bound says when they act.
             t1 = max(t1, 0.0)
-            t2 = min(max(t2, r_min * t1), r_max * t1)
+            lo, hi = self._ratio_min[j] * t1, self._ratio_max[j] * t1
+            self.on_bound[j] = not lo < t2 < hi
+            t2 = min(max(t2, lo), hi)
             self.theta1[j] = t1
             self.theta2[j] = t2
             # Windowed LS residual of candidate j: sum e^{-l(t-r)} (y - Theta^T Psi_f)^2.
@@ -236,9 +251,6 @@ class SurfaceBank:
         """R_yy: windowed energy of the measured filtered friction acceleration."""
         return self._ryy
 
-    def c1(self, j: int) -> float:
-        return self._c1[j]
-
     def c2(self, j: int) -> float:
         return self._c2[j]
 
@@ -250,11 +262,20 @@ class SurfaceBank:
         """Estimated mu*F_z [N] of candidate j at ``slip``."""
         return self.theta1[j] * (1.0 - math.exp(-self._c2[j] * slip)) - self.theta2[j] * slip
 
-    def optimal_slip(self, j: int, slip_max: float) -> float:
-        """lambda* = ln(Theta1*c2/Theta2)/c2 of candidate j, capped at ``slip_max``."""
+    def optimal_slip(self, j: int) -> float:
+        """lambda* = ln(Theta1*c2/Theta2)/c2 of candidate j [-]; the projection keeps it in
+        [peak_slip_min, peak_slip_max] (``peak_slip_max`` while nothing is identified)."""
         t1, t2, c2 = self.theta1[j], self.theta2[j], self._c2[j]
-        if t1 <= 0.0:
-            return 0.0
-        if t2 <= 0.0:
-            return slip_max       # no fall-off identified: mu rises to slip_max
-        return min(slip_max, max(0.0, math.log(t1 * c2 / t2) / c2))
+        g = self._gains
+        if t1 <= 0.0 or t2 <= 0.0:
+            return g.peak_slip_max
+        return min(g.peak_slip_max, max(g.peak_slip_min, math.log(t1 * c2 / t2) / c2))
+
+
+def log_spaced(low: float, high: float, count: int) -> tuple[float, ...]:
+    """``count`` values from ``low`` to ``high`` with a constant ratio (``count`` >= 2)."""
+    if not (0.0 < low < high and count >= 2):
+        raise ValueError(f"log_spaced: need 0 < low < high and count >= 2; got {low}, {high}, "
+                         f"{count}")
+    step = math.log(high / low) / (count - 1)
+    return tuple(low * math.exp(k * step) for k in range(count))

@@ -1,0 +1,113 @@
+"""The optimal slip found on the measured friction curve, not read off a model alone
+(``docs/derivation.md`` section 6).
+
+The estimator's ``Theta_hat`` fits a whole curve over a 1 s window. At a nearly constant slip
+only the curve's value and slope at the operating point are in the data, and the load on the
+wheel rises as lift falls: a slip that drifts up while the load grows looks like friction that
+grows with slip, and the model's optimum follows the slip up. This search measures the slope
+where the wheel is instead, from the probing dither alone:
+
+- the slip, filtered as eq. (7) filters the regressor (``slip_f``), and the filtered friction
+  acceleration ``y`` of eq. (8) are high-passed (``highpass_s``): the load's slow change and
+  the reference's own motion drop out, the dither stays;
+- their windowed regression gives the measured slope ``s = (dy/dslip)/y`` [1/slip], relative to
+  the friction at the operating point, so it does not depend on the load;
+- a Newton step on the measured slope with the model's curvature,
+  ``peak = slip_op - s / (F''/F)``, limited to ``step_fraction`` of the estimate, is followed by
+  the estimate with ``time_constant_s``. At the peak ``s = 0`` whatever the model's curvature,
+  so the fixed point is the true peak; a wrong curvature changes only the rate.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+class PeakSearch:
+    """The measured-slope search around the slip being tracked; one per wheel."""
+
+    __slots__ = ("_c_ll", "_c_ly", "_highpass_s", "_lam_f", "_lam_f_lp", "_lam_op",
+                 "_lam_prev", "_started", "_step_fraction", "_time_constant_s", "_window_s",
+                 "_y_lp", "_y_mean", "estimate", "slope_per_slip", "valid")
+
+    def __init__(self, highpass_s: float, window_s: float, step_fraction: float,
+                 time_constant_s: float) -> None:
+        if min(highpass_s, window_s, step_fraction, time_constant_s) <= 0.0:
+            raise ValueError("peak search: every time constant and the step must be > 0")
+        self._highpass_s = highpass_s
+        self._window_s = window_s
+        self._step_fraction = step_fraction
+        self._time_constant_s = time_constant_s
+        self._started = False
+        self._lam_prev = self._lam_f = self._lam_f_lp = self._lam_op = 0.0
+        self._y_lp = self._y_mean = 0.0
+        self._c_ll = self._c_ly = 0.0
+        self.estimate = math.nan
+        """The searched optimal slip [-]; NaN until ``seed``."""
+        self.slope_per_slip = 0.0
+        """The measured relative slope (dy/dslip)/y at the operating point [1/slip]."""
+        self.valid = False
+        """Whether the dither has excited the regression enough for a slope."""
+
+    def reset(self) -> None:
+        """Forget the regression and the estimate (a runway change)."""
+        self._c_ll = self._c_ly = 0.0
+        self.estimate = math.nan
+        self.valid = False
+
+    def seed(self, slip: float) -> None:
+        """Start the estimate at ``slip`` (the model's optimum) if it has none."""
+        if math.isnan(self.estimate):
+            self.estimate = slip
+
+    def update(self, slip: float, y_radps2: float, filter_time_constant_s: float, dt_s: float,
+               min_variance: float) -> None:
+        """One sample: ``slip`` measured, ``y_radps2`` the filtered friction acceleration of
+        eq. (8), ``filter_time_constant_s`` kappa of eq. (7); the slope is valid once the
+        high-passed slip's windowed variance reaches ``min_variance`` [slip^2]."""
+        if not self._started:
+            self._started = True
+            self._lam_prev = self._lam_f = self._lam_f_lp = self._lam_op = slip
+            self._y_lp = self._y_mean = y_radps2
+        a = math.exp(-dt_s / filter_time_constant_s)
+        # slip_f: the slip through the filter of eq. (7), trapezoid as Psi_f, so that the
+        # regression of y on it is the local slope of Theta^T Psi.
+        self._lam_f = a * self._lam_f + (1.0 - a) * 0.5 * (slip + self._lam_prev)
+        self._lam_prev = slip
+        k_hp = 1.0 - math.exp(-dt_s / self._highpass_s)
+        self._lam_f_lp += k_hp * (self._lam_f - self._lam_f_lp)
+        self._y_lp += k_hp * (y_radps2 - self._y_lp)
+        l_hp = self._lam_f - self._lam_f_lp
+        y_hp = y_radps2 - self._y_lp
+        k_w = 1.0 - math.exp(-dt_s / self._window_s)
+        self._c_ll += k_w * (l_hp * l_hp - self._c_ll)
+        self._c_ly += k_w * (l_hp * y_hp - self._c_ly)
+        self._y_mean += k_w * (y_radps2 - self._y_mean)
+        self._lam_op += k_w * (slip - self._lam_op)
+        self.valid = self._c_ll >= min_variance and self._y_mean > 0.0
+        if self.valid:
+            self.slope_per_slip = self._c_ly / self._c_ll / self._y_mean
+
+    def step(self, curvature_per_slip2: float, model_slip: float, slip_min: float,
+             slip_max: float, dt_s: float) -> float:
+        """Move the estimate towards the Newton step ``slip_op - s/curvature`` [-], with
+        ``curvature_per_slip2`` the model's F''/F at the operating point [1/slip^2] (< 0); the
+        estimate stays put while the slope is not valid or the curvature is not negative.
+
+        On the rising side (``s > 0``) with both the Newton step and the model's optimum
+        ``model_slip`` above the estimate, the estimate goes at once to the lower of the two:
+        from below the peak of a Burckhardt curve the Newton step undershoots (its curvature
+        falls towards the peak), and the model caps it. Everywhere else it follows the step
+        with ``time_constant_s``."""
+        if math.isnan(self.estimate) or not self.valid or curvature_per_slip2 >= 0.0:
+            return self.estimate
+        op = self._lam_op
+        limit = self._step_fraction * max(op, self.estimate)
+        step = min(limit, max(-limit, -self.slope_per_slip / curvature_per_slip2))
+        target = min(slip_max, max(slip_min, op + step))
+        if self.slope_per_slip > 0.0 and min(target, model_slip) > self.estimate:
+            self.estimate = min(target, model_slip)
+        else:
+            self.estimate += (1.0 - math.exp(-dt_s / self._time_constant_s)) * (
+                target - self.estimate)
+        return self.estimate
