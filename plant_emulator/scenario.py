@@ -7,6 +7,11 @@ runway as patches along distance, the controller rate and the default slip refer
 ``coefficients`` are given), optional ``coefficients = [c1, c2, c3]``, optional ``c4`` [s/m]
 (speed dependence), optional ``wheels = [0, 1]`` (default: every braked wheel; this is how a
 mu-split is written). An extending file's ``runway`` replaces the base's; tables merge.
+
+``[model_error]`` (optional): factors by which the plant differs from what the controller is
+told, one key per nominal parameter (``MODEL_ERROR_KEYS``), each optional with factor 1. The
+plant (``Scenario.plant``) takes the value times the factor; the controller's nominal model
+(``Scenario.nominal``) keeps the value as written.
 """
 
 from __future__ import annotations
@@ -44,6 +49,16 @@ from service.core.typed_toml import (
 SCENARIO_DIR = config_file("scenarios")
 T = TypeVar("T")
 
+MODEL_ERROR_KEYS: dict[str, tuple[str, str]] = {
+    "torque_per_force": ("ema", "torque_per_force_m"),
+    "wheel_inertia": ("wheel", "inertia_kgm2"),
+    "torque_constant": ("ema", "torque_constant_nmpa"),
+    "disc_stiffness": ("ema", "disc_stiffness_npm"),
+    "mass": ("aircraft", "mass_kg"),
+    "wheel_radius": ("wheel", "radius_m"),
+}
+"""``[model_error]`` key -> (plant table, parameter) it multiplies."""
+
 
 @dataclass(frozen=True, slots=True)
 class Scenario:
@@ -56,6 +71,16 @@ class Scenario:
     """The scenario's default slip reference (``--slip-reference`` overrides it)."""
     max_time_s: float
     """The simulation gives up after this long [s] (the stop was not reached)."""
+    nominal: PlantParams | None = None
+    """What the controller is told of the plant, where it differs from ``plant`` (the
+    ``[model_error]`` table); None: the plant itself."""
+    model_error: tuple[tuple[str, float], ...] = ()
+    """The ``[model_error]`` factors other than 1, as (key, factor)."""
+
+    @property
+    def nominal_plant(self) -> PlantParams:
+        """The plant parameters the controller's nominal model is built from."""
+        return self.plant if self.nominal is None else self.nominal
 
 
 def available() -> list[str]:
@@ -159,6 +184,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         disturbance=section(DisturbanceParams, "disturbance"),
         plant_rate_hz=rate_or_time("plant_rate_hz"),
     )
+    errors = _model_error(data.get("model_error", {}), where)
+    nominal = plant
+    if errors:
+        plant = _with_model_error(plant, errors)
     rate = rate_or_time("controller_rate_hz")
     if "slip_reference" not in data:
         raise ConfigError(f"{where}: missing 'slip_reference'")
@@ -169,12 +198,43 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         controller_rate_hz=rate,
         slip_reference=SlipReference.parse(str(data["slip_reference"])),
         max_time_s=rate_or_time("max_time_s"),
+        nominal=nominal if errors else None,
+        model_error=tuple(sorted(errors.items())),
     )
     _check_controller_rate(plant.plant_rate_hz, rate, where)
     if plant.plant_rate_hz < 2000.0:
         raise ConfigError(f"{where}: plant_rate_hz must be at least 2000 (got "
                           f"{plant.plant_rate_hz:g})")
     return scenario
+
+
+def _model_error(values: object, where: str) -> dict[str, float]:
+    """The ``[model_error]`` table: known keys only, each factor finite and > 0; factors of 1
+    are left out."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where}: model_error must be a table")
+    unknown = sorted(set(values) - set(MODEL_ERROR_KEYS))
+    if unknown:
+        raise ConfigError(f"{where} [model_error]: unknown key(s) {unknown}; known: "
+                          f"{', '.join(MODEL_ERROR_KEYS)}")
+    out: dict[str, float] = {}
+    for key, value in values.items():
+        factor = float(typed_value(float, value, f"{where} [model_error] {key} = ",
+                                   Bound.POSITIVE))
+        if factor != 1.0:
+            out[key] = factor
+    return out
+
+
+def _with_model_error(plant: PlantParams, errors: dict[str, float]) -> PlantParams:
+    """``plant`` with each parameter named in ``errors`` multiplied by its factor."""
+    tables: dict[str, Any] = {"aircraft": plant.aircraft, "wheel": plant.wheel,
+                              "ema": plant.ema}
+    for key, factor in errors.items():
+        name, field = MODEL_ERROR_KEYS[key]
+        tables[name] = dataclasses.replace(tables[name],
+                                           **{field: getattr(tables[name], field) * factor})
+    return dataclasses.replace(plant, **tables)
 
 
 def _check_controller_rate(plant_rate_hz: float, rate_hz: float, where: str) -> None:
@@ -193,3 +253,16 @@ def with_controller_rate(scenario: Scenario, rate_hz: float) -> Scenario:
 
 def with_slip_reference(scenario: Scenario, slip_reference: SlipReference) -> Scenario:
     return dataclasses.replace(scenario, slip_reference=slip_reference)
+
+
+def with_model_error(scenario: Scenario, errors: dict[str, float]) -> Scenario:
+    """``scenario`` with the ``[model_error]`` factors ``errors`` on top of its own (a key in
+    both: the product): the plant changes, the controller's nominal model does not."""
+    merged = dict(scenario.model_error)
+    for key, factor in _model_error(errors, f"scenario {scenario.name}").items():
+        merged[key] = merged.get(key, 1.0) * factor
+    nominal = scenario.nominal_plant
+    merged = {k: f for k, f in merged.items() if f != 1.0}
+    return dataclasses.replace(
+        scenario, plant=_with_model_error(nominal, merged) if merged else nominal,
+        nominal=nominal if merged else None, model_error=tuple(sorted(merged.items())))

@@ -33,7 +33,9 @@ LoopSink = Callable[[dict[str, Any]], None]
 
 
 def nominal_model(params: PlantParams) -> NominalModel:
-    """What the controller is allowed to know of this plant: everything but the runway."""
+    """What the controller is allowed to know of this plant: everything but the runway. The
+    simulator passes ``Scenario.nominal_plant``, which differs from the plant it integrates by
+    the scenario's ``[model_error]`` factors."""
     a, w, e = params.aircraft, params.wheel, params.ema
     return NominalModel(
         mass_kg=a.mass_kg, braked_wheels=a.braked_wheels, wheel_radius_m=w.radius_m,
@@ -89,7 +91,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     """
     params = scenario.plant
     ref = slip_reference or scenario.slip_reference
-    model = nominal_model(params)
+    model = nominal_model(scenario.nominal_plant)      # [model_error]: the plant differs
     config = PipelineConfig.load(service_config)
     controllers.create(controller, model, ref, gains)  # fail on bad gains before any work
     pipeline = BrakePipeline(model, config, lambda: controllers.create(controller, model, ref,
@@ -177,6 +179,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         "realtime_factor": plant.t_s / wall if wall > 0 else float("inf"),
         "plant": plant_summary(params),
     })
+    if scenario.model_error:
+        metrics["model_error"] = dict(scenario.model_error)
     return SimResult(metrics, trace, plant)
 
 

@@ -21,6 +21,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "soak": ("service.app.soak_bench", "run"),
     "demo": ("service.app.demo_bench", "run"),
     "surfaces": ("service.app.surfaces_bench", "run"),
+    "model-error": ("service.app.surfaces_bench", "model_error"),
 }
 
 

@@ -98,3 +98,64 @@ def run(quick: bool, count: int | None = None, workers: int | None = None) -> di
     return {"surfaces": n, "seed": SURFACE_SEED, "base_scenario": BASE_SCENARIO,
             **{key: _summary(by_key[key]) for key, _, _ in CASES},
             "per_surface": per_surface}
+
+
+MODEL_ERROR_SCENARIOS = ("dry", "wet")
+"""Scenarios of the model-error sweep."""
+MODEL_ERROR_FACTORS: dict[str, tuple[float, ...]] = {
+    "torque_per_force": (0.7, 1.3),
+    "wheel_radius": (0.97, 1.03),
+    "wheel_inertia": (0.9, 1.1),
+    "torque_constant": (0.9, 1.1),
+    "disc_stiffness": (0.9, 1.1),
+    "mass": (0.9, 1.1),
+}
+"""Each ``[model_error]`` key at the ends of its range: pad friction 0.7-1.3 (temperature and
+wear), wheel radius 0.97-1.03, the rest 0.9-1.1."""
+MODEL_ERROR_SHIPPED = ("pad-friction-low", "pad-friction-high", "model-error")
+"""The shipped scenarios with a ``[model_error]`` table, landed as they are."""
+
+
+def _land_model_error(job: tuple[str, str, float]) -> dict[str, Any]:
+    """One ``adaptive-optimal`` ``auto`` landing, seed 0: ``job`` = (scenario, key, factor);
+    an empty key lands the scenario as it is."""
+    from plant_emulator.scenario import load_scenario, with_model_error
+    from plant_emulator.sim import simulate
+
+    name, key, factor = job
+    scenario = load_scenario(name)
+    if key:
+        scenario = with_model_error(scenario, {key: factor})
+    m = simulate(scenario, "adaptive-optimal", scenario.slip_reference, seed=0).metrics
+    return {"scenario": name, "key": key, "factor": factor,
+            "efficiency": float(m["braking_efficiency"]),
+            "lock_s": float(m["wheel_lock_time_s"])}
+
+
+def model_error(quick: bool, workers: int | None = None) -> dict[str, Any]:
+    """``uavbrake bench --only model-error``: ``adaptive-optimal`` (auto) on ``dry`` and ``wet``
+    with each ``MODEL_ERROR_FACTORS`` factor alone, and the shipped model-error scenarios. Per
+    scenario the worst efficiency and the landings with a lock; every landing listed.
+    ``--quick`` sweeps pad friction only."""
+    factors = {k: v for k, v in MODEL_ERROR_FACTORS.items()
+               if not quick or k == "torque_per_force"}
+    jobs = [(name, key, f) for name in MODEL_ERROR_SCENARIOS
+            for key, values in factors.items() for f in values]
+    jobs += [(name, "", 1.0) for name in MODEL_ERROR_SHIPPED]
+    with ProcessPoolExecutor(max_workers=workers or min(2, os.cpu_count() or 1)) as pool:
+        rows = []
+        for row in pool.map(_land_model_error, jobs, chunksize=1):
+            rows.append(row)
+            print(f"model-error: {len(rows)}/{len(jobs)}", file=sys.stderr, flush=True)
+    out: dict[str, Any] = {}
+    for name in MODEL_ERROR_SCENARIOS:
+        mine = [r for r in rows if r["scenario"] == name and r["key"]]
+        worst = min(mine, key=lambda r: r["efficiency"])
+        out[name] = {"efficiency_min": worst["efficiency"],
+                     "worst": f"{worst['key']} x{worst['factor']:g}",
+                     "locks": sum(1 for r in mine if r["lock_s"] > 0.0),
+                     "landings": len(mine)}
+    out["shipped"] = {r["scenario"]: {"efficiency": r["efficiency"], "lock_s": r["lock_s"]}
+                      for r in rows if not r["key"]}
+    out["sweep"] = [r for r in rows if r["key"]]
+    return out

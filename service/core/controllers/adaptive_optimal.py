@@ -317,12 +317,15 @@ class AdaptiveOptimalController:
             self._lam_d_dot = 0.0
         if bank.excitation(j) >= g.excitation_min:
             self._trusted = True
+        lam_star = self._optimal_slip(j, dt_s)
         if self._trusted:
-            lam_star = self._optimal_slip(j, dt_s)
             margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
             self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
         else:
-            self._target = g.slip_initial
+            # Before the model is trusted the search alone moves the reference, from
+            # slip_initial, on the measured slope: a peak far above or below slip_initial is
+            # approached before G is excited (on a flat curve that takes a second).
+            self._target = min(g.slip_max, max(g.slip_min, lam_star))
         wn = g.slip_reference_bandwidth_per_s
         acc = wn * wn * (self._target - self._lam_d) - 2.0 * wn * self._lam_d_dot
         self._lam_d_dot += dt_s * acc
@@ -334,13 +337,14 @@ class AdaptiveOptimalController:
                 acc - amp * w * w * s)
 
     def _optimal_slip(self, j: int, dt_s: float) -> float:
-        """The optimal slip the reference follows: the peak search (``PeakSearch``) started at
-        candidate j's model optimum ln(Theta1*c2/Theta2)/c2, stepped with that candidate's
-        curvature F''/F at the slip being tracked."""
+        """The optimal slip the reference follows: the peak search (``PeakSearch``) stepped
+        with candidate j's curvature F''/F at the slip being tracked, started at
+        ``slip_initial``; once the estimate is trusted, capped on the rising side by
+        candidate j's model optimum ln(Theta1*c2/Theta2)/c2 (0 before: no cap to jump to)."""
         bank, g = self._bank, self._g
         search = self._search
-        model_slip = bank.optimal_slip(j)
-        search.seed(model_slip)
+        search.seed(g.slip_initial)
+        model_slip = bank.optimal_slip(j) if self._trusted else 0.0
         lam = self._lam_d
         t1, c2 = bank.theta1[j], bank.c2(j)
         ex = math.exp(-c2 * lam)
@@ -374,7 +378,8 @@ class AdaptiveOptimalController:
         bank.update(x1, omega, known, dt_s)                            # eqs. (7)-(12), (23)
         if self._auto:
             amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
-            self._search.update(x1, bank.y, g.filter_time_constant_s, dt_s, 0.125 * amp * amp)
+            self._search.update(x1, bank.y, g.filter_time_constant_s, dt_s, amp,
+                                2.0 * math.pi * g.dither_hz * self._t_s)
         if v < g.hold_speed_mps:
             return self._hold(x1, x2, x3, dt_s)
         # Clamp force the slip loop needs, averaged: the hold below hold_speed_mps uses it.

@@ -8,10 +8,11 @@ grows with slip, and the model's optimum follows the slip up. This search measur
 where the wheel is instead, from the probing dither alone:
 
 - the slip, filtered as eq. (7) filters the regressor (``slip_f``), and the filtered friction
-  acceleration ``y`` of eq. (8) are high-passed (``highpass_s``): the load's slow change and
-  the reference's own motion drop out, the dither stays;
-- their windowed regression gives the measured slope ``s = (dy/dslip)/y`` [1/slip], relative to
-  the friction at the operating point, so it does not depend on the load;
+  acceleration ``y`` of eq. (8) are high-passed twice (``highpass_s``): the load's slow change
+  and the reference's own ramps drop out, the dither stays;
+- both are demodulated at the dither frequency over ``window_s``, and the ratio of their
+  components gives the measured slope ``s = (dy/dslip)/y`` [1/slip], relative to the
+  friction at the operating point, so it does not depend on the load;
 - a Newton step on the measured slope with the model's curvature,
   ``peak = slip_op - s / (F''/F)``, limited to ``step_fraction`` of the estimate, is followed by
   the estimate with ``time_constant_s``. At the peak ``s = 0`` whatever the model's curvature,
@@ -26,9 +27,10 @@ import math
 class PeakSearch:
     """The measured-slope search around the slip being tracked; one per wheel."""
 
-    __slots__ = ("_c_ll", "_c_ly", "_highpass_s", "_lam_f", "_lam_f_lp", "_lam_op",
-                 "_lam_prev", "_started", "_step_fraction", "_time_constant_s", "_window_s",
-                 "_y_lp", "_y_mean", "estimate", "slope_per_slip", "valid")
+    __slots__ = ("_c_lc", "_c_ls", "_c_yc", "_c_ys", "_highpass_s", "_lam_f", "_lam_hp1",
+                 "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_started", "_step_fraction",
+                 "_time_constant_s", "_window_s", "_y_hp1", "_y_lp1", "_y_lp2", "_y_mean",
+                 "estimate", "slope_per_slip", "valid")
 
     def __init__(self, highpass_s: float, window_s: float, step_fraction: float,
                  time_constant_s: float) -> None:
@@ -39,9 +41,10 @@ class PeakSearch:
         self._step_fraction = step_fraction
         self._time_constant_s = time_constant_s
         self._started = False
-        self._lam_prev = self._lam_f = self._lam_f_lp = self._lam_op = 0.0
-        self._y_lp = self._y_mean = 0.0
-        self._c_ll = self._c_ly = 0.0
+        self._lam_prev = self._lam_f = self._lam_op = 0.0
+        self._lam_lp1 = self._lam_lp2 = self._lam_hp1 = 0.0
+        self._y_lp1 = self._y_lp2 = self._y_hp1 = self._y_mean = 0.0
+        self._c_ls = self._c_lc = self._c_ys = self._c_yc = 0.0
         self.estimate = math.nan
         """The searched optimal slip [-]; NaN until ``seed``."""
         self.slope_per_slip = 0.0
@@ -51,42 +54,58 @@ class PeakSearch:
 
     def reset(self) -> None:
         """Forget the regression and the estimate (a runway change)."""
-        self._c_ll = self._c_ly = 0.0
+        self._c_ls = self._c_lc = self._c_ys = self._c_yc = 0.0
         self.estimate = math.nan
         self.valid = False
 
     def seed(self, slip: float) -> None:
-        """Start the estimate at ``slip`` (the model's optimum) if it has none."""
+        """Start the estimate at ``slip`` if it has none."""
         if math.isnan(self.estimate):
             self.estimate = slip
 
     def update(self, slip: float, y_radps2: float, filter_time_constant_s: float, dt_s: float,
-               min_variance: float) -> None:
+               dither_amplitude: float, dither_phase_rad: float) -> None:
         """One sample: ``slip`` measured, ``y_radps2`` the filtered friction acceleration of
-        eq. (8), ``filter_time_constant_s`` kappa of eq. (7); the slope is valid once the
-        high-passed slip's windowed variance reaches ``min_variance`` [slip^2]."""
+        eq. (8), ``filter_time_constant_s`` kappa of eq. (7), the dither's amplitude [-] and
+        phase [rad] in the reference. The slope is valid once the slip's component at the
+        dither frequency reaches 0.15 of the dither amplitude."""
         if not self._started:
             self._started = True
-            self._lam_prev = self._lam_f = self._lam_f_lp = self._lam_op = slip
-            self._y_lp = self._y_mean = y_radps2
+            self._lam_prev = self._lam_f = self._lam_op = slip
+            self._lam_lp1 = self._lam_lp2 = slip
+            self._y_lp1 = self._y_lp2 = self._y_mean = y_radps2
         a = math.exp(-dt_s / filter_time_constant_s)
-        # slip_f: the slip through the filter of eq. (7), trapezoid as Psi_f, so that the
-        # regression of y on it is the local slope of Theta^T Psi.
+        # slip_f: the slip through the filter of eq. (7), trapezoid as Psi_f, so that y against
+        # it is the local slope of Theta^T Psi.
         self._lam_f = a * self._lam_f + (1.0 - a) * 0.5 * (slip + self._lam_prev)
         self._lam_prev = slip
+        # Two first-order high-passes: a ramp (the reference moving, the load growing as lift
+        # falls) leaves no offset, which a single one would leave and the demodulation
+        # would read as slope.
         k_hp = 1.0 - math.exp(-dt_s / self._highpass_s)
-        self._lam_f_lp += k_hp * (self._lam_f - self._lam_f_lp)
-        self._y_lp += k_hp * (y_radps2 - self._y_lp)
-        l_hp = self._lam_f - self._lam_f_lp
-        y_hp = y_radps2 - self._y_lp
+        self._lam_lp1 += k_hp * (self._lam_f - self._lam_lp1)
+        self._lam_hp1 = self._lam_f - self._lam_lp1
+        self._lam_lp2 += k_hp * (self._lam_hp1 - self._lam_lp2)
+        l_hp = self._lam_hp1 - self._lam_lp2
+        self._y_lp1 += k_hp * (y_radps2 - self._y_lp1)
+        self._y_hp1 = y_radps2 - self._y_lp1
+        self._y_lp2 += k_hp * (self._y_hp1 - self._y_lp2)
+        y_hp = self._y_hp1 - self._y_lp2
+        # Demodulation at the dither (both quadratures: the slip lags the reference).
+        sn, cs = math.sin(dither_phase_rad), math.cos(dither_phase_rad)
         k_w = 1.0 - math.exp(-dt_s / self._window_s)
-        self._c_ll += k_w * (l_hp * l_hp - self._c_ll)
-        self._c_ly += k_w * (l_hp * y_hp - self._c_ly)
+        self._c_ls += k_w * (l_hp * sn - self._c_ls)
+        self._c_lc += k_w * (l_hp * cs - self._c_lc)
+        self._c_ys += k_w * (y_hp * sn - self._c_ys)
+        self._c_yc += k_w * (y_hp * cs - self._c_yc)
         self._y_mean += k_w * (y_radps2 - self._y_mean)
         self._lam_op += k_w * (slip - self._lam_op)
-        self.valid = self._c_ll >= min_variance and self._y_mean > 0.0
+        power = self._c_ls * self._c_ls + self._c_lc * self._c_lc
+        threshold = 0.15 * dither_amplitude
+        self.valid = power >= threshold * threshold and self._y_mean > 0.0
         if self.valid:
-            self.slope_per_slip = self._c_ly / self._c_ll / self._y_mean
+            self.slope_per_slip = ((self._c_ys * self._c_ls + self._c_yc * self._c_lc)
+                                   / power / self._y_mean)
 
     def step(self, curvature_per_slip2: float, model_slip: float, slip_min: float,
              slip_max: float, dt_s: float) -> float:
@@ -105,6 +124,12 @@ class PeakSearch:
         limit = self._step_fraction * max(op, self.estimate)
         step = min(limit, max(-limit, -self.slope_per_slip / curvature_per_slip2))
         target = min(slip_max, max(slip_min, op + step))
+        # The slope's sign says on which side of the operating slip the peak lies: an
+        # estimate is not moved against it (the operating slip lags a rising reference).
+        if self.slope_per_slip > 0.0:
+            target = max(target, self.estimate)
+        else:
+            target = min(target, self.estimate)
         if self.slope_per_slip > 0.0 and min(target, model_slip) > self.estimate:
             self.estimate = min(target, model_slip)
         else:
