@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from plant_emulator.friction import SURFACES
-from service.core.controllers.estimator import EstimatorGains, SurfaceBank
+from service.core.controllers.estimator import EstimatorGains, SurfaceBank, log_spaced
 
 RADIUS_M, INERTIA_KGM2, LOAD_N = 0.3, 0.95, 22000.0
 DT_S = 0.002                      # the controller's 500 Hz
@@ -34,10 +35,10 @@ def test_windowed_least_squares_of_the_filtered_regression_is_the_true_theta() -
     c1, c2, c3 = SURFACES["dry-asphalt"]
     theta = np.array([LOAD_N * c1, LOAD_N * c3])
     gains = EstimatorGains(filter_time_constant_s=0.02, forgetting_per_s=1.0,
-                           sigma_h_per_s=5000.0, sigma_ft_nps=5000.0, falloff_ratio_min=0.0,
-                           falloff_ratio_max=5.0, gamma_gradient=0.0)
-    bank = SurfaceBank((c1,), (c2,), gains, wheel_radius_m=RADIUS_M,
-                       wheel_inertia_kgm2=INERTIA_KGM2, initial_load_n=12000.0, use_h=True)
+                           sigma_h_per_s=5000.0, sigma_ft_nps=5000.0, peak_slip_min=0.02,
+                           peak_slip_max=0.5, gamma_gradient=0.0)
+    bank = SurfaceBank((c2,), gains, wheel_radius_m=RADIUS_M, wheel_inertia_kgm2=INERTIA_KGM2,
+                       initial_theta1_n=12000.0, initial_peak_slip=0.1, use_h=True)
     scale = RADIUS_M / INERTIA_KGM2
 
     def omega_dot(t_s: float) -> float:
@@ -57,3 +58,26 @@ def test_windowed_least_squares_of_the_filtered_regression_is_the_true_theta() -
     rel = np.linalg.solve(g, q) / theta - 1.0
     assert abs(rel[0]) < 0.005, rel
     assert abs(rel[1]) < 0.05, rel
+
+
+def test_grid_projection_bounds_each_candidate_s_optimum_and_reports_when_it_acts() -> None:
+    """The projection keeps ln(Theta1*c2/Theta2)/c2 in [peak_slip_min, peak_slip_max] for every
+    candidate of a log-spaced grid, and ``on_bound`` says whether it acted."""
+    grid = log_spaced(2.5, 330.0, 16)
+    assert grid[0] == pytest.approx(2.5) and grid[-1] == pytest.approx(330.0)
+    assert grid[1] / grid[0] == pytest.approx(grid[-1] / grid[-2])
+    gains = EstimatorGains(filter_time_constant_s=0.02, forgetting_per_s=1.0,
+                           sigma_h_per_s=5000.0, sigma_ft_nps=5000.0, peak_slip_min=0.02,
+                           peak_slip_max=0.5, gamma_gradient=0.0)
+    bank = SurfaceBank(grid, gains, wheel_radius_m=RADIUS_M, wheel_inertia_kgm2=INERTIA_KGM2,
+                       initial_theta1_n=12000.0, initial_peak_slip=0.1, use_h=True)
+    for j, c2 in enumerate(grid):        # Theta_hat(0) at the initial optimum, where allowed
+        ratio = min(c2 * math.exp(-0.1 * c2), 1.0 - math.exp(-c2))   # mu(1) >= 0 bounds it
+        assert bank.optimal_slip(j) == pytest.approx(math.log(c2 / ratio) / c2, rel=1e-9)
+    assert bank.optimal_slip(0) > 0.3 and bank.optimal_slip(15) == pytest.approx(0.1)
+    for j in range(bank.size):           # drive every estimate to c3 = 0: lambda* -> infinity
+        bank.theta2[j] = 0.0
+    bank.update(0.1, 200.0, -7000.0, DT_S)
+    for j in range(bank.size):
+        assert 0.02 - 1e-9 <= bank.optimal_slip(j) <= 0.5 + 1e-9
+        assert bank.on_bound[j]

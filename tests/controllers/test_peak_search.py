@@ -1,0 +1,98 @@
+"""The peak search against a Burckhardt law it does not know: the slope it measures from the
+dither, and the optimum it converges to, checked on the law's own slope and peak."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from plant_emulator.friction import Burckhardt
+from plant_emulator.surfaces import burckhardt_from_peak
+from service.core.controllers.peak_search import PeakSearch
+
+DT_S, KAPPA_S, DITHER_HZ = 0.002, 0.02, 3.0
+SCALE = 0.3 / 0.95                       # R/J_w
+
+
+def _search() -> PeakSearch:
+    return PeakSearch(highpass_s=0.1, window_s=0.33, step_fraction=0.6, time_constant_s=0.25)
+
+
+class _FilteredFriction:
+    """y of eq. (8) for a known law: (R/J_w)*F_z*mu(slip) through the filter of eq. (7)."""
+
+    def __init__(self, law: Burckhardt) -> None:
+        self.law, self.y, self.prev = law, 0.0, math.nan
+
+    def __call__(self, slip: float, load_n: float) -> float:
+        now = SCALE * load_n * self.law.mu_and_slope(slip, 0.0)[0]
+        prev = now if math.isnan(self.prev) else self.prev
+        a = math.exp(-DT_S / KAPPA_S)
+        self.y = a * self.y + (1.0 - a) * 0.5 * (now + prev)
+        self.prev = now
+        return self.y
+
+
+def _measured_slope(law: Burckhardt, slip_op: float, load_rate_per_s: float,
+                    slip_rate_per_s: float) -> float:
+    """The search's slope after 3 s of a dithered slip (lagging its reference by 0.6 rad)
+    around ``slip_op``, the load growing at ``load_rate_per_s`` of 20 kN, the slip ramping
+    through ``slip_op`` at 3 s."""
+    friction, search = _FilteredFriction(law), _search()
+    amp = 0.0136
+    for k in range(1500):
+        t = k * DT_S
+        phase = 2.0 * math.pi * DITHER_HZ * t
+        slip = slip_op + slip_rate_per_s * (t - 3.0) + amp * math.sin(phase - 0.6)
+        search.update(slip, friction(slip, 20000.0 * (1.0 + load_rate_per_s * t)), KAPPA_S,
+                      DT_S, amp, phase)
+    assert search.valid
+    return search.slope_per_slip
+
+
+@pytest.mark.parametrize("slip_op", [0.08, 0.17, 0.3])
+def test_measured_slope_is_the_law_s_slope_under_a_growing_load(slip_op: float) -> None:
+    """The load grows 10 %/s (lift falling), in step with time and so with any slow change:
+    the two high-passes and the demodulation leave the law's slope relative to its friction,
+    within 5 % (0.02 /slip at the peak)."""
+    law = Burckhardt(1.2801, 23.99, 0.52)
+    mu, slope = law.mu_and_slope(slip_op, 0.0)
+    assert _measured_slope(law, slip_op, 0.1, 0.0) == pytest.approx(slope / mu, rel=0.05,
+                                                                    abs=0.02)
+
+
+def test_a_ramping_slip_reads_the_slope_a_little_ahead() -> None:
+    """Measured limit: while the slip ramps at 0.02 /s the slope reads as F'' r / omega-like
+    lead, +0.11 /slip at the dry peak, which puts the searched peak about
+    0.11/10.7 = 0.01 above it while the reference climbs; steady, it is 0.01 /slip."""
+    law = Burckhardt(1.2801, 23.99, 0.52)
+    peak = law.peak(0.0)[0]
+    assert abs(_measured_slope(law, peak, 0.0, 0.0)) < 0.02
+    assert 0.05 < _measured_slope(law, peak, 0.0, 0.02) < 0.15
+
+
+@pytest.mark.parametrize("wrong", [0.7, 1.5])
+@pytest.mark.parametrize(("peak_slip", "peak_mu", "falloff"),
+                         [(0.05, 1.3, 0.6), (0.17, 0.5, 0.8), (0.40, 0.9, 0.45)])
+def test_the_search_converges_to_the_true_peak_from_the_initial_slip(
+        peak_slip: float, peak_mu: float, falloff: float, wrong: float) -> None:
+    """A wheel that tracks the estimate (with the dither, a 0.1 s lag) on a surface in no
+    table, from 0.1, with a curvature that is the law's times ``wrong``: within 5 % of the
+    true optimum after 6 s."""
+    c1, c2, c3 = burckhardt_from_peak(peak_slip, peak_mu, falloff)
+    law = Burckhardt(c1, c2, c3)
+    friction, search = _FilteredFriction(law), _search()
+    search.seed(0.1)
+    slip = 0.1
+    for k in range(3000):
+        t = k * DT_S
+        phase = 2.0 * math.pi * DITHER_HZ * t
+        amp = max(0.01, 0.08 * search.estimate)
+        slip += (DT_S / 0.1) * (search.estimate - slip)
+        measured = slip + amp * math.sin(phase)
+        search.update(measured, friction(measured, 20000.0), KAPPA_S, DT_S, amp, phase)
+        mu = law.mu_and_slope(slip, 0.0)[0]
+        curvature = -wrong * c1 * c2 * c2 * math.exp(-c2 * slip) / mu     # wrong x F''/F
+        search.step(curvature, 0.5, 0.02, 0.5, DT_S)
+    assert search.estimate == pytest.approx(peak_slip, rel=0.05)
