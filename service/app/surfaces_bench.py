@@ -89,7 +89,11 @@ def run(quick: bool, count: int | None = None, workers: int | None = None) -> di
         for k, row in enumerate(pool.map(_land, jobs, chunksize=1)):
             rows.append(row)
             if (k + 1) % len(CASES) == 0:
-                print(f"surfaces: {(k + 1) // len(CASES)}/{n}", file=sys.stderr, flush=True)
+                done = rows[-len(CASES):]
+                print(f"surfaces: {(k + 1) // len(CASES)}/{n} surface {row['index']}: "
+                      + " ".join(f"{r['key']} {r['efficiency']:.4f}"
+                                 + (f" lock {r['lock_s']:.3f} s" if r["lock_s"] > 0 else "")
+                                 for r in done), file=sys.stderr, flush=True)
     by_key = {key: [r for r in rows if r["key"] == key] for key, _, _ in CASES}
     per_surface = [{"index": s.index, "peak_slip": s.peak_slip, "peak_mu": s.peak_mu,
                     "falloff_ratio": s.falloff_ratio, "c1": s.c1, "c2": s.c2, "c3": s.c3,
