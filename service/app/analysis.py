@@ -31,13 +31,20 @@ from typing import Any
 import numpy as np
 
 from plant_emulator.oracle import ideal_stop
+from plant_emulator.surfaces import runway_optimal_slip
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ConfigError, ProtocolError
 from service.app.log_import import load_trace
 from service.app.log_trace import LogTrace, Progress, plant_from_summary
 from service.config import DEFAULT_CONFIG
-from service.core.metrics import controller_steps, landing_metrics, reference_position_m
+from service.core.metrics import (
+    LOCK_SLIP,
+    controller_steps,
+    landing_metrics,
+    lock_slip,
+    reference_position_m,
+)
 from service.core.modes import Mode
 from service.core.pipeline import PipelineConfig
 
@@ -110,16 +117,19 @@ def log_metrics(trace: LogTrace) -> dict[str, Any]:
             out["metrics_basis"] += "; current metrics over the whole record (no brake onset)"
         return out
     ideal_m = math.nan
+    lock_threshold = LOCK_SLIP       # a flight: the surface, and so its optimum, is unknown
     plant = trace.plant
     if plant:
-        ideal_m = ideal_stop(plant_from_summary(plant), float(trace.t_s[onset]),
+        params = plant_from_summary(plant)
+        ideal_m = ideal_stop(params, float(trace.t_s[onset]),
                              float(position[onset]), float(speed[onset])).distance_m
+        lock_threshold = lock_slip(runway_optimal_slip(params))
     else:
         unavailable["ideal_stopping_distance_m"] = unavailable["braking_efficiency"] = (
             "no plant in the run record (a flight): the ideal stop needs the runway friction")
     ref = trace.wheels.get("slip_reference", np.full_like(lam, np.nan))
     out.update(landing_metrics(trace.t_s, speed, position, lam, ref, current, trace.mode, onset,
-                               _cutoff_speed_mps(trace), ideal_m))
+                               _cutoff_speed_mps(trace), ideal_m, lock_threshold))
     out["controller_steps"] = controller_steps(trace.mode)
     if not plant:  # landing_metrics writes 0.0 for a log that did not stop; unknown is NaN
         out["braking_efficiency"] = math.nan
