@@ -119,3 +119,48 @@ def test_a_release_longer_than_the_threshold_restarts_the_controller() -> None:
     assert run(0.2, False) == Mode.FAULT
     assert run(0.1, True) == Mode.BRAKING and counting.restarts == 1
     assert counting.steps > 0
+
+
+class _TrackingController:
+    """Returns a fixed current and slip reference; counts its steps."""
+
+    gains: object = None
+
+    def __init__(self, slip_reference: float) -> None:
+        self.slip_reference = slip_reference
+        self.steps = 0
+
+    def step(self, inp: WheelInput, dt_s: float) -> WheelCommand:
+        self.steps += 1
+        return WheelCommand(5.0, self.slip_reference)
+
+    def state(self) -> dict[str, float]:
+        return {}
+
+    def restart(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize(("tracked", "threshold"), [(0.1, 0.35), (0.25, 0.5), (0.44, 0.7)])
+def test_locked_wheel_protection_follows_the_tracked_slip(tracked: float,
+                                                          threshold: float) -> None:
+    """Release above 2 x the slip the controller tracks, within [0.35, 0.7]; 0.35 before it
+    has tracked any. A wheel braked at a 0.44 peak is not released at 0.45 (a constant 0.35
+    would), one past the threshold is, and the controller is not stepped then."""
+    cfg = PipelineConfig.load(DEFAULT_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+    ctrl = _TrackingController(tracked)
+    pipe = BrakePipeline(model, cfg, lambda: ctrl, 1)  # type: ignore[arg-type, return-value]
+    assert pipe.lock_threshold(0) == cfg.lock_protection_slip
+
+    def step(slip_now: float) -> str:
+        omega = 50.0 * (1.0 - slip_now) / model.wheel_radius_m
+        out = pipe.step([WheelSensors(omega, 0.0, 1000.0, 0.0)], 0.0, 0.002, True, 50.0)
+        return "release" if out[0].command.current_a < 0.0 else "brake"
+
+    assert step(0.0) == "brake"                         # spun up: BRAKING, tracked once
+    assert pipe.lock_threshold(0) == pytest.approx(threshold)
+    assert step(threshold - 0.01) == "brake"
+    steps = ctrl.steps
+    assert step(threshold + 0.01) == "release"
+    assert ctrl.steps == steps

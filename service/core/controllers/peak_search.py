@@ -28,9 +28,9 @@ class PeakSearch:
     """The measured-slope search around the slip being tracked; one per wheel."""
 
     __slots__ = ("_c_lc", "_c_ls", "_c_yc", "_c_ys", "_highpass_s", "_lam_f", "_lam_hp1",
-                 "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_started", "_step_fraction",
-                 "_time_constant_s", "_window_s", "_y_hp1", "_y_lp1", "_y_lp2", "_y_mean",
-                 "estimate", "slope_per_slip", "valid")
+                 "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_quiet_s", "_started",
+                 "_step_fraction", "_time_constant_s", "_window_s", "_y_hp1", "_y_lp1",
+                 "_y_lp2", "_y_mean", "estimate", "slope_per_slip", "valid")
 
     def __init__(self, highpass_s: float, window_s: float, step_fraction: float,
                  time_constant_s: float) -> None:
@@ -41,6 +41,7 @@ class PeakSearch:
         self._step_fraction = step_fraction
         self._time_constant_s = time_constant_s
         self._started = False
+        self._quiet_s = 0.0
         self._lam_prev = self._lam_f = self._lam_op = 0.0
         self._lam_lp1 = self._lam_lp2 = self._lam_hp1 = 0.0
         self._y_lp1 = self._y_lp2 = self._y_hp1 = self._y_mean = 0.0
@@ -67,8 +68,9 @@ class PeakSearch:
                dither_amplitude: float, dither_phase_rad: float) -> None:
         """One sample: ``slip`` measured, ``y_radps2`` the filtered friction acceleration of
         eq. (8), ``filter_time_constant_s`` kappa of eq. (7), the dither's amplitude [-] and
-        phase [rad] in the reference. The slope is valid once the slip's component at the
-        dither frequency reaches 0.15 of the dither amplitude."""
+        phase [rad] in the reference. The slope is valid while the slip's component at the
+        dither frequency reaches 0.15 of the dither amplitude, and from one window after the
+        high-passed slip last went beyond 3x the dither amplitude."""
         if not self._started:
             self._started = True
             self._lam_prev = self._lam_f = self._lam_op = slip
@@ -100,9 +102,15 @@ class PeakSearch:
         self._c_yc += k_w * (y_hp * cs - self._c_yc)
         self._y_mean += k_w * (y_radps2 - self._y_mean)
         self._lam_op += k_w * (slip - self._lam_op)
+        # A high-passed slip beyond 3x the dither moved for another reason (a release by the
+        # EMA on its own, a lock): no slope is read until one window after it.
+        if abs(l_hp) > 3.0 * dither_amplitude:
+            self._quiet_s = 0.0
+        self._quiet_s += dt_s
         power = self._c_ls * self._c_ls + self._c_lc * self._c_lc
-        threshold = 0.15 * dither_amplitude
-        self.valid = power >= threshold * threshold and self._y_mean > 0.0
+        low = 0.15 * dither_amplitude
+        self.valid = (power >= low * low and self._y_mean > 0.0
+                      and self._quiet_s >= self._window_s)
         if self.valid:
             self.slope_per_slip = ((self._c_ys * self._c_ls + self._c_yc * self._c_lc)
                                    / power / self._y_mean)
