@@ -21,11 +21,12 @@ from plant_emulator.params import PlantParams
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorFrame, Sensors
+from plant_emulator.surfaces import runway_optimal_slip
 from service.config import DEFAULT_CONFIG
 from service.core import controllers
 from service.core.controllers.base import NominalModel, SlipReference
 from service.core.loop_record import loop_record
-from service.core.metrics import STOP_SPEED_MPS, controller_steps, landing_metrics
+from service.core.metrics import STOP_SPEED_MPS, controller_steps, landing_metrics, lock_slip
 from service.core.pipeline import BrakePipeline, PipelineConfig, WheelOutput, WheelSensors
 
 LoopSink = Callable[[dict[str, Any]], None]
@@ -33,7 +34,9 @@ LoopSink = Callable[[dict[str, Any]], None]
 
 
 def nominal_model(params: PlantParams) -> NominalModel:
-    """What the controller is allowed to know of this plant: everything but the runway."""
+    """What the controller is allowed to know of this plant: everything but the runway. The
+    simulator passes ``Scenario.nominal_plant``, which differs from the plant it integrates by
+    the scenario's ``[model_error]`` factors."""
     a, w, e = params.aircraft, params.wheel, params.ema
     return NominalModel(
         mass_kg=a.mass_kg, braked_wheels=a.braked_wheels, wheel_radius_m=w.radius_m,
@@ -89,7 +92,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     """
     params = scenario.plant
     ref = slip_reference or scenario.slip_reference
-    model = nominal_model(params)
+    model = nominal_model(scenario.nominal_plant)      # [model_error]: the plant differs
     config = PipelineConfig.load(service_config)
     controllers.create(controller, model, ref, gains)  # fail on bad gains before any work
     pipeline = BrakePipeline(model, config, lambda: controllers.create(controller, model, ref,
@@ -195,13 +198,15 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     metrics.update(landing_metrics(
         trace["t_s"], trace["speed_mps"], trace["position_m"], trace["slip"],
         trace["slip_reference"], trace["motor_current_a"], trace["mode"], onset,
-        config.cutoff_speed_mps, ideal.distance_m))
+        config.cutoff_speed_mps, ideal.distance_m, lock_slip(runway_optimal_slip(params))))
     metrics.update({
         "controller_steps": controller_steps(trace["mode"]),
         "wall_time_s": wall,
         "realtime_factor": plant.t_s / wall if wall > 0 else float("inf"),
         "plant": plant_summary(params),
     })
+    if scenario.model_error:
+        metrics["model_error"] = dict(scenario.model_error)
     return SimResult(metrics, trace, plant)
 
 

@@ -20,6 +20,8 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "service": ("service.app.service_bench", "run"),
     "soak": ("service.app.soak_bench", "run"),
     "demo": ("service.app.demo_bench", "run"),
+    "surfaces": ("service.app.surfaces_bench", "run"),
+    "model-error": ("service.app.surfaces_bench", "model_error"),
 }
 
 

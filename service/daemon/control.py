@@ -45,7 +45,9 @@ class BrakeControl:
             checked.sensors, checked.accel_mps2, self.period_s, checked.braking_allowed,
             checked.ground_speed_mps, checked.ground_speed_age_s, checked.usable))
         v_ref = self.pipeline.reference.speed_mps
-        self.check.track_stuck_wheels(outputs, v_ref)
+        pipeline = self.pipeline
+        self.check.track_stuck_wheels(outputs, v_ref, [pipeline.lock_threshold(w)
+                                                       for w in range(len(outputs))])
         self.ema.send_commands(outputs)
         return ControlStep(checked, outputs, v_ref)
 

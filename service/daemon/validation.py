@@ -28,7 +28,7 @@ MAX_WHEEL_SPEED_RADPS = 150.0 / 0.3
 MAX_CLAMP_FORCE_MARGIN = 1.2
 """A clamp force above 1.2 x the stall force is implausible [-]."""
 STUCK_WHEEL_S = 0.5
-"""A braking wheel that reads slip above ``lock_protection_slip`` this long, although
+"""A braking wheel that reads slip above its lock protection's threshold this long, although
 locked-wheel protection has released it, has a stuck or lost speed sensor [s]: a released
 wheel spins up again within 0.4 s even on ice (mu 0.05, 22 kN load)."""
 FROZEN_GROUND_SPEED_SAMPLES = 5
@@ -217,15 +217,17 @@ class InputCheck:
         return _GroundSpeed(None, 0.0, gs_age, False)
 
     def track_stuck_wheels(self, outputs: Sequence[WheelOutput],
-                           reference_speed_mps: float | None) -> None:
+                           reference_speed_mps: float | None,
+                           lock_slips: Sequence[float] | None = None) -> None:
         """Count loops each braking (or already faulted) wheel reads a slip above the lock
-        protection's: locked-wheel protection releases it, so a sensor that keeps reading it
-        is stuck (``STUCK_WHEEL_S``)."""
+        protection's (``lock_slips``, per wheel: ``BrakePipeline.lock_threshold``, which
+        follows the surface; default ``lock_protection_slip``): locked-wheel protection
+        releases it, so a sensor that keeps reading it is stuck (``STUCK_WHEEL_S``)."""
         # Only above the cut-off: below it slip is ill-conditioned and the force hold may
         # legitimately stop the wheel, which must not read as a stuck sensor (it would release
         # the brakes over and over while the aircraft creeps).
         fast = reference_speed_mps is not None and reference_speed_mps > self.cutoff_speed_mps
         for w, out in enumerate(outputs):
-            high = fast and out.mode in (Mode.BRAKING, Mode.FAULT) and \
-                out.slip > self.lock_protection_slip
+            lock_slip = self.lock_protection_slip if lock_slips is None else lock_slips[w]
+            high = fast and out.mode in (Mode.BRAKING, Mode.FAULT) and out.slip > lock_slip
             self._high_slip_loops[w] = self._high_slip_loops[w] + 1 if high else 0

@@ -141,6 +141,15 @@ def test_a_wheel_that_reads_lock_slip_too_long_has_a_stuck_sensor() -> None:
     assert check.check(fresh_inputs(), NOW_S).usable == (True, True)
 
 
+def test_the_stuck_sensor_threshold_is_the_lock_protections_for_the_surface() -> None:
+    """On a surface whose peak lies at 0.4 the protection releases at 0.7, not 0.35: a wheel
+    braked at 0.45 is not a stuck sensor there."""
+    check = InputCheck(CFG, PERIOD_S)
+    for _ in range(round(2 * STUCK_WHEEL_S / PERIOD_S)):
+        check.track_stuck_wheels([_braking(0.45), _braking(0.45)], 40.0, [0.7, 0.35])
+    assert check.check(fresh_inputs(), NOW_S).usable == (True, False)
+
+
 def test_below_the_cutoff_a_stopped_wheel_is_not_stuck() -> None:
     check = InputCheck(CFG, PERIOD_S)
     for _ in range(round(2 * STUCK_WHEEL_S / PERIOD_S)):
