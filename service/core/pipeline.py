@@ -16,6 +16,12 @@ Modes per wheel (SAE AIR1739 features in brackets):
   re-enters through ``SPIN_UP`` once the inputs are good again [fault detection]; after more
   than ``restart_after_release_s`` out of ``BRAKING`` its controller restarts (``restart``).
 
+Slip is measured against each wheel's rolling radius as calibrated in ``STANDBY``
+(``radius_ratio``): while the wheel rolls free above ``cutoff_speed_mps`` before the brake is
+allowed, ``v_ref / (R_nom*omega)`` averaged over at least ``radius_calibration_s`` is the ratio
+of its true rolling radius to the nominal one (a worn or under-inflated tyre), and every slip
+and every wheel speed the controller sees is scaled by it (``docs/derivation.md`` section 6).
+
 In ``BRAKING``, a wheel whose slip exceeds its lock threshold (``lock_threshold``: twice the
 slip the controller tracks, within [``lock_protection_slip``, ``lock_protection_slip_max``]) is
 released for that loop, whatever the controller asks, and the controller is not stepped
@@ -65,14 +71,22 @@ class PipelineConfig:
     lock_protection_slip: float
     """Locked-wheel protection releases a braking wheel above this slip at least [-]: the
     threshold before the controller has tracked a reference, and its floor."""
-    lock_protection_ratio: float
-    """... and above this multiple of the slip reference the controller tracked last [-], so
-    that the protection follows the estimated optimum of the surface ..."""
-    lock_protection_slip_max: float
-    """... up to this slip [-]."""
     restart_after_release_s: float
     """A wheel that was out of BRAKING longer than this re-enters with its controller
     restarted (``WheelController.restart``): its pads are open by then [s]."""
+    lock_protection_ratio: float = 0.0
+    """... and above this multiple of the slip reference the controller tracked last [-], so
+    that the protection follows the estimated optimum of the surface (optional; 0, a file
+    without the key: the fixed ``lock_protection_slip``) ..."""
+    lock_protection_slip_max: float = 1.0
+    """... up to this slip [-] (optional; 1 without the key)."""
+    radius_calibration_s: float = 0.0
+    """Free rolling before the brake is allowed needed to calibrate a wheel's rolling radius
+    against the reference speed [s] (optional; 0, a file without the key: no calibration,
+    slip from the nominal radius)."""
+    radius_error_max: float = 0.1
+    """A calibration sample counts only while ``|R_nom*omega/v_ref - 1|`` is below this (the
+    wheel rolls free), and a calibrated ratio further than this from 1 is not used [-]."""
 
     @classmethod
     def load(cls, path: Path) -> PipelineConfig:
@@ -212,6 +226,13 @@ class BrakePipeline:
         """How long wheel w has been out of BRAKING and LOW_SPEED [s]."""
         self._tracked_slip = [float("nan")] * n_wheels
         """The slip reference wheel w's controller returned last [-] (NaN: none yet)."""
+        self.radius_ratio = [1.0] * n_wheels
+        """Wheel w's calibrated rolling radius over the nominal one [-] (1 until calibrated)."""
+        self._free_roll_s = [0.0] * n_wheels
+        self._free_roll_speed_m = [0.0] * n_wheels
+        """Integral of v_ref over wheel w's free-rolling samples [m] ..."""
+        self._free_roll_wheel_m = [0.0] * n_wheels
+        """... and of R_nom*omega over the same samples [m]."""
 
     def set_gains(self, gains: object) -> None:
         """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
@@ -232,16 +253,21 @@ class BrakePipeline:
         ref_mps = v_ref if v_ref is not None else float("nan")
         for w, sensors in enumerate(wheels):
             mode = self.modes[w]
-            lam = float("nan")
-            if v_ref is not None and v_ref > 0.0:
-                lam = slip(v_ref, sensors.wheel_speed_radps, model.wheel_radius_m)
             if wheel_ok is not None and not wheel_ok[w]:
                 mode = Mode.FAULT
             elif not brake_allowed or v_ref is None:
                 mode = Mode.STANDBY
+                if v_ref is not None and cfg.radius_calibration_s > 0.0:
+                    self._calibrate_radius(w, v_ref, sensors.wheel_speed_radps, dt_s)
             elif mode in (Mode.STANDBY, Mode.FAULT):
                 mode = Mode.SPIN_UP
-            if mode == Mode.SPIN_UP and (model.wheel_radius_m * sensors.wheel_speed_radps
+            # The wheel speed as the nominal radius would turn at the calibrated one's surface
+            # speed: the controller's slip (eq. 2) is then the true rolling radius's.
+            wheel_radps = sensors.wheel_speed_radps * self.radius_ratio[w]
+            lam = float("nan")
+            if v_ref is not None and v_ref > 0.0:
+                lam = slip(v_ref, wheel_radps, model.wheel_radius_m)
+            if mode == Mode.SPIN_UP and (model.wheel_radius_m * wheel_radps
                                     >= cfg.spin_up_ratio * ref_mps):
                 mode = Mode.BRAKING
                 if self._released_s[w] > cfg.restart_after_release_s and self._stepped[w]:
@@ -263,7 +289,7 @@ class BrakePipeline:
                 self._stepped[w] = True
                 cmd = self.controllers[w].step(WheelInput(
                     aircraft_speed_mps=ref_mps, aircraft_accel_mps2=accel_mps2,
-                    wheel_speed_radps=sensors.wheel_speed_radps,
+                    wheel_speed_radps=wheel_radps,
                     motor_current_a=sensors.motor_current_a,
                     clamp_force_n=sensors.clamp_force_n,
                     motor_speed_radps=sensors.motor_speed_radps), dt_s)
@@ -277,6 +303,25 @@ class BrakePipeline:
             self.modes[w] = mode
             out.append(WheelOutput(mode, lam, cmd))
         return out
+
+    def _calibrate_radius(self, w: int, v_ref_mps: float, wheel_speed_radps: float,
+                          dt_s: float) -> None:
+        """One STANDBY loop of wheel ``w``'s rolling-radius calibration: a free-rolling sample
+        adds to both integrals, and once ``radius_calibration_s`` of them are in, their ratio
+        (a ratio of sums: the encoder's quantisation and the reference's noise average out)
+        is ``radius_ratio[w]`` if it lies within ``radius_error_max`` of 1."""
+        cfg = self.config
+        if v_ref_mps <= cfg.cutoff_speed_mps:
+            return
+        wheel_mps = self.model.wheel_radius_m * wheel_speed_radps
+        if abs(wheel_mps / v_ref_mps - 1.0) >= cfg.radius_error_max:
+            return  # not rolling free: in the air, spinning up, or a sensor fault
+        self._free_roll_s[w] += dt_s
+        self._free_roll_speed_m[w] += v_ref_mps * dt_s
+        self._free_roll_wheel_m[w] += wheel_mps * dt_s
+        if self._free_roll_s[w] >= cfg.radius_calibration_s:
+            ratio = self._free_roll_speed_m[w] / self._free_roll_wheel_m[w]
+            self.radius_ratio[w] = ratio if abs(ratio - 1.0) < cfg.radius_error_max else 1.0
 
     def lock_threshold(self, wheel: int) -> float:
         """Slip above which locked-wheel protection releases ``wheel`` [-]:

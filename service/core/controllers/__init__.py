@@ -1,8 +1,10 @@
 """Controller registry: a name maps to ``(module, class)``, imported lazily (python-can style).
 
 Every controller class has a frozen ``Gains`` dataclass whose fields have no defaults: the
-values live once, in ``configs/controllers.toml``, one table per controller name. Every
-numeric gain is finite and >= 0; those a class names in ``POSITIVE_GAINS`` (time constants it
+values live once, in ``configs/controllers.toml``, one table per controller name. A user's
+gains file (``[controller] gains_file``) may leave gains out, which take the shipped values: a
+file written for an older version still loads (``RETIRED_GAINS``). Every numeric gain is
+finite and >= 0; those a class names in ``POSITIVE_GAINS`` (time constants it
 divides by) are > 0.
 """
 
@@ -11,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import typing
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +34,16 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
 """Name -> (module relative to this package, class)."""
 
 DEFAULT_GAINS_FILE = config_file("controllers.toml")
+
+RETIRED_GAINS = {
+    "bank_c1": "the candidates are a log-spaced grid in c2, bank_c2_min..bank_c2_max, "
+               "bank_size; docs/derivation.md section 6",
+    "bank_c2": "replaced by bank_c2_min, bank_c2_max and bank_size",
+    "falloff_ratio_min": "the projection bounds each candidate's optimum: peak_slip_min",
+    "falloff_ratio_max": "the projection bounds each candidate's optimum: peak_slip_max",
+}
+"""Gains an older ``controllers.toml`` may name and this version no longer reads, with what
+replaced them: a user's gains file that names one still loads, with a warning."""
 
 
 def names() -> list[str]:
@@ -63,9 +76,18 @@ def load_gains(name: str, overrides: Mapping[str, Any] | None = None,
     checked = {key: typed_value(hints[key], value, f"controller {name!r}: gain {key}=",
                                 bounds.get(key, Bound.NON_NEGATIVE))
                for key, value in (overrides or {}).items()}
-    values = {**table(read_toml(gains_file, "gains file"), name, f"gains file {gains_file}"),
-              **checked}
-    return build(cls.Gains, values, f"gains file {gains_file} [{name}]", bounds)
+    where = f"gains file {gains_file}"
+    given = table(read_toml(gains_file, "gains file"), name, where)
+    for key in sorted(set(given) & set(RETIRED_GAINS)):
+        warnings.warn(f"{where} [{name}] {key}: no longer used ({RETIRED_GAINS[key]}); "
+                      f"ignored", UserWarning, stacklevel=2)
+        del given[key]
+    if gains_file != DEFAULT_GAINS_FILE:
+        # A gain added after the user's file was written takes the shipped value.
+        shipped = table(read_toml(DEFAULT_GAINS_FILE, "gains file"), name,
+                        f"gains file {DEFAULT_GAINS_FILE}")
+        given = {**{k: v for k, v in shipped.items() if k in hints}, **given}
+    return build(cls.Gains, {**given, **checked}, f"{where} [{name}]", bounds)
 
 
 def create(name: str, model: NominalModel, slip_reference: SlipReference,
