@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import random
+import tomllib
 
 import pytest
 
@@ -188,3 +189,63 @@ def test_locked_wheel_protection_follows_the_tracked_slip(tracked: float,
     steps = ctrl.steps
     assert step(threshold + 0.01) == "release"
     assert ctrl.steps == steps
+
+
+def _free_roll(pipe: BrakePipeline, radius_true_m: float, seconds: float,
+               brake_allowed: bool = False, v_mps: float = 50.0) -> None:
+    """Wheel 0 rolling free on a radius of ``radius_true_m``, its encoder quantised as the
+    plant's (4096 counts a revolution, read every 2 ms), ground speed at 10 Hz."""
+    rng = random.Random(4)
+    counts = 0.0
+    for k in range(round(seconds / 0.002)):
+        revs = v_mps * 0.002 / (2.0 * 3.141592653589793 * radius_true_m) * 4096.0
+        counts_before = int(counts)
+        counts += revs
+        omega = (int(counts) - counts_before) / 4096.0 * 2.0 * 3.141592653589793 / 0.002
+        gs = v_mps + rng.gauss(0.0, 0.05) if k % 50 == 0 else None
+        pipe.step([WheelSensors(omega, 0.0, 0.0, 0.0)], 0.0, 0.002, brake_allowed, gs)
+
+
+@pytest.mark.parametrize("factor", [0.97, 1.0, 1.03])
+def test_the_rolling_radius_is_calibrated_against_the_true_one(factor: float) -> None:
+    """The plant's tyre is ``factor`` x the nominal radius: 0.2 s of free rolling before the
+    brake onset gives that factor to 0.1 % (the encoder's quantisation averaged), and the
+    slip the pipeline measures is then the true rolling radius's."""
+    cfg = PipelineConfig.load(DEFAULT_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+    pipe = BrakePipeline(model, cfg, lambda: _TrackingController(0.1), 1)  # type: ignore[arg-type, return-value]
+    _free_roll(pipe, factor * model.wheel_radius_m, cfg.radius_calibration_s / 2)
+    assert pipe.radius_ratio == [1.0]                  # not yet: too little free rolling
+    _free_roll(pipe, factor * model.wheel_radius_m, cfg.radius_calibration_s)
+    assert pipe.radius_ratio[0] == pytest.approx(factor, abs=1e-3)
+    omega = 50.0 * (1.0 - 0.1) / (factor * model.wheel_radius_m)
+    out = pipe.step([WheelSensors(omega, 0.0, 0.0, 0.0)], 0.0, 0.002, True)
+    assert out[0].slip == pytest.approx(0.1, abs=2e-3)
+
+
+def test_no_radius_calibration_while_braking_or_beyond_the_bound_or_without_the_key() -> None:
+    cfg = PipelineConfig.load(DEFAULT_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+
+    def ratio(config: PipelineConfig, factor: float, brake_allowed: bool) -> float:
+        pipe = BrakePipeline(model, config, lambda: _TrackingController(0.1), 1)  # type: ignore[arg-type, return-value]
+        _free_roll(pipe, factor * model.wheel_radius_m, 1.0, brake_allowed)
+        return pipe.radius_ratio[0]
+
+    assert ratio(cfg, 1.03, brake_allowed=True) == 1.0            # only in STANDBY
+    assert ratio(cfg, 1.0 + 1.2 * cfg.radius_error_max, False) == 1.0  # a fault, not a tyre
+    without = {k: v for k, v in tomllib.loads(DEFAULT_CONFIG.read_text())["pipeline"].items()
+               if not k.startswith("radius_")}
+    assert ratio(PipelineConfig.from_table(without, DEFAULT_CONFIG), 1.03, False) == 1.0
+
+
+def test_a_pipeline_table_without_the_later_keys_keeps_the_fixed_lock_protection() -> None:
+    table = {k: v for k, v in tomllib.loads(DEFAULT_CONFIG.read_text())["pipeline"].items()
+             if k not in ("lock_protection_ratio", "lock_protection_slip_max",
+                          "radius_calibration_s", "radius_error_max")}
+    cfg = PipelineConfig.from_table(table, DEFAULT_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+    pipe = BrakePipeline(model, cfg, lambda: _TrackingController(0.3), 1)  # type: ignore[arg-type, return-value]
+    omega = 50.0 / model.wheel_radius_m
+    pipe.step([WheelSensors(omega, 0.0, 1000.0, 0.0)], 0.0, 0.002, True, 50.0)
+    assert pipe.lock_threshold(0) == cfg.lock_protection_slip == 0.35
