@@ -13,9 +13,10 @@ import pytest
 from plant_emulator.friction import SURFACES
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
-from plant_emulator.sim import SimResult, simulate
+from plant_emulator.sim import SimResult, nominal_model, simulate
 from plant_emulator.surfaces import runway_optimal_slip
-from service.core.controllers.base import SlipReference
+from service.core import controllers
+from service.core.controllers.base import SlipReference, WheelInput
 from service.core.modes import Mode
 
 AUTO = SlipReference.parse("auto")
@@ -235,3 +236,25 @@ def test_a_surface_in_no_table_brakes_within_002_of_its_fixed_true_optimum() -> 
     fixed = simulate(sc, "adaptive-optimal", SlipReference("fixed", truth)).metrics
     assert auto["braking_efficiency"] >= fixed["braking_efficiency"] - 0.02, (auto, fixed)
     assert auto["wheel_lock_time_s"] == 0.0
+
+
+def test_the_low_speed_hold_lowers_its_force_once_per_deep_slip_excursion() -> None:
+    """Below ``hold_speed_mps`` a deep slip releases fully until the slip is back and lowers
+    the held force by 10 %: once per excursion, however many loops it lasts."""
+    model = nominal_model(load_scenario("dry").plant)
+    ctrl = controllers.create("adaptive-optimal", model, SlipReference.parse("fixed:0.1"))
+    hold_speed = controllers.load_gains("adaptive-optimal").hold_speed_mps
+
+    def step(speed_mps: float, slip_now: float) -> float:
+        omega = speed_mps * (1.0 - slip_now) / model.wheel_radius_m
+        return ctrl.step(WheelInput(speed_mps, -8.0, omega, 10.0, 20000.0, 0.0), 0.002).current_a
+
+    for _ in range(500):
+        step(hold_speed + 8.0, 0.1)
+    step(hold_speed - 1.0, 0.1)
+    held = ctrl.state()["hold_force_n"]
+    assert 0.9 * 20000.0 < held < 20000.0
+    for excursion in (1, 2):
+        assert all(step(hold_speed - 1.0, 0.6) == -model.current_limit_a for _ in range(10))
+        assert ctrl.state()["hold_force_n"] == pytest.approx(held * 0.9 ** excursion)
+        assert step(hold_speed - 1.0, 0.1) > -model.current_limit_a

@@ -28,6 +28,10 @@ from service.core.controllers.estimator import EstimatorGains, SurfaceBank, log_
 from service.core.controllers.peak_search import PeakSearch
 
 _GRAVITY_MPS2 = 9.80665
+_TORQUE_LIMIT_FRACTION = 0.9
+"""A clamp force above this fraction of the EMA's stall force, with the command at the current
+limit, is the brake at its torque limit: the dither (8 % of the slip, a few % of the force)
+cannot be followed upwards there."""
 
 
 def _parse_floats(text: str, what: str) -> tuple[float, ...]:
@@ -300,10 +304,14 @@ class AdaptiveOptimalController:
         self._u_o = 0.0
         self._u = 0.0
         self._saturated = 0.0
+        self._saturated_high = False
+        """Whether the last command was at the brake's torque limit (the search holds)."""
         self._deep_releases = 0
         self._slip_lp = 0.0
         self._force_avg_n = 0.0
         self._holding = False
+        self._hold_deep = False
+        """Whether the hold is in a deep-slip release (``_hold``)."""
         self._hold_force_n = 0.0
         self._psi_d_e2 = (0.0, 0.0)         # Gamma-term state of eq. (24)
         self._psi_d_prev = (0.0, 0.0)
@@ -378,7 +386,8 @@ class AdaptiveOptimalController:
         ex = math.exp(-c2 * lam)
         force = t1 * (1.0 - ex) - bank.theta2[j] * lam
         curvature = -t1 * c2 * c2 * ex / force if force > 0.0 else 0.0
-        return search.step(curvature, model_slip, g.peak_slip_min, g.peak_slip_max, dt_s)
+        return search.step(curvature, model_slip, g.peak_slip_min, g.peak_slip_max, dt_s,
+                           may_rise=not self._saturated_high)
 
     def _select(self) -> int:
         """Best-fitting candidate; its residual must be below ``switch_residual_ratio`` of the
@@ -503,6 +512,9 @@ class AdaptiveOptimalController:
         self._mu1, self._mu2 = mu1, mu2
         self._alpha2, self._u_o, self._u = alpha2, u_o, u
         self._saturated = 1.0 if (high or low) else 0.0
+        # At the current limit with the clamp force near the EMA's stall force, the brake has
+        # no torque left for the dither's upper half: the search may not rise (``PeakSearch``).
+        self._saturated_high = high and x2 >= _TORQUE_LIMIT_FRACTION * m.stall_clamp_force_n
         self._lam_out = lam_d
         return WheelCommand(current_a=u, slip_reference=lam_d)
 
@@ -512,18 +524,26 @@ class AdaptiveOptimalController:
         quantum of the encoder (0.23/v at 4096 counts and 500 Hz) is as large as the margin
         to the peak, and the slip loop would chatter. Equilibrium slip at a constant force does
         not depend on v, so holding a fraction of the force the loop needed keeps the wheel on
-        the stable side; a slip beyond the deep-slip limit lowers the held force by 10 %."""
+        the stable side. A slip beyond the deep-slip limit releases fully until it is back, as
+        in the slip loop, and lowers the held force by 10 % once per excursion: the held force
+        was above what the surface gives there. (Lowered every loop instead, a 20 ms excursion
+        on a steep surface took the held force to 0.35 of the peak's for the rest of the stop.)"""
         g, m = self._g, self._m
         if not self._holding:
             self._holding = True
             self._hold_force_n = g.hold_force_fraction * self._force_avg_n
+        limit = m.current_limit_a
         if slip - self._lam_out > max(g.deep_slip_error, g.deep_slip_fraction * self._lam_out):
-            self._hold_force_n *= 0.9
+            if not self._hold_deep:
+                self._hold_force_n *= 0.9
+            self._hold_deep = True
             self._deep_releases += 1
+            self._u = u = -limit
+            return WheelCommand(current_a=u, slip_reference=self._lam_out)
+        self._hold_deep = False
         u = (self._k4_model * self._hold_force_n / self._k3_model
              + g.hold_force_gain_apn * (self._hold_force_n - force_n)
              - g.hold_damping_asprad * motor_speed_radps)
-        limit = m.current_limit_a
         self._u = u = min(limit, max(-limit, u))
         return WheelCommand(current_a=u, slip_reference=self._lam_out)
 

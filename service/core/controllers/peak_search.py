@@ -116,7 +116,7 @@ class PeakSearch:
                                    / power / self._y_mean)
 
     def step(self, curvature_per_slip2: float, model_slip: float, slip_min: float,
-             slip_max: float, dt_s: float) -> float:
+             slip_max: float, dt_s: float, may_rise: bool = True) -> float:
         """Move the estimate towards the Newton step ``slip_op - s/curvature`` [-], with
         ``curvature_per_slip2`` the model's F''/F at the operating point [1/slip^2] (< 0); the
         estimate stays put while the slope is not valid or the curvature is not negative.
@@ -125,7 +125,11 @@ class PeakSearch:
         ``model_slip`` above the estimate, the estimate goes at once to the lower of the two:
         from below the peak of a Burckhardt curve the Newton step undershoots (its curvature
         falls towards the peak), and the model caps it. Everywhere else it follows the step
-        with ``time_constant_s``."""
+        with ``time_constant_s``.
+
+        ``may_rise`` False (the brake is at its current limit): the estimate does not rise. The
+        slip then follows the brake's torque limit, not the dither, and a reference above it is
+        one the brake cannot reach."""
         if math.isnan(self.estimate) or not self.valid or curvature_per_slip2 >= 0.0:
             return self.estimate
         op = self._lam_op
@@ -138,7 +142,9 @@ class PeakSearch:
             target = max(target, self.estimate)
         else:
             target = min(target, self.estimate)
-        if self.slope_per_slip > 0.0 and min(target, model_slip) > self.estimate:
+        if not may_rise:
+            target = min(target, self.estimate)
+        if may_rise and self.slope_per_slip > 0.0 and min(target, model_slip) > self.estimate:
             self.estimate = min(target, model_slip)
         else:
             self.estimate += (1.0 - math.exp(-dt_s / self._time_constant_s)) * (
