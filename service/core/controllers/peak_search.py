@@ -127,6 +127,11 @@ class PeakSearch:
         falls towards the peak), and the model caps it. Everywhere else it follows the step
         with ``time_constant_s``.
 
+        Once the model is trusted (``model_slip`` > 0), the estimate does not rise above the
+        model's optimum: a slope read while the reference climbs (or while the load grows as
+        lift dumps) reads ahead, and without the cap that positive feedback took a dry wheel's
+        estimate from 0.1 to 0.40 against a 0.17 peak after a fault re-entry.
+
         ``may_rise`` False (the brake is at its current limit): the estimate does not rise. The
         slip then follows the brake's torque limit, not the dither, and a reference above it is
         one the brake cannot reach."""
@@ -144,6 +149,8 @@ class PeakSearch:
             target = min(target, self.estimate)
         if not may_rise:
             target = min(target, self.estimate)
+        if model_slip > 0.0 and target > self.estimate:
+            target = min(target, max(model_slip, self.estimate))
         if may_rise and self.slope_per_slip > 0.0 and min(target, model_slip) > self.estimate:
             self.estimate = min(target, model_slip)
         else:
