@@ -30,13 +30,18 @@ def dry_runs() -> dict[str, SimResult]:
 
 
 def _optimum_error(result: SimResult) -> tuple[np.ndarray, np.ndarray]:
-    """|estimated optimal slip - the plant's true one| and whether the projection touched,
-    while the slip loop runs (BRAKING, above the hold speed), both wheels."""
+    """|estimated optimal slip - the plant's true one| and whether a bound set it: the
+    projection touched the selected candidate while the reported optimum was that
+    candidate's model optimum (a bounded model is no cap, so otherwise the bound only changes
+    the search's rate), while the slip loop runs (BRAKING, above the hold speed), both
+    wheels."""
     tr = result.trace
     truth = runway_optimal_slip(result.plant.params)
     active = (tr["mode"] == Mode.BRAKING) & (tr["speed_mps"] > HOLD_SPEED_MPS)[:, None]
-    return (np.abs(tr["state.optimal_slip"][active] - truth),
-            tr["state.projection_active"][active] > 0.0)
+    reported = tr["state.optimal_slip"][active]
+    from_model = np.abs(reported - tr["state.model_optimal_slip"][active]) < 1e-9
+    return (np.abs(reported - truth),
+            (tr["state.projection_active"][active] > 0.0) & from_model)
 
 
 @pytest.mark.parametrize(("scenario", "tolerance"), [
@@ -224,7 +229,7 @@ def test_optimal_slip_follows_a_runway_change_wet_to_dry() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="target not met: auto 0.932 against 0.989 at fixed:0.35 "
+@pytest.mark.xfail(strict=True, reason="target not met: auto 0.928 against 0.989 at fixed:0.35 "
                    "(seed 0); the search climbs from 0.1 to the 0.35 peak too slowly")
 def test_a_surface_in_no_table_brakes_within_002_of_its_fixed_true_optimum() -> None:
     """loose-gravel (peak 0.35, in no table, above the fixed 0.35 lock protection a constant

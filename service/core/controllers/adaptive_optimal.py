@@ -380,7 +380,7 @@ class AdaptiveOptimalController:
         bank, g = self._bank, self._g
         search = self._search
         search.seed(g.slip_initial)
-        model_slip = bank.optimal_slip(j) if self._trusted else 0.0
+        model_slip = bank.optimal_slip(j) if self._trusted and not bank.on_bound[j] else 0.0
         lam = self._lam_d
         t1, c2 = bank.theta1[j], bank.c2(j)
         ex = math.exp(-c2 * lam)
