@@ -1,8 +1,8 @@
 """The ideal stop: the independent yardstick for braking efficiency.
 
-Same aircraft, load, lift, drag, rolling resistance and brake onset as the run being judged, but
-every braked wheel develops the peak available friction at every instant (at the runway patch
-under it and the current speed) and there are no actuator limits. Efficiency =
+Same aircraft, load, lift, drag (in the same wind), rolling resistance and brake onset as the
+run being judged, but every braked wheel develops the peak available friction at every instant
+(at the runway patch under it and the current speed) and there are no actuator limits. Efficiency =
 ideal distance / actual distance, so it can never exceed 1 (up to integration error).
 """
 
@@ -29,13 +29,15 @@ def ideal_stop(params: PlantParams, t0_s: float, position0_m: float, speed0_mps:
     ac = params.aircraft
     tracks = [RunwayTrack(p) for p in params.runway.patches_by_wheel]
     per_wheel = ac.braked_load_fraction / ac.braked_wheels
+    headwind = params.headwind_mps
 
     def decel(t: float, x: float, v: float) -> float:
         v = max(v, 0.0)
-        normal = max(ac.mass_kg * GRAVITY_MPS2 - ac.lift_n(v, t), 0.0)
+        airspeed = v + headwind
+        normal = max(ac.mass_kg * GRAVITY_MPS2 - ac.lift_n(airspeed, t), 0.0)
         friction = sum(tr.law_at(x).peak(v)[1] for tr in tracks) * normal * per_wheel
         rolling = ac.rolling_resistance * normal * (1.0 - ac.braked_load_fraction)
-        return (friction + ac.drag_n(v) + rolling) / ac.mass_kg
+        return (friction + ac.drag_n(airspeed) + rolling) / ac.mass_kg
 
     t, x, v = t0_s, position0_m, speed0_mps
     if v <= STOP_SPEED_MPS:

@@ -49,16 +49,18 @@ class AircraftParams:
     """Rolling-resistance coefficient of the unbraked wheels [-] (about 0.02 on asphalt)."""
 
     def lift_n(self, speed_mps: float, t_s: float) -> float:
-        """Aerodynamic lift [N] at ground speed ``speed_mps`` (no wind), ``t_s`` after touchdown."""
+        """Aerodynamic lift [N] at airspeed ``speed_mps`` (ground speed plus headwind),
+        ``t_s`` after touchdown."""
         cl = self.lift_coefficient
         if t_s >= self.lift_dumper_delay_s:
             cl = self.lift_coefficient_dumped
         return 0.5 * self.air_density_kgpm3 * self.wing_area_m2 * cl * speed_mps * speed_mps
 
     def drag_n(self, speed_mps: float) -> float:
-        """Aerodynamic drag [N]."""
+        """Aerodynamic drag [N] at airspeed ``speed_mps``, against the aircraft's motion
+        through the air (negative, a push, when a tailwind outruns it)."""
         return (0.5 * self.air_density_kgpm3 * self.wing_area_m2 * self.drag_coefficient
-                * speed_mps * speed_mps)
+                * speed_mps * abs(speed_mps))
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +214,10 @@ class PlantParams:
     disturbance: DisturbanceParams
     plant_rate_hz: float
     """Fixed integration rate of the plant [Hz]; the controller rate must divide it."""
+    headwind_mps: float = 0.0
+    """Steady wind along the runway [m/s], positive against the landing direction (a
+    headwind), negative a tailwind: lift and drag act on airspeed = ground speed + headwind.
+    The scenario's optional top-level ``headwind_mps`` key; 0, the default, is still air."""
 
     def static_load_per_braked_wheel_n(self) -> float:
         """Vertical load on each braked wheel with no lift [N]."""

@@ -6,7 +6,7 @@ CPython's float arithmetic beats numpy's per-call overhead by far at this size.
 
 Equations (derived in ``docs/plant.md`` section 1; the paper's eq. (1) is the slip form):
 
-    m v'           = -sum_w mu_w F_z - D(v) - F_roll                 aircraft
+    m v'           = -sum_w mu_w F_z - D(v + v_w) - F_roll           aircraft, headwind v_w
     J_w omega_w'   = mu_w F_z R - K_b P_A sgn(omega) - B_w omega      wheel w
     J omega_m'     = K_T i - B_v omega_m - a P_A / eta + J D2(t)      EMA motor, a = L0/(2 pi N_g)
     theta_m'       = omega_m,   P_A = max(0, c_b (a theta_m - clearance) + D1 integral)
@@ -93,6 +93,7 @@ class Plant:
         self._lift_n_per_v2 = a.lift_n(1.0, -math.inf)          # lift dumpers retracted
         self._lift_dumped_n_per_v2 = a.lift_n(1.0, math.inf)    # deployed
         self._lift_dumper_delay_s = a.lift_dumper_delay_s
+        self._headwind_mps = params.headwind_mps
         self._radius_m = w.radius_m
         self._wheel_inertia_kgm2 = w.inertia_kgm2
         self._axle_friction_nmps = w.axle_friction_nmps
@@ -137,10 +138,12 @@ class Plant:
         return (v - self.params.wheel.radius_m * omega) / max(v, SLIP_SPEED_FLOOR_MPS)
 
     def _lift_n(self, speed_mps: float, t_s: float) -> float:
-        """``AircraftParams.lift_n`` from the coefficients taken in ``__init__`` [N]."""
+        """``AircraftParams.lift_n`` at ground speed ``speed_mps`` plus the headwind, from the
+        coefficients taken in ``__init__`` [N]."""
         k = self._lift_dumped_n_per_v2 if t_s >= self._lift_dumper_delay_s \
             else self._lift_n_per_v2
-        return k * speed_mps * speed_mps
+        airspeed = speed_mps + self._headwind_mps
+        return k * airspeed * airspeed
 
     def _load_n(self) -> float:
         weight = self._mass_kg * GRAVITY_MPS2 - self._lift_n(self.speed_mps, self.t_s)
@@ -185,7 +188,8 @@ class Plant:
         r, jw, bw = self._radius_m, self._wheel_inertia_kgm2, self._axle_friction_nmps
         kb = self._kb
         load = self.load_per_wheel_n
-        drag = self._drag_n_per_v2 * v * v
+        airspeed = v + self._headwind_mps
+        drag = self._drag_n_per_v2 * airspeed * abs(airspeed)
         unbraked_load = max(self._mass_kg * GRAVITY_MPS2 - self._lift_n(v, self.t_s), 0.0) * (
             1.0 - self._braked_load_fraction)
         rolling = self._rolling_resistance * unbraked_load if v > 0.0 else 0.0

@@ -8,6 +8,9 @@ runway as patches along distance, the controller rate and the default slip refer
 (speed dependence), optional ``wheels = [0, 1]`` (default: every braked wheel; this is how a
 mu-split is written). An extending file's ``runway`` replaces the base's; tables merge.
 
+``headwind_mps`` (optional, top level): steady wind along the runway [m/s], negative a tailwind
+(``PlantParams.headwind_mps``; default 0, still air).
+
 ``[model_error]`` (optional): factors by which the plant differs from what the controller is
 told, one key per nominal parameter (``MODEL_ERROR_KEYS``), each optional with factor 1. The
 plant (``Scenario.plant``) takes the value times the factor; the controller's nominal model
@@ -17,6 +20,7 @@ plant (``Scenario.plant``) takes the value times the factor; the controller's no
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -151,16 +155,32 @@ def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
     return Runway(tuple(tuple(sorted(p, key=lambda q: q.start_m)) for p in per_wheel))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a scenario by name (``configs/scenarios/NAME.toml``) or by path."""
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a scenario given by name (``configs/scenarios/NAME.toml``) or by path."""
     path = Path(name_or_path)
     if path.suffix != ".toml":
         path = SCENARIO_DIR / f"{name_or_path}.toml"
         if not path.exists():
             raise ConfigError(f"unknown scenario {name_or_path!r}; available: "
                               f"{', '.join(available())} (or give a path to a .toml file)")
-    data = _read(path)
-    where = f"scenario {path.name}"
+    return path
+
+
+def read_scenario_table(name_or_path: str | Path) -> dict[str, Any]:
+    """The scenario's TOML as one table, its ``extends`` chain merged in: written back as a
+    file without ``extends``, it loads as the same scenario."""
+    return _read(scenario_path(name_or_path))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by name (``configs/scenarios/NAME.toml``) or by path."""
+    path = scenario_path(name_or_path)
+    return scenario_from_table(_read(path), f"scenario {path.name}", path.stem)
+
+
+def scenario_from_table(data: dict[str, Any], where: str, default_name: str) -> Scenario:
+    """The scenario of a merged table (``read_scenario_table``); ``where`` names it in errors,
+    ``default_name`` is its name when the table has no ``name``."""
     initial = dict(table(data, "initial", where))
     if initial.get("wheel_slip") == "rest":
         initial["wheel_slip"] = None
@@ -183,7 +203,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         initial=_build(InitialConditions, initial, f"{where} [initial]"),
         disturbance=section(DisturbanceParams, "disturbance"),
         plant_rate_hz=rate_or_time("plant_rate_hz"),
+        headwind_mps=float(typed_value(float, data.get("headwind_mps", 0.0),
+                                       f"{where}: headwind_mps = ", None)),
     )
+    if not math.isfinite(plant.headwind_mps):
+        raise ConfigError(f"{where}: headwind_mps = {plant.headwind_mps!r} must be finite")
     errors = _model_error(data.get("model_error", {}), where)
     nominal = plant
     if errors:
@@ -192,7 +216,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if "slip_reference" not in data:
         raise ConfigError(f"{where}: missing 'slip_reference'")
     scenario = Scenario(
-        name=str(data.get("name", path.stem)),
+        name=str(data.get("name", default_name)),
         description=str(data.get("description", "")),
         plant=plant,
         controller_rate_hz=rate,

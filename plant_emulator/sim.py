@@ -67,6 +67,7 @@ def plant_summary(params: PlantParams) -> dict[str, Any]:
                      "coefficients": list(p.coefficients)} for p in patches]
                    for patches in params.runway.patches_by_wheel],
         "plant_rate_hz": params.plant_rate_hz,
+        "headwind_mps": params.headwind_mps,
     }
 
 

@@ -408,7 +408,8 @@ def plant_from_summary(summary: dict[str, Any]) -> PlantParams:
             runway=runway,
             initial=build(InitialConditions, summary["initial"], "initial"),
             disturbance=build(DisturbanceParams, summary["disturbance"], "disturbance"),
-            plant_rate_hz=float(summary["plant_rate_hz"]))
+            plant_rate_hz=float(summary["plant_rate_hz"]),
+            headwind_mps=float(summary.get("headwind_mps", 0.0)))  # older logs: still air
     except (KeyError, TypeError) as e:
         raise ConfigError(f"run record plant: missing or bad {e}") from None
 
