@@ -27,6 +27,28 @@ The stop is v <= 0.5 m/s measured from the brake onset; efficiency = ideal / act
 where the ideal applies the peak available friction at every instant with the same aircraft."""
 
 
+EPILOG_CAMPAIGN = """\
+examples:
+  uavbrake campaign quick --out out/quick               40 landings, local cluster
+  uavbrake campaign configs/campaigns/fleet.toml --out out/fleet --workers 2
+  uavbrake campaign fleet --out out/fleet --resume      complete an interrupted run
+  dask scheduler --host 127.0.0.1 --port 8786 &         a cluster of your own
+  dask worker tcp://127.0.0.1:8786 --nthreads 1 --nworkers 2 &
+  uavbrake campaign fleet --out out/fleet --scheduler tcp://127.0.0.1:8786
+
+A spec names a base scenario, `landings`, a master `seed`, [[compare]] entries (controller,
+slip_reference, set = ["GAIN=VALUE"]) and a [draw] table over scenario keys, e.g.
+  "aircraft.mass_kg" = { uniform = [4000.0, 5500.0] }
+  "initial.speed_mps" = { normal = [60.0, 3.0], clip = [52.0, 68.0] }
+  headwind_mps = { uniform = [-5.0, 10.0] }
+  "model_error.torque_per_force" = { loguniform = [0.7, 1.2] }
+  runway = { surfaces = ["dry-asphalt", "wet-asphalt"] }
+  # or runway = { peak_slip = [0.05, 0.3], peak_mu = [0.2, 1.2], falloff = [0.5, 0.9] }
+Landing INDEX is the same from (seed, INDEX) alone. Rows reach DIR/results/part-*.parquet as
+they finish (a killed campaign keeps them; --resume runs the rest). Each row's `command` column
+re-runs it: uavbrake sim --scenario DIR/scenarios/NAME-INDEX.toml ... (docs/campaign.md)."""
+
+
 def _fmt(value: Any) -> str:
     if isinstance(value, float):
         return "n/a" if math.isnan(value) else f"{value:.4g}"
@@ -191,6 +213,23 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from service.app.campaign import run_campaign
+
+    result = run_campaign(args.spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                          resume=args.resume, progress=None if args.quiet else sys.stderr,
+                          report=not args.no_report)
+    rate = result.ran / result.wall_s if result.wall_s > 0 else 0.0
+    print(f"campaign {result.out_dir}: {result.rows} rows in results.parquet; ran {result.ran} "
+          f"landings in {result.wall_s:.1f} s on {result.workers} worker threads ({rate:.2f} "
+          f"landings/s), {result.skipped} already written")
+    if result.duplicates:
+        print(f"  {result.duplicates} rows were in two part files and are kept once")
+    if result.report is not None:
+        print(f"report: {result.report} (and report.md)")
+    return 0
+
+
 def _version() -> str:
     """``uavbrake 0.1.0 (core: compiled, plant: compiled)``: figures say which path made them."""
     from importlib.metadata import PackageNotFoundError, version
@@ -350,6 +389,31 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the service in a process of its own (default) or both nodes as "
                            "threads of this process")
     demo.set_defaults(func=_cmd_demo)
+
+    camp = sub.add_parser(
+        "campaign", help="a Monte Carlo landing campaign on Dask (local or a cluster)",
+        description="Draw landings from a campaign spec (a base scenario, distributions over "
+                    "its keys, the controllers to compare), run each with each controller as a "
+                    "Dask task, and write DIR/results.parquet (a row per landing and "
+                    "controller: the drawn values, the `uavbrake sim --json` metrics and the "
+                    "command that reproduces it), DIR/report.html and DIR/report.md.",
+        epilog=EPILOG_CAMPAIGN, formatter_class=argparse.RawDescriptionHelpFormatter)
+    camp.add_argument("spec", metavar="SPEC.toml",
+                      help="campaign spec: a path, or a name in configs/campaigns/ (quick, "
+                           "fleet)")
+    camp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    camp.add_argument("--workers", type=int, metavar="N",
+                      help="local cluster size, one single-threaded worker process each "
+                           "(default: one per core)")
+    camp.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                      help="run on this existing Dask cluster instead of a local one")
+    camp.add_argument("--resume", action="store_true",
+                      help="complete an interrupted campaign in DIR: run only the rows no "
+                           "part file holds")
+    camp.add_argument("--no-report", action="store_true",
+                      help="results.parquet only, no report.html/report.md")
+    camp.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    camp.set_defaults(func=_cmd_campaign)
 
     from service.app.analysis import add_analyze_subcommand
     from service.app.replay import add_replay_subcommand
