@@ -1,0 +1,196 @@
+"""Campaigns on real Dask clusters: a LocalCluster, and `dask scheduler` + `dask worker`
+processes on loopback; rows reproduced by their stored command; a killed worker; a killed
+campaign resumed."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import shlex
+import signal
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from service.app.campaign import run_campaign
+from service.app.cli import main
+from tests.campaign.support import (
+    BIN,
+    WALL_CLOCK,
+    loopback_cluster,
+    part_keys,
+    rows,
+    tiny_spec,
+    wait_for_rows,
+)
+
+REPRODUCED_REL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    """``configs/campaigns/quick.toml`` on a LocalCluster of 2 workers."""
+    out = tmp_path_factory.mktemp("quick")
+    result = run_campaign("quick", out, workers=2, progress=None)
+    return out, result
+
+
+@pytest.mark.slow
+def test_quick_on_a_local_cluster_of_two_writes_every_row_and_the_report(
+        quick: tuple[Path, Any]) -> None:
+    out, result = quick
+    table = rows(out / "results.parquet")
+    keys = [(r["index"], r["case"]) for r in table]
+    cases = ["adaptive-optimal auto", "pid fixed:0.1"]
+    assert keys == [(i, c) for i in range(40) for c in cases]   # all, once, in order
+    assert result.rows == 80 and result.ran == 80 and result.workers == 2
+    assert len(part_keys(out)) == 80
+    assert len({r["worker"] for r in table}) == 2                 # both workers ran landings
+    for r in table:
+        assert r["controller"] in ("adaptive-optimal", "pid") and r["stopped"]
+        assert 0.5 < r["braking_efficiency"] <= 1.0
+        assert (out / str(r["scenario_file"])).is_file()
+        assert r["runway.surface"] in ("dry-asphalt", "wet-asphalt", "dry-concrete")
+        assert 52.0 <= r["initial.speed_mps"] <= 68.0
+        assert json.loads(str(r["plant"]))["headwind_mps"] == r["headwind_mps"]
+    # Same draw and seed for both controllers of a landing.
+    by_index = {(r["index"], r["case"]): r for r in table}
+    assert all(by_index[(i, cases[0])]["seed"] == by_index[(i, cases[1])]["seed"] and
+               by_index[(i, cases[0])]["aircraft.mass_kg"] ==
+               by_index[(i, cases[1])]["aircraft.mass_kg"] for i in range(40))
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    assert "| adaptive-optimal auto | 40 | 40 |" in md
+    assert html.count("data:image/png;base64,") == 3
+    worst = min((r for r in table if r["case"] == cases[1]),
+                key=lambda r: r["braking_efficiency"])
+    assert str(worst["command"]) in md            # the worst landing with its command
+    for name in ("stopping_distance_m.png", "braking_efficiency.png",
+                 "efficiency_vs_parameters.png"):
+        assert (out / "plots" / name).stat().st_size > 10_000
+
+
+def _metrics_of(command: str) -> dict[str, Any]:
+    argv = shlex.split(command)
+    assert argv[:2] == ["uavbrake", "sim"]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(argv[1:]) == 0
+    return dict(json.loads(out.getvalue()))
+
+
+def _assert_same_metrics(row: dict[str, Any], metrics: dict[str, Any]) -> None:
+    compared = 0
+    for key, value in metrics.items():
+        if key in WALL_CLOCK:
+            continue
+        stored = row[key]
+        if isinstance(value, float):
+            assert math.isclose(stored, value, rel_tol=REPRODUCED_REL, abs_tol=1e-12), key
+        elif isinstance(value, dict):
+            assert json.loads(stored) == value, key
+        else:
+            assert stored == value, key
+        compared += 1
+    assert compared >= 15
+
+
+@pytest.mark.slow
+def test_a_row_rerun_with_its_stored_command_gives_the_same_metrics(
+        quick: tuple[Path, Any]) -> None:
+    out, _ = quick
+    table = rows(out / "results.parquet")
+    worst = min(table, key=lambda r: r["braking_efficiency"])
+    for row in (worst, table[1], table[-1]):
+        _assert_same_metrics(row, _metrics_of(str(row["command"])))
+    # and the command as a shell runs it, through the installed console script
+    argv = shlex.split(str(table[0]["command"]))
+    run = subprocess.run([str(BIN / "uavbrake"), *argv[1:], "--quiet"], capture_output=True,
+                         text=True, timeout=120, check=True)
+    _assert_same_metrics(table[0], json.loads(run.stdout))
+
+
+def _comparable(table: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in table]
+
+
+@pytest.mark.slow
+def test_loopback_scheduler_and_workers_give_the_local_results(tmp_path: Path) -> None:
+    spec = tiny_spec(tmp_path, 12, compare=(
+        'controller = "pid"\nslip_reference = "fixed:0.1"',
+        'controller = "adaptive-optimal"\nslip_reference = "auto"'))
+    local = run_campaign(spec, tmp_path / "local", workers=2, progress=None, report=False)
+    with loopback_cluster(2, tmp_path) as cluster:
+        remote = run_campaign(spec, tmp_path / "remote", scheduler=cluster.address,
+                              progress=None, report=False)
+    assert local.rows == remote.rows == 24
+    a, b = rows(tmp_path / "local" / "results.parquet"), rows(
+        tmp_path / "remote" / "results.parquet")
+    assert _comparable(a) == _comparable(b)
+    assert {r["worker"] for r in b}.isdisjoint({r["worker"] for r in a})  # really elsewhere
+    assert [r["scenario_file"] for r in a] == [r["scenario_file"] for r in b]
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_campaign_loses_and_duplicates_no_row(tmp_path: Path) -> None:
+    spec = tiny_spec(tmp_path, 90)
+    out = tmp_path / "out"
+    with loopback_cluster(2, tmp_path) as cluster:
+        campaign = subprocess.Popen(
+            [str(BIN / "uavbrake"), "campaign", str(spec), "--out", str(out), "--scheduler",
+             cluster.address, "--quiet", "--no-report"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            written = wait_for_rows(out, 5)
+            victim = cluster.workers[0]
+            victim.send_signal(signal.SIGKILL)
+            victim.wait(10)
+            stdout, stderr = campaign.communicate(timeout=300)
+        finally:
+            if campaign.poll() is None:
+                campaign.kill()
+                campaign.wait(10)
+    assert campaign.returncode == 0, stderr[-3000:]
+    assert written < 90                    # the kill was mid-campaign
+    keys = part_keys(out)
+    assert len(keys) == len(set(keys)) == 90
+    table = rows(out / "results.parquet")
+    assert [r["index"] for r in table] == list(range(90))
+    workers = {str(r["worker"]).rsplit(":", 1)[1] for r in table}
+    assert str(victim.pid) in workers and len(workers) == 2   # rows from both, before the kill
+    assert "90 rows in results.parquet" in stdout
+
+
+@pytest.mark.slow
+def test_resume_after_a_killed_campaign_completes_it_without_redoing_rows(
+        tmp_path: Path) -> None:
+    spec = tiny_spec(tmp_path, 60)
+    out = tmp_path / "out"
+    with loopback_cluster(2, tmp_path) as cluster:
+        campaign = subprocess.Popen(
+            [str(BIN / "uavbrake"), "campaign", str(spec), "--out", str(out), "--scheduler",
+             cluster.address, "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            wait_for_rows(out, 5)
+        finally:
+            campaign.send_signal(signal.SIGKILL)   # the client dies; its rows in parts stay
+            campaign.wait(10)
+        before = part_keys(out)
+        assert 5 <= len(before) < 60 and not (out / "results.parquet").exists()
+        parts_before = {p.name: p.read_bytes() for p in (out / "results").glob("*.parquet")}
+        # without --resume the folder is refused, not overwritten
+        assert main(["campaign", str(spec), "--out", str(out), "--scheduler",
+                     cluster.address, "--quiet"]) == 2
+        result = run_campaign(spec, out, scheduler=cluster.address, resume=True,
+                              progress=None)
+    assert result.skipped == len(before) and result.ran == 60 - len(before)
+    after = part_keys(out)
+    assert len(after) == len(set(after)) == 60 and set(before) <= set(after)
+    for name, data in parts_before.items():   # earlier parts untouched
+        assert (out / "results" / name).read_bytes() == data
+    assert [r["index"] for r in rows(out / "results.parquet")] == list(range(60))
+    assert (out / "report.html").is_file()
