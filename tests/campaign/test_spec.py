@@ -14,6 +14,7 @@ from service.app.campaign_spec import load_spec, scenario_of, scenario_toml
 from service.app.cli import main
 from tests.campaign.support import tiny_spec
 
+
 def _spec(tmp_path: Path, text: str) -> Path:
     path = tmp_path / "bad.toml"
     path.write_text(text)
@@ -59,7 +60,7 @@ slip_reference = "fixed:0.1"
     (BASE.replace('"fixed:0.1"', '"auto"'), "pid has no friction"),
     (BASE + '[[compare]]\ncontroller = "pid"\nslip_reference = "fixed:0.1"\n',
      "two entries are the same case"),
-    (BASE.split("[[compare]]")[0], "at least one [[compare]] entry"),
+    (BASE.split("[[compare]]", maxsplit=1)[0], "at least one [[compare]] entry"),
     (BASE.replace('"light"', '"moon"'), "unknown scenario 'moon'"),
 ])
 def test_a_bad_spec_is_one_clear_error_before_any_landing(
