@@ -16,6 +16,7 @@ client takes one result per task, so no row is written twice.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import logging
@@ -308,12 +309,13 @@ def _write_scenario(out_dir: Path, landing: Landing, spec: CampaignSpec) -> tupl
 def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False,
                  progress: TextIO | None = sys.stderr, report: bool = True,
-                 limit: int | None = None) -> CampaignResult:
+                 client: Any | None = None) -> CampaignResult:
     """Run (or with ``resume``, complete) the campaign of ``spec_path`` into ``out_dir``.
 
-    ``limit``: stop after this many rows of this call, without compacting (a benchmark's or a
-    test's interrupted campaign). Raises ConfigError on a bad spec or folder before any landing
-    runs, and the first landing's exception if one fails (the rows before it are kept)."""
+    ``client``: a ``distributed.Client`` to run on instead of making one (the benchmark times
+    the landings without the cluster's start). Raises ConfigError on a bad spec or folder
+    before any landing runs, and the first landing's exception if one fails (the rows before
+    it are kept)."""
     from distributed import as_completed
 
     spec = load_spec(spec_path)
@@ -326,11 +328,10 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
         done = store.done()
         todo = [(index, k) for index in range(spec.landings)
                 for k, c in enumerate(spec.compare) if (index, c.case) not in done]
-        if limit is not None:
-            todo = todo[:limit]
         bar = ProgressBar(len(todo), progress) if progress is not None and todo else None
-        with dask_client(workers, scheduler) as client:
-            threads = sum(client.nthreads().values())
+        with contextlib.nullcontext(client) if client is not None else \
+                dask_client(workers, scheduler) as dask:
+            threads = sum(dask.nthreads().values())
             window = max(WINDOW_PER_WORKER_THREAD * threads, 8)
             pending = iter(todo)
             landings: dict[int, tuple[Landing, Path, str]] = {}
@@ -349,7 +350,7 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
                     landing = spec.landing(index)
                     landings[index] = (landing, *_write_scenario(out, landing, spec))
                 landing, _, text = landings[index]
-                future = client.submit(run_landing,
+                future = dask.submit(run_landing,
                                        LandingTask(index, spec.compare[k], text, landing.seed),
                                        key=f"landing-{session}-{index}-{k}", pure=False)
                 meta[future] = item
@@ -382,14 +383,11 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
                     f.cancel()
                 if bar is not None:
                     bar.close()
-        complete = limit is None or len(store.done()) == spec.landings * len(spec.compare)
-        rows = duplicates = 0
+        rows, duplicates = store.compact([c.case for c in spec.compare])
         report_path = None
-        if complete:
-            rows, duplicates = store.compact([c.case for c in spec.compare])
-            if report:
-                from service.app.campaign_report import write_report
+        if report:
+            from service.app.campaign_report import write_report
 
-                report_path = write_report(spec, store.path, out)
+            report_path = write_report(spec, store.path, out)
     return CampaignResult(out, rows, finished, len(done), duplicates,
                           time.perf_counter() - wall0, threads, report_path)
