@@ -293,7 +293,9 @@ def _prepare(spec: CampaignSpec, out_dir: Path, resume: bool) -> None:
     kept.write_text(text)
 
 
-def _write_scenario(out_dir: Path, landing: Landing, spec: CampaignSpec) -> tuple[Path, str]:
+def write_scenario(out_dir: Path, landing: Landing, spec: CampaignSpec) -> tuple[Path, str]:
+    """``DIR/scenarios/NAME-INDEX.toml`` of ``landing`` (rewritten only if it differs), and its
+    text."""
     text = scenario_toml(landing.table, header=(
         f"Landing {landing.index} of campaign {spec.name} (spec {spec.path.name}, master seed "
         f"{spec.seed}),\nbase scenario {spec.scenario}, drawn: "
@@ -348,7 +350,7 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
                 index, k = item
                 if index not in landings:
                     landing = spec.landing(index)
-                    landings[index] = (landing, *_write_scenario(out, landing, spec))
+                    landings[index] = (landing, *write_scenario(out, landing, spec))
                 landing, _, text = landings[index]
                 future = dask.submit(run_landing,
                                        LandingTask(index, spec.compare[k], text, landing.seed),

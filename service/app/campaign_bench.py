@@ -7,8 +7,10 @@
 - ``scaling``: the same landings as a campaign on a LocalCluster of 1 and of 2 workers, timed
   from the first submission to the compacted results (the cluster's start left out), and the
   campaign's overhead per landing with one worker: wall time per landing minus the task's own;
+  and, with the same clusters, tasks that do nothing (the engine's ceiling, tasks per second);
 - ``fleet_sample``: the task's mean CPU time over the first landings of
-  ``configs/campaigns/fleet.toml`` (both controllers), for the estimate in docs/campaign.md.
+  ``configs/campaigns/fleet.toml`` (both controllers), and the client's time per landing (the
+  draw, the scenario file), for the estimate in docs/campaign.md.
 """
 
 from __future__ import annotations
@@ -21,7 +23,13 @@ from typing import Any
 
 from plant_emulator.oracle import ideal_stop
 from plant_emulator.scenario import load_scenario
-from service.app.campaign import LandingTask, dask_client, run_campaign, run_landing
+from service.app.campaign import (
+    LandingTask,
+    dask_client,
+    run_campaign,
+    run_landing,
+    write_scenario,
+)
 from service.app.campaign_spec import load_spec, scenario_toml
 
 DRY_SPEC = """name = "bench-dry"
@@ -78,7 +86,11 @@ def _per_core(spec_path: Path) -> dict[str, Any]:
     }
 
 
-def _campaign(spec_path: Path, workers: int) -> dict[str, Any]:
+def _noop(k: int) -> int:
+    return k
+
+
+def _campaign(spec_path: Path, workers: int, noop_tasks: int) -> dict[str, Any]:
     with dask_client(workers, None) as client, \
             tempfile.TemporaryDirectory(prefix="uavbrake-bench-") as out:
         client.run(lambda: __import__("service.app.campaign"))  # imports done on each worker
@@ -87,11 +99,16 @@ def _campaign(spec_path: Path, workers: int) -> dict[str, Any]:
         import pyarrow.parquet as pq
 
         t = pq.read_table(Path(out) / "results.parquet").to_pydict()
+        # The engine's own ceiling: tasks that do nothing, all submitted at once.
+        t0 = time.perf_counter()
+        client.gather(client.map(_noop, range(noop_tasks), pure=False))
+        noop_s = time.perf_counter() - t0
     task_wall = statistics.mean(t["task_wall_s"])
     return {"workers": workers, "landings": result.rows, "wall_s": result.wall_s,
             "landings_per_s": result.rows / result.wall_s,
             "task_wall_s_mean": task_wall,
-            "overhead_s_per_landing": result.wall_s * workers / result.rows - task_wall}
+            "overhead_s_per_landing": result.wall_s * workers / result.rows - task_wall,
+            "noop_tasks": noop_tasks, "noop_tasks_per_s": noop_tasks / noop_s}
 
 
 def _fleet_sample(landings: int) -> dict[str, Any]:
@@ -106,9 +123,21 @@ def _fleet_sample(landings: int) -> dict[str, Any]:
             cpu[c.case].append(row["task_cpu_s"])
             simulated.append(row["realtime_factor"] * row["wall_time_s"])
     per_row = statistics.mean(v for values in cpu.values() for v in values)
+    with tempfile.TemporaryDirectory(prefix="uavbrake-bench-") as out:
+        (Path(out) / "scenarios").mkdir()
+        t0 = time.perf_counter()
+        for index in range(100):
+            spec.landing(index)
+        draw_s = (time.perf_counter() - t0) / 100
+        t0 = time.perf_counter()
+        for index in range(100):
+            write_scenario(Path(out), spec.landing(index), spec)
+        client_s = (time.perf_counter() - t0) / 100
     return {"landings": landings, "rows": landings * len(spec.compare),
             "task_cpu_s_mean_by_case": {k: statistics.mean(v) for k, v in cpu.items()},
             "task_cpu_s_mean": per_row, "simulated_s_mean": statistics.mean(simulated),
+            # What the client does per landing: the draw, then the scenario file written.
+            "client_draw_s": draw_s, "client_draw_and_file_s": client_s,
             "fleet_core_hours": per_row * spec.landings * len(spec.compare) / 3600.0}
 
 
@@ -116,7 +145,7 @@ def run(quick: bool) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="uavbrake-bench-") as folder:
         per_core = _per_core(_dry_spec(Path(folder), 4 if quick else 20))
         spec_path = _dry_spec(Path(folder), 12 if quick else 60)
-        scaling = [_campaign(spec_path, n) for n in (1, 2)]
+        scaling = [_campaign(spec_path, n, 200 if quick else 2000) for n in (1, 2)]
     return {"per_core": per_core, "scaling": scaling,
             "speedup_2_workers": scaling[1]["landings_per_s"] / scaling[0]["landings_per_s"],
             "fleet_sample": _fleet_sample(3 if quick else 30)}
