@@ -218,6 +218,18 @@ class ProgressBar:
 
 # --- the engine --------------------------------------------------------------------------------
 
+def _check_engine(workers: int | None, scheduler: str | None) -> None:
+    if scheduler and workers is not None:
+        raise ConfigError("--workers sizes a local cluster; with --scheduler the cluster has "
+                          "the workers its `dask worker` processes give it")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers {workers}: must be at least 1")
+    if scheduler and not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://",
+                                               "wss://", "ucx://")):
+        raise ConfigError(f"--scheduler {scheduler}: expected an address such as "
+                          f"tcp://HOST:8786")
+
+
 @contextmanager
 def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     """A ``distributed.Client``: on the cluster at ``scheduler`` (``tcp://HOST:PORT``), or on a
@@ -225,10 +237,8 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     one per core), closed on exit."""
     from distributed import Client, LocalCluster
 
+    _check_engine(workers, scheduler)
     if scheduler:
-        if workers is not None:
-            raise ConfigError("--workers sizes a local cluster; with --scheduler the cluster "
-                              "has the workers its `dask worker` processes give it")
         try:
             client = Client(scheduler, timeout="20s")
         except OSError as e:
@@ -236,9 +246,7 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
         with client:
             yield client
         return
-    n = workers if workers is not None else (os.cpu_count() or 1)
-    if n < 1:
-        raise ConfigError(f"--workers {n}: must be at least 1")
+    n = workers if workers is not None else len(os.sched_getaffinity(0))
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
             Client(cluster) as client:
@@ -308,6 +316,63 @@ def write_scenario(out_dir: Path, landing: Landing, spec: CampaignSpec) -> tuple
     return path, text
 
 
+def _run_rows(spec: CampaignSpec, out: Path, store: ResultStore, todo: list[tuple[int, int]],
+              dask: Any, threads: int, bar: ProgressBar | None) -> int:
+    """Run the rows ``todo`` ((index, case number), in order) on the client ``dask``, a bounded
+    window of tasks at a time, each finished row into ``store``; returns how many ran. On an
+    exception (a failed landing, Ctrl-C) the finished rows are written and the rest cancelled."""
+    from distributed import as_completed
+
+    window = max(WINDOW_PER_WORKER_THREAD * threads, 8)
+    pending = iter(todo)
+    landings: dict[int, tuple[Landing, Path, str]] = {}
+    remaining: dict[int, int] = {}
+    for index, _ in todo:
+        remaining[index] = remaining.get(index, 0) + 1
+    meta: dict[Any, tuple[int, int]] = {}
+    session = uuid.uuid4().hex[:8]
+
+    def submit() -> Any | None:
+        item = next(pending, None)
+        if item is None:
+            return None
+        index, k = item
+        if index not in landings:
+            landing = spec.landing(index)
+            landings[index] = (landing, *write_scenario(out, landing, spec))
+        landing, _, text = landings[index]
+        future = dask.submit(run_landing, LandingTask(index, spec.compare[k], text, landing.seed),
+                             key=f"landing-{session}-{index}-{k}", pure=False)
+        meta[future] = item
+        return future
+
+    futures = as_completed([f for f in (submit() for _ in range(window)) if f])
+    finished = 0
+    try:
+        for future in futures:
+            index, k = meta.pop(future)
+            row = future.result()
+            landing, path, _ = landings[index]
+            store.add({**{key: row.pop(key) for key in KEY_COLUMNS},
+                       "seed": landing.seed, **landing.drawn, **row,
+                       "scenario_file": str(path.relative_to(out)),
+                       "command": sim_command(path.resolve(), spec.compare[k], landing.seed)})
+            remaining[index] -= 1
+            if remaining[index] == 0:  # every case of this landing is written
+                del landings[index], remaining[index]
+            finished += 1
+            if bar is not None:
+                bar.update(finished)
+            nxt = submit()
+            if nxt is not None:
+                futures.add(nxt)
+    finally:
+        store.flush()
+        for f in meta:
+            f.cancel()
+    return finished
+
+
 def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False,
                  progress: TextIO | None = sys.stderr, report: bool = True,
@@ -318,9 +383,9 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
     the landings without the cluster's start). Raises ConfigError on a bad spec or folder
     before any landing runs, and the first landing's exception if one fails (the rows before
     it are kept)."""
-    from distributed import as_completed
-
     spec = load_spec(spec_path)
+    if client is None:
+        _check_engine(workers, scheduler)
     out = Path(out_dir)
     (out / "scenarios").mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
@@ -330,61 +395,17 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
         done = store.done()
         todo = [(index, k) for index in range(spec.landings)
                 for k, c in enumerate(spec.compare) if (index, c.case) not in done]
-        bar = ProgressBar(len(todo), progress) if progress is not None and todo else None
-        with contextlib.nullcontext(client) if client is not None else \
-                dask_client(workers, scheduler) as dask:
-            threads = sum(dask.nthreads().values())
-            window = max(WINDOW_PER_WORKER_THREAD * threads, 8)
-            pending = iter(todo)
-            landings: dict[int, tuple[Landing, Path, str]] = {}
-            remaining: dict[int, int] = {}
-            for index, _ in todo:
-                remaining[index] = remaining.get(index, 0) + 1
-            meta: dict[Any, tuple[int, int]] = {}
-            session = uuid.uuid4().hex[:8]
-
-            def submit() -> Any | None:
-                item = next(pending, None)
-                if item is None:
-                    return None
-                index, k = item
-                if index not in landings:
-                    landing = spec.landing(index)
-                    landings[index] = (landing, *write_scenario(out, landing, spec))
-                landing, _, text = landings[index]
-                future = dask.submit(run_landing,
-                                       LandingTask(index, spec.compare[k], text, landing.seed),
-                                       key=f"landing-{session}-{index}-{k}", pure=False)
-                meta[future] = item
-                return future
-
-            futures = as_completed([f for f in (submit() for _ in range(window)) if f])
-            finished = 0
-            try:
-                for future in futures:
-                    index, k = meta.pop(future)
-                    row = future.result()
-                    landing, path, _ = landings[index]
-                    c = spec.compare[k]
-                    store.add({**{key: row.pop(key) for key in KEY_COLUMNS},
-                               "seed": landing.seed, **landing.drawn, **row,
-                               "scenario_file": str(path.relative_to(out)),
-                               "command": sim_command(path.resolve(), c, landing.seed)})
-                    remaining[index] -= 1
-                    if remaining[index] == 0:  # every case of this landing is written
-                        del landings[index], remaining[index]
-                    finished += 1
+        finished = threads = 0
+        if todo:  # a complete campaign resumed needs no cluster
+            with contextlib.nullcontext(client) if client is not None else \
+                    dask_client(workers, scheduler) as dask:
+                threads = sum(dask.nthreads().values())
+                bar = ProgressBar(len(todo), progress) if progress is not None else None
+                try:
+                    finished = _run_rows(spec, out, store, todo, dask, threads, bar)
+                finally:
                     if bar is not None:
-                        bar.update(finished)
-                    nxt = submit()
-                    if nxt is not None:
-                        futures.add(nxt)
-            finally:
-                store.flush()
-                for f in meta:
-                    f.cancel()
-                if bar is not None:
-                    bar.close()
+                        bar.close()
         rows, duplicates = store.compact([c.case for c in spec.compare])
         report_path = None
         if report:

@@ -99,6 +99,24 @@ def _assert_same_metrics(row: dict[str, Any], metrics: dict[str, Any]) -> None:
     assert compared >= 15
 
 
+def test_a_small_campaign_on_one_local_worker(tmp_path: Path) -> None:
+    """The quick tier's campaign: 3 landings, 2 cases, a LocalCluster of one worker."""
+    spec = tiny_spec(tmp_path, 3, compare=(
+        'controller = "pid"\nslip_reference = "fixed:0.1"',
+        'controller = "bang-bang"\nslip_reference = "fixed:0.1"\nlabel = "bb"'))
+    out = tmp_path / "out"
+    stderr = io.StringIO()
+    result = run_campaign(spec, out, workers=1, progress=stderr)
+    assert result.rows == result.ran == 6 and result.workers == 1
+    assert [(r["index"], r["case"]) for r in rows(out / "results.parquet")] == [
+        (i, c) for i in range(3) for c in ("pid fixed:0.1", "bb")]
+    assert "6/6 landings" in stderr.getvalue() and "landings/s" in stderr.getvalue()
+    assert "| bb | 3 | 3 |" in (out / "report.md").read_text()
+    # resumed when complete: nothing runs, no cluster starts, the same results
+    again = run_campaign(spec, out, resume=True, progress=None)
+    assert (again.ran, again.skipped, again.rows, again.workers) == (0, 6, 6, 0)
+
+
 @pytest.mark.slow
 def test_a_row_rerun_with_its_stored_command_gives_the_same_metrics(
         quick: tuple[Path, Any]) -> None:

@@ -143,3 +143,27 @@ def test_the_progress_bar_says_rate_and_time_left() -> None:
     bar.update(10)
     line = stream.getvalue()
     assert "10/40 landings" in line and "2.00 landings/s" in line and "ETA 0:15" in line
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    (["--workers", "0"], "--workers 0: must be at least 1"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers sizes a local cluster"),
+    (["--scheduler", "127.0.0.1:8786"], "expected an address such as tcp://HOST:8786"),
+])
+def test_bad_engine_options_are_one_clear_error(tmp_path: Path, options: list[str],
+                                                message: str,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    assert main(["campaign", str(tiny_spec(tmp_path, 2)), "--out", str(out), *options]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_the_help_teaches_the_spec_and_the_cluster(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["campaign", "--help"])
+    text = capsys.readouterr().out
+    for needle in ("--scheduler", "--resume", "dask scheduler", "dask worker", "uniform",
+                   "clip", "runway = { surfaces", "peak_slip", "[[compare]]",
+                   "docs/campaign.md"):
+        assert needle in text, needle
