@@ -24,6 +24,7 @@ import os
 import shlex
 import socket
 import sys
+import threading
 import time
 import tomllib
 import uuid
@@ -94,19 +95,40 @@ def run_landing(task: LandingTask) -> dict[str, Any]:
 # --- results on disk ---------------------------------------------------------------------------
 
 class ResultStore:
-    """``DIR/results/part-*.parquet``, written as rows finish, and their compaction."""
+    """``DIR/results/part-*.parquet``, written as rows finish, and their compaction.
 
-    def __init__(self, out_dir: Path, clock: Callable[[], float] = time.monotonic) -> None:
+    Used as a context manager: a thread writes the waiting rows every ``FLUSH_INTERVAL_S``
+    (so a finished row waits at most that long, however long the next landing takes), ``add``
+    writes them at once when ``FLUSH_ROWS`` wait, and the exit writes the rest."""
+
+    def __init__(self, out_dir: Path) -> None:
         self.parts_dir = out_dir / "results"
         self.parts_dir.mkdir(parents=True, exist_ok=True)
         self.path = out_dir / "results.parquet"
-        self._clock = clock
         self._pending: list[dict[str, Any]] = []
-        self._last_flush = clock()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
         self._session = uuid.uuid4().hex[:8]
         self._written = 0
         for stale in self.parts_dir.glob("*.tmp"):  # a part being written when killed
             stale.unlink()
+
+    def __enter__(self) -> ResultStore:
+        self._thread = threading.Thread(target=self._flush_every_interval,
+                                        name="campaign-parts", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self.flush()
+
+    def _flush_every_interval(self) -> None:
+        while not self._stop.wait(FLUSH_INTERVAL_S):
+            self.flush()
 
     def parts(self) -> list[Path]:
         return sorted(self.parts_dir.glob("part-*.parquet"))
@@ -123,14 +145,17 @@ class ResultStore:
         return keys
 
     def add(self, row: dict[str, Any]) -> None:
-        self._pending.append(row)
-        if len(self._pending) >= FLUSH_ROWS or \
-                self._clock() - self._last_flush >= FLUSH_INTERVAL_S:
-            self.flush()
+        with self._lock:
+            self._pending.append(row)
+            if len(self._pending) >= FLUSH_ROWS:
+                self._write_pending()
 
     def flush(self) -> None:
         """Write the waiting rows as one part file (aside, then renamed: a part is whole)."""
-        self._last_flush = self._clock()
+        with self._lock:
+            self._write_pending()
+
+    def _write_pending(self) -> None:
         if not self._pending:
             return
         import pyarrow as pa
@@ -367,7 +392,6 @@ def _run_rows(spec: CampaignSpec, out: Path, store: ResultStore, todo: list[tupl
             if nxt is not None:
                 futures.add(nxt)
     finally:
-        store.flush()
         for f in meta:
             f.cancel()
     return finished
@@ -397,7 +421,7 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
                 for k, c in enumerate(spec.compare) if (index, c.case) not in done]
         finished = threads = 0
         if todo:  # a complete campaign resumed needs no cluster
-            with contextlib.nullcontext(client) if client is not None else \
+            with store, contextlib.nullcontext(client) if client is not None else \
                     dask_client(workers, scheduler) as dask:
                 threads = sum(dask.nthreads().values())
                 bar = ProgressBar(len(todo), progress) if progress is not None else None

@@ -12,11 +12,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from service.app.campaign import WALL_CLOCK_COLUMNS
+
 BIN = Path(sys.executable).parent
 START_TIMEOUT_S = 60.0
 """A loaded 2-core machine starts a scheduler and two workers in a few seconds."""
-WALL_CLOCK = {"wall_time_s", "realtime_factor", "task_wall_s", "task_cpu_s", "worker",
-              "command", "scenario_file"}
+WALL_CLOCK = {*WALL_CLOCK_COLUMNS, "command", "scenario_file"}
 """Columns that depend on the machine, the moment or the output folder."""
 
 

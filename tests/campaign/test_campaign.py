@@ -99,6 +99,23 @@ def _assert_same_metrics(row: dict[str, Any], metrics: dict[str, Any]) -> None:
     assert compared >= 15
 
 
+def test_a_finished_row_reaches_a_part_within_the_flush_interval(tmp_path: Path) -> None:
+    """However long the next landing takes: the row is on disk, whole, within a second."""
+    import time
+
+    from service.app.campaign import FLUSH_INTERVAL_S, ResultStore
+
+    with ResultStore(tmp_path) as store:
+        store.add({"index": 0, "case": "a", "x": 1.5})
+        deadline = time.monotonic() + 3 * FLUSH_INTERVAL_S
+        while not store.parts() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert part_keys(tmp_path) == [(0, "a")]
+        store.add({"index": 1, "case": "a", "x": 2.5})
+    assert sorted(part_keys(tmp_path)) == [(0, "a"), (1, "a")]   # the exit writes the rest
+    assert store.compact(["a"]) == (2, 0)
+
+
 def test_a_small_campaign_on_one_local_worker(tmp_path: Path) -> None:
     """The quick tier's campaign: 3 landings, 2 cases, a LocalCluster of one worker."""
     spec = tiny_spec(tmp_path, 3, compare=(
