@@ -255,6 +255,39 @@ def _check_engine(workers: int | None, scheduler: str | None) -> None:
                           f"tcp://HOST:8786")
 
 
+def source_fingerprint() -> str:
+    """SHA-256 of this uavbrake's sources and shipped configs (every ``.py`` of ``protocols``,
+    ``service`` and ``plant_emulator``, every ``.toml`` of the configs), 16 hex digits: equal on
+    two machines, the same landing gives the same row on both."""
+    import hashlib
+
+    import plant_emulator
+    import protocols
+    import service
+    from service.core.resources import config_file
+
+    digest = hashlib.sha256()
+    roots = [(Path(m.__file__).parent, "*.py") for m in (protocols, service, plant_emulator)
+             if m.__file__]
+    for root, pattern in [*roots, (config_file(), "*.toml")]:
+        for path in sorted(root.rglob(pattern)):
+            if pattern == "*.py" and "configs" in path.relative_to(root).parts:
+                continue  # service/configs/ in a wheel, configs/ beside it in a checkout
+            digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def check_workers(client_fingerprint: str, workers: dict[str, str]) -> None:
+    """ConfigError unless every worker (address -> ``source_fingerprint()``) runs the client's
+    uavbrake: a worker with other code would write rows its command does not reproduce."""
+    other = {w: f for w, f in workers.items() if f != client_fingerprint}
+    if other:
+        listed = ", ".join(f"{w} ({f})" for w, f in sorted(other.items()))
+        raise ConfigError(f"workers {listed} run another uavbrake than this client "
+                          f"({client_fingerprint}): install the same one on every worker")
+
+
 @contextmanager
 def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     """A ``distributed.Client``: on the cluster at ``scheduler`` (``tcp://HOST:PORT``), or on a
@@ -424,6 +457,7 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
             with store, contextlib.nullcontext(client) if client is not None else \
                     dask_client(workers, scheduler) as dask:
                 threads = sum(dask.nthreads().values())
+                check_workers(source_fingerprint(), dask.run(source_fingerprint))
                 bar = ProgressBar(len(todo), progress) if progress is not None else None
                 try:
                     finished = _run_rows(spec, out, store, todo, dask, threads, bar)

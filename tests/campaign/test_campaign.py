@@ -116,6 +116,17 @@ def test_a_finished_row_reaches_a_part_within_the_flush_interval(tmp_path: Path)
     assert store.compact(["a"]) == (2, 0)
 
 
+def test_a_worker_with_other_code_is_refused() -> None:
+    from protocols.errors import ConfigError
+    from service.app.campaign import check_workers, source_fingerprint
+
+    mine = source_fingerprint()
+    assert len(mine) == 16 and mine == source_fingerprint()
+    check_workers(mine, {"tcp://127.0.0.1:1": mine, "tcp://127.0.0.1:2": mine})
+    with pytest.raises(ConfigError, match=r"workers tcp://127.0.0.1:2 \(0123\) run another"):
+        check_workers(mine, {"tcp://127.0.0.1:1": mine, "tcp://127.0.0.1:2": "0123"})
+
+
 def test_a_small_campaign_on_one_local_worker(tmp_path: Path) -> None:
     """The quick tier's campaign: 3 landings, 2 cases, a LocalCluster of one worker."""
     spec = tiny_spec(tmp_path, 3, compare=(
