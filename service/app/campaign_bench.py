@@ -2,8 +2,9 @@
 
 - ``per_core``: ``run_landing`` (the campaign's task) in this process, on the dry landing with
   adaptive-optimal: landings per CPU-second, and the real-time factor per core (simulated time
-  over the task's CPU time), beside the lockstep loop's own figure (``wall_time_s``) and the
-  wall-clock split of the task (loop, ideal stop, the rest);
+  over the task's CPU time), beside the lockstep loop's own figure (``wall_time_s``), the
+  wall-clock split of the task (loop, ideal stop, the rest) and the loop's cost per tick
+  against the same landings' with pid (whose step is free: the difference is the controller's);
 - ``scaling``: the same landings as a campaign on a LocalCluster of 1 and of 2 workers, timed
   from the first submission to the compacted results (the cluster's start left out), and the
   campaign's overhead per landing with one worker: wall time per landing minus the task's own;
@@ -30,7 +31,7 @@ from service.app.campaign import (
     run_landing,
     write_scenario,
 )
-from service.app.campaign_spec import load_spec, scenario_toml
+from service.app.campaign_spec import Comparison, load_spec, scenario_toml
 
 DRY_SPEC = """name = "bench-dry"
 description = "the dry landing, sensor noise drawn per landing"
@@ -64,7 +65,16 @@ def _per_core(spec_path: Path) -> dict[str, Any]:
         wall.append(row["task_wall_s"])
         loop.append(row["wall_time_s"])
         simulated.append(row["realtime_factor"] * row["wall_time_s"])
+    # The same landings with pid, whose step is ~0.1 us: the loop without the controller's cost.
+    pid = Comparison("pid", "fixed:0.1")
+    pid_loop_per_tick = []
     scenario = load_scenario("dry")
+    for index in range(landings):
+        landing = spec.landing(index)
+        row = run_landing(LandingTask(index, pid, scenario_toml(landing.table), landing.seed))
+        ticks = row["realtime_factor"] * row["wall_time_s"] * scenario.controller_rate_hz
+        pid_loop_per_tick.append(row["wall_time_s"] / ticks)
+    ticks = statistics.median(simulated) * scenario.controller_rate_hz
     t0 = time.perf_counter()
     for _ in range(3):
         ideal_stop(scenario.plant, scenario.plant.initial.brake_onset_s, 30.0,
@@ -81,6 +91,8 @@ def _per_core(spec_path: Path) -> dict[str, Any]:
         "loop_realtime_factor": statistics.median(simulated) / statistics.median(loop),
         # Wall-clock split of the task: the lockstep loop, the ideal stop, and the rest (set-up,
         # the trace's arrays, the metrics); on a busy host each is inflated alike.
+        "loop_us_per_tick": statistics.median(loop) / ticks * 1e6,
+        "pid_loop_us_per_tick": statistics.median(pid_loop_per_tick) * 1e6,
         "ideal_stop_s": oracle_s,
         "rest_of_task_s": statistics.median(wall) - statistics.median(loop) - oracle_s,
     }
