@@ -240,3 +240,20 @@ def test_resume_after_a_killed_campaign_completes_it_without_redoing_rows(
         assert (out / "results" / name).read_bytes() == data
     assert [r["index"] for r in rows(out / "results.parquet")] == list(range(60))
     assert (out / "report.html").is_file()
+
+
+@pytest.mark.slow
+def test_the_campaign_bench_reports_per_core_and_scaling_figures(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--quick", "--json", "--only", "campaign"]) == 0
+    out = json.loads(capsys.readouterr().out)["campaign"]
+    per_core = out["per_core"]
+    assert per_core["landings"] == 4 and per_core["simulated_s_per_landing"] > 5.0
+    assert per_core["realtime_factor_per_core"] == pytest.approx(
+        per_core["simulated_s_per_landing"] / per_core["task_cpu_s_median"])
+    assert per_core["loop_us_per_tick"] > per_core["pid_loop_us_per_tick"] > 0.0
+    assert [s["workers"] for s in out["scaling"]] == [1, 2]
+    assert all(s["landings"] == 12 and s["noop_tasks_per_s"] > 0 for s in out["scaling"])
+    fleet = out["fleet_sample"]
+    assert fleet["rows"] == 6 and set(fleet["task_cpu_s_mean_by_case"]) == {
+        "adaptive-optimal auto", "pid fixed:0.1"}
