@@ -161,7 +161,14 @@ def _html_table(rows: list[list[str]]) -> str:
 
 
 def _distribution_text(spec: CampaignSpec) -> list[str]:
-    lines = [f"- `{d.key}`: {d.kind} {list(d.values)}" for d in spec.draws]
+    def text(kind: str, v: tuple[float, ...]) -> str:
+        if kind == "normal":
+            return f"normal, mean {v[0]:g}, sd {v[1]:g}, clipped to [{v[2]:g}, {v[3]:g}]"
+        if kind == "choice":
+            return "one of " + ", ".join(f"{x:g}" for x in v)
+        return f"{kind} in [{v[0]:g}, {v[1]:g}]"
+
+    lines = [f"- `{d.key}`: {text(d.kind, d.values)}" for d in spec.draws]
     if spec.runway is not None:
         r = spec.runway
         lines.append(f"- `runway`: surfaces {list(r.surfaces)}" if r.surfaces else
