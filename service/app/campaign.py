@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import shlex
+import signal
 import socket
 import sys
 import threading
@@ -305,9 +306,19 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
             yield client
         return
     n = workers if workers is not None else len(os.sched_getaffinity(0))
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
-            Client(cluster) as client:
+    # Ctrl-C reaches every process of the terminal's group: the worker processes, started with
+    # SIGINT ignored (inherited), leave it to this one, which stops them in order, instead of
+    # each printing a traceback.
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN) \
+        if threading.current_thread() is threading.main_thread() else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               silence_logs=logging.ERROR)
+    finally:
+        if handler is not None:
+            signal.signal(signal.SIGINT, handler)
+    with cluster, Client(cluster) as client:
         yield client
 
 
