@@ -257,3 +257,41 @@ def test_the_campaign_bench_reports_per_core_and_scaling_figures(
     fleet = out["fleet_sample"]
     assert fleet["rows"] == 6 and set(fleet["task_cpu_s_mean_by_case"]) == {
         "adaptive-optimal auto", "pid fixed:0.1"}
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_local_campaign_in_order(tmp_path: Path) -> None:
+    """SIGINT to the whole process group, as a terminal sends it: exit 130, one line, no
+    worker tracebacks, the finished rows kept once each, no process left behind."""
+    import os
+
+    spec = tiny_spec(tmp_path, 60)
+    out = tmp_path / "out"
+    campaign = subprocess.Popen(
+        [str(BIN / "uavbrake"), "campaign", str(spec), "--out", str(out), "--workers", "2",
+         "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    try:
+        wait_for_rows(out, 5)
+        os.killpg(campaign.pid, signal.SIGINT)
+        _, stderr = campaign.communicate(timeout=120)
+    finally:
+        if campaign.poll() is None:
+            os.killpg(campaign.pid, signal.SIGKILL)
+            campaign.wait(10)
+    assert campaign.returncode == 130, stderr[-3000:]
+    assert "uavbrake campaign: interrupted" in stderr and "Traceback" not in stderr
+    keys = part_keys(out)
+    assert 5 <= len(keys) == len(set(keys)) < 60
+    import time
+
+    deadline = time.monotonic() + 20.0   # multiprocessing's helpers leave as their pipes close
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(campaign.pid, 0)
+        except ProcessLookupError:
+            break                        # the group is empty: every worker stopped
+        time.sleep(0.2)
+    else:
+        os.killpg(campaign.pid, signal.SIGKILL)
+        pytest.fail("processes of the campaign outlived it by 20 s")
