@@ -131,7 +131,10 @@ class SensorParams:
     """Sensor models; all noise is drawn from the run's seeded generator."""
 
     POSITIVE: ClassVar[frozenset[str]] = frozenset({
-        "encoder_counts_per_rev", "ground_speed_rate_hz"})
+        "encoder_counts_per_rev", "ground_speed_rate_hz", "wheel_speed_rate_hz",
+        "accel_rate_hz"})
+    SOURCES: ClassVar[tuple[str, ...]] = ("mavlink", "can")
+    """The values of ``wheel_speed_source``."""
 
     encoder_counts_per_rev: int
     """Wheel-speed encoder resolution [counts/rev]."""
@@ -149,6 +152,31 @@ class SensorParams:
     """EMA clamp-force sensor noise, standard deviation [N]."""
     motor_speed_noise_radps: float
     """EMA motor-speed sensor noise, standard deviation [rad/s]."""
+    # The sensor paths (docs/simulator.md "Sensor paths"). Optional keys, each defaulting to
+    # the model they were added to: every stream at the control rate, on time.
+    wheel_speed_source: str = "mavlink"
+    """Where the service reads wheel speed: ``mavlink`` (WHEEL_DISTANCE from the autopilot,
+    at the ``wheel_speed_*`` rate, latency and jitter) or ``can`` (EMA_STATUS_WHEEL from the
+    EMA board, at the EMA status' rate, latency and jitter)."""
+    wheel_speed_rate_hz: float | None = None
+    """WHEEL_DISTANCE rate the autopilot can deliver [Hz]; None: every control tick."""
+    wheel_speed_latency_s: float = 0.0
+    """WHEEL_DISTANCE latency, measurement to arrival [s]."""
+    wheel_speed_jitter_s: float = 0.0
+    """WHEEL_DISTANCE delivery jitter: each message a further uniform 0..jitter later, in
+    order [s]."""
+    ground_speed_jitter_s: float = 0.0
+    """Ground-speed delivery jitter [s], as ``wheel_speed_jitter_s``."""
+    accel_rate_hz: float | None = None
+    """Acceleration (HIGHRES_IMU) rate the autopilot can deliver [Hz]; None: every tick."""
+    accel_latency_s: float = 0.0
+    """Acceleration latency [s]."""
+    accel_jitter_s: float = 0.0
+    """Acceleration delivery jitter [s]."""
+    ema_status_latency_s: float = 0.0
+    """EMA status latency, measurement to arrival [s]; its rate is the control rate."""
+    ema_status_jitter_s: float = 0.0
+    """EMA status delivery jitter [s]."""
 
 
 @dataclass(frozen=True, slots=True)

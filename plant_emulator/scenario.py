@@ -178,7 +178,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         aircraft=aircraft,
         wheel=section(WheelParams, "wheel"),
         ema=section(EmaParams, "ema"),
-        sensors=section(SensorParams, "sensors"),
+        sensors=_sensors(table(data, "sensors", where), f"{where} [sensors]"),
         runway=_runway(data.get("runway", []), aircraft.braked_wheels, where),
         initial=_build(InitialConditions, initial, f"{where} [initial]"),
         disturbance=section(DisturbanceParams, "disturbance"),
@@ -206,6 +206,27 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ConfigError(f"{where}: plant_rate_hz must be at least 2000 (got "
                           f"{plant.plant_rate_hz:g})")
     return scenario
+
+
+WHEEL_SPEED_MAVLINK_KEYS = ("wheel_speed_rate_hz", "wheel_speed_latency_s",
+                            "wheel_speed_jitter_s")
+"""``[sensors]`` keys of the MAVLink wheel-speed path."""
+
+
+def _sensors(values: dict[str, Any], where: str) -> SensorParams:
+    """The ``[sensors]`` table. ``wheel_speed_source`` is ``mavlink`` or ``can``; with
+    ``can`` the wheel speed travels in the EMA status (its rate, latency and jitter), so the
+    MAVLink path's keys are refused rather than ignored."""
+    params = _build(SensorParams, values, where)
+    if params.wheel_speed_source not in SensorParams.SOURCES:
+        raise ConfigError(f"{where}: wheel_speed_source = {params.wheel_speed_source!r} must "
+                          f"be one of {', '.join(repr(s) for s in SensorParams.SOURCES)}")
+    given = [k for k in WHEEL_SPEED_MAVLINK_KEYS if k in values]
+    if params.wheel_speed_source == "can" and given:
+        raise ConfigError(f"{where}: {', '.join(given)} with wheel_speed_source = \"can\": "
+                          f"the wheel speed then travels in the EMA status, at its rate; set "
+                          f"ema_status_latency_s and ema_status_jitter_s instead")
+    return params
 
 
 def _model_error(values: object, where: str) -> dict[str, float]:

@@ -22,9 +22,17 @@ from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorFrame, Sensors
 from plant_emulator.surfaces import runway_optimal_slip
-from service.config import DEFAULT_CONFIG
+from service.config import DEFAULT_CONFIG, SensorsConfig, load_service_config, staleness_limits
 from service.core import controllers
 from service.core.controllers.base import NominalModel, SlipReference
+from service.core.freshness import (
+    StalenessLimits,
+    WheelSpeedChoice,
+    accel_or_zero,
+    arming_refused_for_rate,
+    choose_wheel_speed,
+    fresh,
+)
 from service.core.loop_record import loop_record
 from service.core.metrics import STOP_SPEED_MPS, controller_steps, landing_metrics, lock_slip
 from service.core.pipeline import BrakePipeline, PipelineConfig, WheelOutput, WheelSensors
@@ -94,12 +102,25 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     ref = slip_reference or scenario.slip_reference
     model = nominal_model(scenario.nominal_plant)      # [model_error]: the plant differs
     config = PipelineConfig.load(service_config)
+    service = load_service_config(service_config)
+    limits = staleness_limits(service)
     controllers.create(controller, model, ref, gains)  # fail on bad gains before any work
     pipeline = BrakePipeline(model, config, lambda: controllers.create(controller, model, ref,
                                                                        gains),
                              params.aircraft.braked_wheels)
     plant = Plant(params)
-    sensors = Sensors(params.sensors, plant, seed)
+    sensors = Sensors(params.sensors, plant, seed, requested_rates_hz(service.sensors),
+                      scenario.controller_rate_hz)
+    can_wheel = sensors.can_wheel_speed
+    wheel_rate = sensors.rate_hz("wheel_speed")
+    mavlink_rate_hz = scenario.controller_rate_hz if wheel_rate is None else wheel_rate
+    # The record names each wheel's source unless the sensors are the model every stream on
+    # time at the control rate (the golden log's, written before there were sources).
+    name_sources = can_wheel or not (sensors.wheel.immediate and sensors.accel.immediate
+                                     and sensors.ema.immediate)
+    coast_from_s = -math.inf
+    """Measurement time of the last ground-speed sample [s]: the reference coasts from it."""
+    refused = False
     n_sub = round(params.plant_rate_hz / scenario.controller_rate_hz)
     dt_plant = 1.0 / params.plant_rate_hz
     dt_ctrl = n_sub * dt_plant
@@ -135,13 +156,27 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         if allowed and onset_index is None:
             onset_index = tick
             onset_state = (plant.t_s, plant.position_m, plant.speed_mps)
+        # The daemon's staleness checks (service.core.freshness), on the ages the sensor
+        # model gives: what arrived when.
+        choices = wheel_choices(frame, can_wheel, limits)
+        ema_ok = fresh(frame.ema_age_s, limits.ema_status_s)
+        gs_speed: float | None = None
+        gs_age_s = 0.0
+        if gs is not None:
+            coast_from_s = gs.measured_at_s
+            if fresh(plant.t_s - gs.measured_at_s, limits.ground_speed_s):
+                gs_speed, gs_age_s = gs.speed_mps, plant.t_s - gs.measured_at_s
+        coasting = not fresh(plant.t_s - coast_from_s, limits.ground_speed_coast_s)
+        usable = [c.source is not None and ema_ok and not coasting for c in choices]
+        if arming_refused_for_rate(choices, mavlink_rate_hz, limits):
+            refused, allowed = True, False   # the service refuses to arm: STANDBY, released
+        accel = accel_or_zero(frame.accel_mps2, frame.accel_age_s, limits)
         outputs = pipeline.step(
-            [WheelSensors(frame.wheel_speed_radps[w], frame.motor_current_a[w],
-                          frame.clamp_force_n[w], frame.motor_speed_radps[w])
-             for w in range(nw)],
-            frame.accel_mps2, dt_ctrl, allowed,
-            None if gs is None else gs.speed_mps,
-            0.0 if gs is None else plant.t_s - gs.measured_at_s)
+            [WheelSensors(c.speed_radps if c.source is not None else 0.0,
+                          _finite(frame.motor_current_a[w]), _finite(frame.clamp_force_n[w]),
+                          _finite(frame.motor_speed_radps[w]))
+             for w, c in enumerate(choices)],
+            accel, dt_ctrl, allowed, gs_speed, gs_age_s, usable)
         # A negative command is the EMA's RELEASE mode, as the daemon sends it on CAN.
         currents = [plant.release_current_a(w) if o.command.current_a < 0.0
                     else o.command.current_a for w, o in enumerate(outputs)]
@@ -167,7 +202,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
                 row: Mapping[str, object] = s  # the float objects as they are, not re-boxed
                 column.append(row[key])
         if loop_sink is not None:
-            loop_sink(_loop_record(tick, plant, frame, v_ref, outputs, wheel_states))
+            loop_sink(_loop_record(tick, plant, frame, accel, v_ref, outputs, wheel_states,
+                                   choices, name_sources))
         if (onset_index is not None and plant.speed_mps <= STOP_SPEED_MPS) or \
                 plant.t_s >= scenario.max_time_s:
             break
@@ -207,23 +243,78 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     })
     if scenario.model_error:
         metrics["model_error"] = dict(scenario.model_error)
+    metrics["sensor_path"] = sensor_path(sensors, scenario.controller_rate_hz, refused)
     return SimResult(metrics, trace, plant)
 
 
-def _loop_record(tick: int, plant: Plant, frame: SensorFrame, v_ref: float | None,
-                 outputs: list[WheelOutput], wheel_states: list[dict[str, float]]
-                 ) -> dict[str, Any]:
-    """One ``/uavbrake/loop`` record (``service.core.loop_record``), with the plant's truth. The
-    sensors are sampled without delay, so every age is 0; the aircraft's mode is wheel 0's."""
+def requested_rates_hz(sensors: SensorsConfig) -> dict[str, float]:
+    """The rates the service asks the autopilot for, by sensor stream (``Sensors``'
+    ``STREAMS``) [Hz]; a rate of 0 asks for none and is left out."""
+    rates = {"wheel_speed": sensors.wheel_speed_rate_hz,
+             "ground_speed": sensors.ground_speed_rate_hz, "accel": sensors.accel_rate_hz}
+    return {k: v for k, v in rates.items() if v > 0.0}
+
+
+def sensor_path(sensors: Sensors, control_rate_hz: float, refused: bool) -> dict[str, Any]:
+    """What the run's sensors delivered: the wheel-speed source, each stream's rate [Hz] (the
+    lower of the scenario's and the service's request), latency and jitter [s], and whether
+    the service refused to arm on too slow a wheel speed."""
+    p = sensors.params
+    can = sensors.can_wheel_speed
+
+    def rate(stream: str) -> float:
+        r = sensors.rate_hz(stream)
+        return control_rate_hz if r is None else r
+
+    return {
+        "wheel_speed_source": p.wheel_speed_source,
+        "wheel_speed_rate_hz": control_rate_hz if can else rate("wheel_speed"),
+        "wheel_speed_latency_s": p.ema_status_latency_s if can else p.wheel_speed_latency_s,
+        "wheel_speed_jitter_s": p.ema_status_jitter_s if can else p.wheel_speed_jitter_s,
+        "ground_speed_rate_hz": rate("ground_speed"),
+        "ground_speed_latency_s": p.ground_speed_latency_s,
+        "accel_rate_hz": rate("accel"), "accel_latency_s": p.accel_latency_s,
+        "ema_status_latency_s": p.ema_status_latency_s,
+        "arming_refused": refused,
+    }
+
+
+def wheel_choices(frame: SensorFrame, can_wheel: bool, limits: StalenessLimits
+                  ) -> list[WheelSpeedChoice]:
+    """Each wheel's wheel speed as the daemon would choose it from what has arrived."""
+    inf, nan = math.inf, math.nan
+    if can_wheel:
+        return [choose_wheel_speed(limits, omega, frame.ema_age_s, nan, inf)
+                for omega in frame.wheel_speed_radps]
+    return [choose_wheel_speed(limits, nan, inf, omega, frame.wheel_speed_age_s)
+            for omega in frame.wheel_speed_radps]
+
+
+def _finite(value: float) -> float:
+    """A reading for the pipeline: 0 before the first one arrived (the wheel is then
+    unusable), as the daemon does."""
+    return value if math.isfinite(value) else 0.0
+
+
+def _loop_record(tick: int, plant: Plant, frame: SensorFrame, accel_mps2: float,
+                 v_ref: float | None,
+                 outputs: list[WheelOutput], wheel_states: list[dict[str, float]],
+                 choices: list[WheelSpeedChoice], name_sources: bool) -> dict[str, Any]:
+    """One ``/uavbrake/loop`` record (``service.core.loop_record``), with the plant's truth.
+    The ages of wheel speed, acceleration and EMA status are those of the sensor model (0 for
+    a stream on time at the control rate); ``speed_age_s`` is 0 (the ground speed's age at
+    use is in the reference's history); the aircraft's mode is wheel 0's. ``name_sources``:
+    each wheel says which wheel-speed source it used."""
     return loop_record(
         t_s=plant.t_s, index=tick, start_ns=round(plant.t_s * 1e9), compute_us=0.0,
         lateness_us=0.0, overruns=0, reference_speed_mps=v_ref, speed_age_s=0.0,
-        accel_mps2=frame.accel_mps2, accel_age_s=0.0, mode=outputs[0].mode,
+        accel_mps2=accel_mps2, accel_age_s=frame.accel_age_s, mode=outputs[0].mode,
         sensors=[WheelSensors(*vals) for vals in zip(
             frame.wheel_speed_radps, frame.motor_current_a, frame.clamp_force_n,
             frame.motor_speed_radps, strict=True)],
-        wheel_speed_age_s=0.0, ema_age_s=[0.0] * len(outputs), outputs=outputs,
-        controller_states=wheel_states,
+        wheel_speed_age_s=frame.wheel_speed_age_s, ema_age_s=[frame.ema_age_s] * len(outputs),
+        outputs=outputs, controller_states=wheel_states,
+        wheel_speed_sources=[c.source for c in choices] if name_sources else None,
         truth={"position_m": plant.position_m, "speed_mps": plant.speed_mps,
                "wheels": [{"slip": plant.slip[w], "mu": plant.mu[w],
                            "load_n": plant.load_per_wheel_n,

@@ -7,10 +7,15 @@ frame          id               DLC  sender -> receiver          rate
 =============  ===============  ===  =========================  ==========================
 EMA_COMMAND    0x100 + node     4    controller -> EMA           every control loop
 EMA_STATUS     0x110 + node     8    EMA -> controller           every control loop
+STATUS_WHEEL   0x120 + node     8    EMA -> controller           every control loop
 EMA_HEARTBEAT  0x700 + node     4    EMA -> controller           10 Hz
 =============  ===============  ===  =========================  ==========================
 
-COMMAND and STATUS are safety frames: byte 0 is an AUTOSAR CRC8H2F over the frame id (2 bytes,
+STATUS_WHEEL is the status of an EMA whose board reads the wheel's speed transducer: it is sent
+in place of STATUS and carries the wheel speed instead of the temperature (``EmaStatus.
+wheel_speed_radps`` set, ``temperature_degc`` None), so the bus load is that of STATUS.
+
+COMMAND, STATUS and STATUS_WHEEL are safety frames: byte 0 is an AUTOSAR CRC8H2F over the frame id (2 bytes,
 little-endian, the "data id") and the rest of the payload, and a 4-bit alive counter follows it.
 The heartbeat is not a safety frame: its content never reaches the controller, its absence is
 caught by a timeout. ``docs/protocols.md`` gives the scaling, the bus load and the reasons.
@@ -38,6 +43,7 @@ NODE_COUNT = 4
 """Node ids 0..NODE_COUNT-1 address one EMA (one braked wheel) each."""
 COMMAND_BASE_ID = 0x100
 STATUS_BASE_ID = 0x110
+STATUS_WHEEL_BASE_ID = 0x120
 HEARTBEAT_BASE_ID = 0x700
 COUNTER_MODULO = 16
 """The alive counter is 4 bits and wraps 15 -> 0."""
@@ -53,10 +59,12 @@ class FrameKind(enum.Enum):
 
     COMMAND = COMMAND_BASE_ID
     STATUS = STATUS_BASE_ID
+    STATUS_WHEEL = STATUS_WHEEL_BASE_ID
+    """STATUS with the wheel speed in place of the temperature."""
     HEARTBEAT = HEARTBEAT_BASE_ID
 
 
-SAFETY_FRAMES = frozenset({FrameKind.COMMAND, FrameKind.STATUS})
+SAFETY_FRAMES = frozenset({FrameKind.COMMAND, FrameKind.STATUS, FrameKind.STATUS_WHEEL})
 """Frames carrying an alive counter and a CRC."""
 
 
@@ -99,18 +107,24 @@ NO_FAULT = EmaFault(0)
 
 @dataclass(frozen=True, slots=True)
 class EmaStatus:
-    """One EMA_STATUS reading."""
+    """One EMA status reading: EMA_STATUS, or EMA_STATUS_WHEEL when ``wheel_speed_radps`` is
+    set (resolutions given as STATUS / STATUS_WHEEL)."""
 
     motor_current_a: float
-    """Motor current [A], resolution 0.0125 A, valid -50..50."""
+    """Motor current [A], resolution 0.0125 / 0.025 A, valid -50..50."""
     clamp_force_n: float
-    """Clamp force [N], resolution 4 N, valid -1000..60000 (negative: sensor offset near 0)."""
+    """Clamp force [N], resolution 4 / 8 N, valid -1000..60000 (negative: sensor offset near
+    0)."""
     motor_speed_radps: float
     """Motor shaft speed [rad/s], resolution 0.5, valid -1000..1000."""
-    temperature_degc: float
-    """Motor winding temperature [degC], resolution 1, valid -40..200."""
+    temperature_degc: float | None
+    """Motor winding temperature [degC], resolution 1, valid -40..200; None in STATUS_WHEEL,
+    which does not carry it (overtemperature is still ``faults`` bit 1)."""
     faults: EmaFault = NO_FAULT
     """Bits 0-3 of ``EmaFault``."""
+    wheel_speed_radps: float | None = None
+    """The wheel's angular speed over the last control period, from its encoder [rad/s],
+    resolution 0.25, valid 0..500 (STATUS_WHEEL only; None: an EMA without the input)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -189,6 +203,12 @@ _STATUS_SIGNALS = {
     "clamp_force_n": "ClampForce",
     "motor_speed_radps": "MotorSpeed",
     "temperature_degc": "Temperature",
+}
+_STATUS_WHEEL_SIGNALS = {
+    "motor_current_a": "MotorCurrent",
+    "clamp_force_n": "ClampForce",
+    "motor_speed_radps": "MotorSpeed",
+    "wheel_speed_radps": "WheelSpeed",
 }
 
 
@@ -341,14 +361,22 @@ def _encode_safety(kind: FrameKind, node: int, values: dict[str, float], counter
 
 def encode_status(node: int, status: EmaStatus, counter: int, *,
                   check_range: bool = True) -> tuple[int, bytes]:
-    """(frame id, 8 bytes) of EMA_STATUS for wheel ``node`` with alive counter ``counter``.
+    """(frame id, 8 bytes) of EMA_STATUS for wheel ``node`` with alive counter ``counter``,
+    or of EMA_STATUS_WHEEL when ``status.wheel_speed_radps`` is set (its temperature must then
+    be None: the frame has no room for it).
 
     ProtocolError on NaN/inf or an unrepresentable value; also on a value outside the DBC's
     valid range unless ``check_range`` is False (the emulator injects implausible values so).
     """
-    values = {signal: getattr(status, field) for field, signal in _STATUS_SIGNALS.items()}
+    with_wheel = status.wheel_speed_radps is not None
+    if with_wheel != (status.temperature_degc is None):
+        raise ProtocolError("an EMA status carries either a temperature (EMA_STATUS) or a "
+                            "wheel speed (EMA_STATUS_WHEEL), not both or neither")
+    signals = _STATUS_WHEEL_SIGNALS if with_wheel else _STATUS_SIGNALS
+    values = {signal: getattr(status, field) for field, signal in signals.items()}
     values["Faults"] = int(status.faults)
-    return _encode_safety(FrameKind.STATUS, node, values, counter, check_range)
+    kind = FrameKind.STATUS_WHEEL if with_wheel else FrameKind.STATUS
+    return _encode_safety(kind, node, values, counter, check_range)
 
 
 def encode_command(node: int, command: EmaCommand, counter: int, *,
@@ -407,6 +435,10 @@ def decode_frame(arbitration_id: int, data: bytes | bytearray, *,
     if kind is FrameKind.STATUS:
         value = EmaStatus(**{field: float(raw[signal]) for field, signal in
                              _STATUS_SIGNALS.items()}, faults=EmaFault(int(raw["Faults"])))
+    elif kind is FrameKind.STATUS_WHEEL:
+        value = EmaStatus(**{field: float(raw[signal]) for field, signal in
+                             _STATUS_WHEEL_SIGNALS.items()}, temperature_degc=None,
+                          faults=EmaFault(int(raw["Faults"])))
     elif kind is FrameKind.COMMAND:
         value = EmaCommand(current_setpoint_a=float(raw["CurrentSetpoint"]),
                            mode=EmaMode(int(raw["Mode"])),
@@ -521,7 +553,8 @@ def frame_bits_worst_case(dlc: int) -> int:
 
 def bus_load(control_rate_hz: float, wheels: int, bitrate_bps: float,
              heartbeat_rate_hz: float = 10.0) -> float:
-    """Worst-case bus load fraction: one COMMAND and one STATUS per wheel per loop + heartbeats."""
+    """Worst-case bus load fraction: one COMMAND and one STATUS (or STATUS_WHEEL, also 8
+    bytes: the wheel speed costs no bus time) per wheel per loop + heartbeats."""
     bits_per_s = wheels * (control_rate_hz * (frame_bits_worst_case(4) + frame_bits_worst_case(8))
                            + heartbeat_rate_hz * frame_bits_worst_case(4))
     return bits_per_s / bitrate_bps

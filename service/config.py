@@ -6,7 +6,8 @@ Precedence (python-can's ``util.load_config`` order): command-line arguments (``
 SECTION.KEY=VALUE``), then the environment (``UAVBRAKE_CONFIG`` names the file), then the
 shipped file. Every field is set in the shipped file, the one place the default values live;
 the dataclasses have no defaults but for optional keys added later (``[loop] step_on``,
-``[can] command_validity_s``), whose default is the behaviour of a file that does not name them.
+``[can] command_validity_s``, the ``[sensors]`` table and its keys), whose default is the
+behaviour of a file that does not name them.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from protocols import can_codec as cc
 from protocols.errors import ConfigError
 from service.core.controllers import DEFAULT_GAINS_FILE
 from service.core.controllers.base import NominalModel, SlipReference
+from service.core.freshness import WHEEL_SPEED_SOURCES, StalenessLimits, stale_after_s
 from service.core.pipeline import PipelineConfig
 from service.core.resources import config_file
 from service.core.typed_toml import Bound, build, parse_toml_value, read_toml, table
@@ -116,6 +118,37 @@ class CanConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class SensorsConfig:
+    """``[sensors]``: where wheel speed comes from and the rates the service asks the
+    autopilot for (MAV_CMD_SET_MESSAGE_INTERVAL; docs/integration.md). Optional, as is every
+    key: a file without it reads wheel speed over MAVLink and asks for nothing."""
+
+    wheel_speed_sources: tuple[str, ...] = ("mavlink",)
+    """Wheel-speed sources in order of preference: ``can`` (EMA_STATUS_WHEEL), ``mavlink``
+    (WHEEL_DISTANCE); each loop takes the first that is fresh and plausible, per wheel."""
+    wheel_speed_rate_hz: float = 0.0
+    """WHEEL_DISTANCE rate to ask for [Hz]; 0: ask for none (the autopilot's own rate)."""
+    ground_speed_rate_hz: float = 0.0
+    """GLOBAL_POSITION_INT rate to ask for [Hz]; 0: none."""
+    accel_rate_hz: float = 0.0
+    """Rate to ask for of ``accel_message`` [Hz]; 0: none."""
+    accel_message: str = "HIGHRES_IMU"
+    """The acceleration message to ask for: ``HIGHRES_IMU`` (PX4) or ``SCALED_IMU``
+    (ArduPilot)."""
+    landed_state_rate_hz: float = 0.0
+    """EXTENDED_SYS_STATE rate to ask for [Hz]; 0: none."""
+    min_wheel_speed_rate_hz: float = 0.0
+    """Arming floor [Hz]: while the wheel speed braked on comes over MAVLink slower than this
+    the service refuses to arm (STANDBY, released, a STATUSTEXT says why); 0: no floor."""
+    request_retry_s: float = 1.0
+    """A SET_MESSAGE_INTERVAL not acknowledged within this is sent again [s]."""
+
+
+ACCEL_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU")
+"""The values of ``[sensors] accel_message``."""
+
+
+@dataclass(frozen=True, slots=True)
 class LogConfig:
     directory: str
     """Where the per-run MCAP files go (created if missing)."""
@@ -137,6 +170,8 @@ class ServiceConfig:
     pipeline: PipelineConfig
     model: NominalModel
     path: Path
+    sensors: SensorsConfig = SensorsConfig()
+    """``[sensors]`` (optional table)."""
 
     def slip_reference(self) -> SlipReference:
         return SlipReference.parse(self.controller.slip_reference)
@@ -171,7 +206,7 @@ def override(cfg: ServiceConfig, **sections: dict[str, Any]) -> ServiceConfig:
     return dataclasses.replace(cfg, **changes)
 
 
-SECTIONS = ("loop", "controller", "mavlink", "can", "log", "pipeline", "model")
+SECTIONS = ("loop", "controller", "mavlink", "can", "log", "pipeline", "model", "sensors")
 """The tables of the service TOML, in file order."""
 
 
@@ -219,6 +254,8 @@ def load_service_config(path: str | Path | None = None,
         pipeline=PipelineConfig.from_table(table(data, "pipeline", str(p)), p),
         model=_section(NominalModel, data, "model", p, MODEL_BOUNDS),
         path=p,
+        sensors=_section(SensorsConfig, data, "sensors", p) if "sensors" in data
+        else SensorsConfig(),
     )
     if not 50.0 <= cfg.loop.rate_hz <= 2000.0:
         raise ConfigError(f"{p} [loop] rate_hz = {cfg.loop.rate_hz:g}: must lie in 50..2000")
@@ -235,5 +272,30 @@ def load_service_config(path: str | Path | None = None,
         raise ConfigError(f"{p} [can] command_validity_s = {validity_s!r}: must be 0 (none) or "
                           f"one of {', '.join(f'{v:g}' for v in cc.COMMAND_VALIDITIES_S[1:])} "
                           f"and at least two loop periods ({2e3 / cfg.loop.rate_hz:g} ms)")
+    sources = cfg.sensors.wheel_speed_sources
+    if not sources or len(set(sources)) != len(sources) or \
+            any(s not in WHEEL_SPEED_SOURCES for s in sources):
+        raise ConfigError(f"{p} [sensors] wheel_speed_sources = {list(sources)!r}: must be "
+                          f"one or both of {', '.join(repr(s) for s in WHEEL_SPEED_SOURCES)}, "
+                          f"each once")
+    if cfg.sensors.accel_message not in ACCEL_MESSAGES:
+        raise ConfigError(f"{p} [sensors] accel_message = {cfg.sensors.accel_message!r}: must "
+                          f"be one of {', '.join(repr(m) for m in ACCEL_MESSAGES)}")
+    if cfg.sensors.request_retry_s <= 0.0:
+        raise ConfigError(f"{p} [sensors] request_retry_s must be > 0")
     cfg.slip_reference()  # parse now: a bad value is a config error at start
     return cfg
+
+
+def staleness_limits(cfg: ServiceConfig) -> StalenessLimits:
+    """The age limits of ``cfg``: each stream's configured limit, widened to
+    ``STALE_PERIODS`` of the rate ``[sensors]`` asks for (``freshness.stale_after_s``)."""
+    m, s = cfg.mavlink, cfg.sensors
+    return StalenessLimits(
+        wheel_speed_s=stale_after_s(m.max_wheel_speed_age_s, s.wheel_speed_rate_hz),
+        ema_status_s=cfg.can.max_status_age_loops / cfg.loop.rate_hz,
+        ground_speed_s=stale_after_s(m.max_ground_speed_age_s, s.ground_speed_rate_hz),
+        ground_speed_coast_s=m.ground_speed_coast_s,
+        accel_s=stale_after_s(m.max_accel_age_s, s.accel_rate_hz),
+        wheel_speed_sources=s.wheel_speed_sources,
+        min_wheel_speed_rate_hz=s.min_wheel_speed_rate_hz)

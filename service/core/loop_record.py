@@ -13,11 +13,12 @@ from service.core.pipeline import WheelOutput, WheelSensors
 def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
                 lateness_us: float, overruns: int, reference_speed_mps: float | None,
                 speed_age_s: float, accel_mps2: float, accel_age_s: float, mode: str,
-                sensors: Sequence[WheelSensors], wheel_speed_age_s: float,
+                sensors: Sequence[WheelSensors], wheel_speed_age_s: float | Sequence[float],
                 ema_age_s: Sequence[float], outputs: Sequence[WheelOutput],
                 controller_states: Sequence[Mapping[str, float]], faults: int | None = None,
                 truth: Mapping[str, Any] | None = None,
-                command_us: float | None = None) -> dict[str, Any]:
+                command_us: float | None = None,
+                wheel_speed_sources: Sequence[str | None] | None = None) -> dict[str, Any]:
     """One loop record.
 
     ``t_s``: time since the run started [s]; ``index``: loop counter; ``start_ns``: loop start
@@ -29,7 +30,9 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
     ``Mode``.
     Per wheel, in wheel order: ``sensors`` (the values used), ``ema_age_s`` (age of the last
     EMA status [s]), ``outputs`` and ``controller_states`` (``WheelController.state()``);
-    ``wheel_speed_age_s``: the one wheel-speed stream's age [s]. ``faults``: the BRAKE_STATUS
+    ``wheel_speed_age_s``: the wheel speed's age [s], one for every wheel or one per wheel;
+    ``wheel_speed_sources``: per wheel, the source its wheel speed came from (``can``,
+    ``mavlink``, None: none fresh and valid; omitted when None). ``faults``: the BRAKE_STATUS
     fault bits (the daemon's; omitted when None). ``truth``: the plant's truth (the
     simulator's; omitted when None). ``command_us``: loop start to the last EMA command sent
     [us] (the daemon's; omitted when None)."""
@@ -43,18 +46,24 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
                             "lateness_us": lateness_us, "overruns": overruns}
     if command_us is not None:
         loop["command_us"] = command_us
+    ages = [float(wheel_speed_age_s)] * len(sensors) \
+        if isinstance(wheel_speed_age_s, (int, float)) else list(wheel_speed_age_s)
+    wheels: list[dict[str, Any]] = [{
+        "wheel_speed_radps": s.wheel_speed_radps, "wheel_speed_age_s": ws_age,
+        "motor_current_a": s.motor_current_a, "clamp_force_n": s.clamp_force_n,
+        "motor_speed_radps": s.motor_speed_radps, "ema_age_s": ema_s, "slip": o.slip,
+        "slip_reference": o.command.slip_reference, "current_cmd_a": o.command.current_a,
+        "mode": o.mode, "controller": state}
+        for s, ws_age, ema_s, o, state in zip(sensors, ages, ema_age_s, outputs,
+                                              controller_states, strict=True)]
+    if wheel_speed_sources is not None:
+        for wheel, source in zip(wheels, wheel_speed_sources, strict=True):
+            wheel["wheel_speed_source"] = source
     record: dict[str, Any] = {
         "t_s": t_s,
         "loop": loop,
         "aircraft": aircraft,
-        "wheels": [{
-            "wheel_speed_radps": s.wheel_speed_radps, "wheel_speed_age_s": wheel_speed_age_s,
-            "motor_current_a": s.motor_current_a, "clamp_force_n": s.clamp_force_n,
-            "motor_speed_radps": s.motor_speed_radps, "ema_age_s": ema_s, "slip": o.slip,
-            "slip_reference": o.command.slip_reference, "current_cmd_a": o.command.current_a,
-            "mode": o.mode, "controller": state}
-            for s, ema_s, o, state in zip(sensors, ema_age_s, outputs, controller_states,
-                                          strict=True)],
+        "wheels": wheels,
     }
     if truth is not None:
         record["truth"] = truth
