@@ -1,10 +1,14 @@
 """The emulator node: the plant in real time, speaking the aircraft's MAVLink and CAN.
 
-It plays the autopilot on MAVLink (wheel distance, ground speed with its real latency, IMU
-acceleration, landed state, the brake demand) and the EMAs on CAN (status every loop, heartbeat
-at 10 Hz; motor-current commands in). Like a real EMA it releases on its own when no valid
-command has arrived for ``command_timeout_s``, or when the last one is older than the validity
-it carries (EMA_COMMAND Validity), whichever comes first.
+It plays the autopilot on MAVLink (wheel distance, ground speed, IMU acceleration, each at the
+rate, latency and jitter of the scenario's ``[sensors]``; landed state, the brake demand) and
+the EMAs on CAN (status every loop, with the wheel speed in it when the scenario's
+``wheel_speed_source`` is ``can``; heartbeat at 10 Hz; motor-current commands in). As the
+autopilot it answers MAV_CMD_SET_MESSAGE_INTERVAL: a stream then runs at the lower of the
+scenario's rate and the one asked for (``EmulatorSettings.refuse_streams`` refuses some).
+Like a real EMA it releases on its own when no valid command has arrived for
+``command_timeout_s``, or when the last one is older than the validity it carries (EMA_COMMAND
+Validity), whichever comes first.
 
 Timeline: ``pre_roll_s`` in the air (IN_AIR, ground speed sent, plant frozen), touchdown at
 plant time 0, brake demand from the scenario's brake onset, stop at v <= 0.5 m/s, then
@@ -63,6 +67,16 @@ class EmulatorSettings:
     """Wheel lock only counts above this speed [m/s] (the service's cut-off)."""
     sched_fifo_priority: int = 0
     """SCHED_FIFO priority of the emulator's loop thread; 0 leaves it SCHED_OTHER."""
+    refuse_streams: tuple[int, ...] = ()
+    """MAVLink message ids whose SET_MESSAGE_INTERVAL this autopilot refuses (DENIED), for
+    tests; it streams them at the scenario's rate all the same."""
+
+
+STREAM_OF_MESSAGE = {9000: "wheel_speed", 33: "ground_speed", 105: "accel"}
+"""The sensor stream (``Sensors``) each message the emulator can be asked for carries."""
+FIXED_RATE_MESSAGES = frozenset({245})
+"""Messages streamed at a rate of their own (EXTENDED_SYS_STATE at 10 Hz): a request is
+accepted and changes nothing."""
 
 
 @dataclass
@@ -96,7 +110,12 @@ class EmulatorNode:
         self.settings = settings
         self.clock_s = clock_s
         self.plant = Plant(scenario.plant)
-        self.sensors = Sensors(scenario.plant.sensors, self.plant, seed)
+        self.sensors = Sensors(scenario.plant.sensors, self.plant, seed,
+                               tick_rate_hz=settings.rate_hz, start_s=-settings.pre_roll_s)
+        self.granted_hz: dict[int, float | None] = {}
+        """Per message id asked for: the rate granted [Hz] (None: every tick)."""
+        self.interval_requests = 0
+        """SET_MESSAGE_INTERVAL requests received (retries included)."""
         n_sub = scenario.plant.plant_rate_hz / settings.rate_hz
         if abs(n_sub - round(n_sub)) > 1e-9 or n_sub < 1:
             raise ValueError(f"emulator rate {settings.rate_hz} Hz must divide the plant rate")
@@ -130,8 +149,8 @@ class EmulatorNode:
                 return sorted(out)
             if msg.is_error_frame or msg.is_remote_frame:
                 continue
-            if frame_kind(msg.arbitration_id, msg.is_extended_id) in (cc.FrameKind.STATUS,
-                                                                  cc.FrameKind.HEARTBEAT):
+            if frame_kind(msg.arbitration_id, msg.is_extended_id) in (
+                    cc.FrameKind.STATUS, cc.FrameKind.STATUS_WHEEL, cc.FrameKind.HEARTBEAT):
                 continue  # our own frames looped back (udp_multicast)
             if bus_off:
                 continue  # nothing crosses a bus that is off
@@ -226,6 +245,7 @@ class EmulatorNode:
             due_s = [start + (tick + k) * period for k in range(steps - 1)] + [now]
             self._step_ticks(self._drain_commands(now, due_s[0]), due_s, airborne)
             tick += steps - 1
+            self._answer_requests()
             self._publish(tick, airborne)
             pl = self.plant
             trace.append(pl)
@@ -246,20 +266,63 @@ class EmulatorNode:
             yield start + tick * period
         return self._result(trace, onset_index, late, tick)
 
+    def _answer_requests(self) -> None:
+        """Every MAV_CMD_SET_MESSAGE_INTERVAL waiting on the link, answered as an autopilot
+        would: the stream at the lower of the scenario's rate and the one asked for (the
+        autopilot's default for interval 0), ACCEPTED; DENIED for a stream it refuses or
+        asked to stop (-1), UNSUPPORTED for a message it does not send."""
+        with contextlib.suppress(OSError):
+            for msg in self.mav.poll(0.0):
+                try:
+                    parsed = mc.parse_message(msg)
+                except ProtocolError:
+                    continue
+                if not isinstance(parsed, mc.MessageIntervalRequest) or not (
+                        parsed.target_system in (0, self.mav.endpoint.source_system)
+                        and parsed.target_component in (0, self.mav.endpoint.source_component)):
+                    continue
+                self.interval_requests += 1
+                self._send_mav(mc.build_command_ack(
+                    mc.MAV_CMD_SET_MESSAGE_INTERVAL, self._grant(parsed),
+                    msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _grant(self, request: mc.MessageIntervalRequest) -> mc.CommandResult:
+        message_id = request.message_id
+        if message_id in self.settings.refuse_streams or request.interval_us < 0:
+            return mc.CommandResult.DENIED
+        if message_id in FIXED_RATE_MESSAGES:
+            return mc.CommandResult.ACCEPTED
+        stream = STREAM_OF_MESSAGE.get(message_id)
+        if stream is None:
+            return mc.CommandResult.UNSUPPORTED
+        self.granted_hz[message_id] = self.sensors.set_requested_rate(stream, request.rate_hz)
+        return mc.CommandResult.ACCEPTED
+
     def _publish(self, tick: int, airborne: bool) -> None:
         pl, s = self.plant, self.settings
         faults = self.faults
-        frame = faults.sensor_frame(self.sensors.sample(pl), pl.t_s)
+        # The sampling clock runs on in the air, where the plant stands still (plant time 0).
+        frame = faults.sensor_frame(self.sensors.sample(pl, tick / s.rate_hz - s.pre_roll_s),
+                                    pl.t_s)
         # The sender clock counts ticks, in the air and on the ground alike, so every timestamp
         # (wheel distance, IMU, ground-speed measurement time) is on one clock.
         t_us = round(tick * 1e6 / s.rate_hz)
+        now_s = tick / s.rate_hz - s.pre_roll_s   # the sampling clock (sender time - pre-roll)
+
+        def sender_us(measured_s: float) -> int:
+            """The sender clock [us] of a measurement taken at ``measured_s`` [s]."""
+            return round(t_us + (measured_s - now_s) * 1e6)
+
         for arb, data in faults.error_frames(pl.t_s):
             self._send_can(arb, data, error_frame=True)
         bus_off = faults.bus_off(pl.t_s)
-        for w, node in enumerate(s.nodes):
+        board_speed = frame.ema_wheel_speed_radps
+        for w, node in enumerate(s.nodes if frame.ema_new else ()):
             status = cc.EmaStatus(
                 motor_current_a=frame.motor_current_a[w], clamp_force_n=frame.clamp_force_n[w],
-                motor_speed_radps=frame.motor_speed_radps[w], temperature_degc=40.0)
+                motor_speed_radps=frame.motor_speed_radps[w],
+                temperature_degc=40.0 if board_speed is None else None,
+                wheel_speed_radps=None if board_speed is None else board_speed[w])
             try:
                 frames = faults.status_frames(node, w, status, self.counters[w], pl.t_s)
             except ProtocolError:
@@ -279,22 +342,29 @@ class EmulatorNode:
             self._send_mav(mc.build_brake_command(mc.BrakeCommand(
                 target_system=0, target_component=0, time_boot_ms=t_us // 1000,
                 demand=demand, armed=True)))
-        distances = faults.wheel_distances(
-            self._wheel_distances_m(self.scenario.plant.wheel.radius_m), pl.t_s)
-        if distances is not None:
-            self._send_mav(mc.build_wheel_distance(t_us, distances)
-                           if all(map(math.isfinite, distances))
-                           else unchecked_wheel_distance(t_us, distances))
-        accel = faults.accel_mps2(frame.accel_mps2, pl.t_s)
-        self._send_mav(mc.build_highres_imu(t_us, accel) if math.isfinite(accel)
-                       else unchecked_highres_imu(t_us, accel))
+        # WHEEL_DISTANCE: each sample that has arrived, stamped with its measurement time.
+        radius_m = self.scenario.plant.wheel.radius_m
+        per_count_m = 2.0 * math.pi / self.scenario.plant.sensors.encoder_counts_per_rev
+        for sample in frame.wheel_samples:
+            distances = faults.wheel_distances(
+                [c * per_count_m * radius_m for c in sample.counts], pl.t_s)
+            if distances is not None:
+                sent_us = sender_us(sample.measured_at_s)
+                self._send_mav(mc.build_wheel_distance(sent_us, distances)
+                               if all(map(math.isfinite, distances))
+                               else unchecked_wheel_distance(sent_us, distances))
+        if frame.accel_measured_at_s is not None:
+            accel = faults.accel_mps2(frame.accel_mps2, pl.t_s)
+            accel_us = sender_us(frame.accel_measured_at_s)
+            self._send_mav(mc.build_highres_imu(accel_us, accel) if math.isfinite(accel)
+                           else unchecked_highres_imu(accel_us, accel))
         # Ground speed: measured on the plant's schedule, sent when its latency has passed.
         gs = frame.ground_speed
         if airborne and tick % max(1, round(self.settings.rate_hz / 10)) == 0:
             self._send_mav(mc.build_global_position_int(t_us // 1000, pl.speed_mps, 0.0))
-        elif gs is not None:
-            measured_us = round(t_us + (gs.measured_at_s - pl.t_s) * 1e6)
-            self._send_mav(mc.build_global_position_int(measured_us // 1000, gs.speed_mps, 0.0))
+        elif gs is not None and not airborne:
+            self._send_mav(mc.build_global_position_int(sender_us(gs.measured_at_s) // 1000,
+                                                        gs.speed_mps, 0.0))
         junk, flood = faults.mavlink_extra(pl.t_s)
         if junk:
             self._write_mav(junk)
@@ -317,12 +387,6 @@ class EmulatorNode:
         # The emulator's link is written by this thread only, so the endpoint needs no lock.
         with contextlib.suppress(OSError):
             self.mav.conn.write(data)
-
-    def _wheel_distances_m(self, radius_m: float) -> list[float]:
-        """Encoder-quantised cumulative wheel distance [m] (what WHEEL_DISTANCE carries)."""
-        counts_per_rad = self.scenario.plant.sensors.encoder_counts_per_rev / (2.0 * math.pi)
-        return [math.floor(a * counts_per_rad) / counts_per_rad * radius_m
-                for a in self.plant.wheel_angle_rad]
 
     def _result(self, trace: _Trace, onset_index: int | None, late: int, ticks: int
                 ) -> EmulatorResult:

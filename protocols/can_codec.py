@@ -15,8 +15,9 @@ STATUS_WHEEL is the status of an EMA whose board reads the wheel's speed transdu
 in place of STATUS and carries the wheel speed instead of the temperature (``EmaStatus.
 wheel_speed_radps`` set, ``temperature_degc`` None), so the bus load is that of STATUS.
 
-COMMAND, STATUS and STATUS_WHEEL are safety frames: byte 0 is an AUTOSAR CRC8H2F over the frame id (2 bytes,
-little-endian, the "data id") and the rest of the payload, and a 4-bit alive counter follows it.
+COMMAND, STATUS and STATUS_WHEEL are safety frames: byte 0 is an AUTOSAR CRC8H2F over the frame
+id (2 bytes, little-endian, the "data id") and the rest of the payload, and a 4-bit alive
+counter follows it.
 The heartbeat is not a safety frame: its content never reaches the controller, its absence is
 caught by a timeout. ``docs/protocols.md`` gives the scaling, the bus load and the reasons.
 

@@ -140,6 +140,54 @@ class BrakeCommand:
                 and self.target_component in (0, component))
 
 
+class CommandResult(enum.IntEnum):
+    """MAV_RESULT of a COMMAND_ACK."""
+
+    ACCEPTED = dialect.MAV_RESULT_ACCEPTED
+    TEMPORARILY_REJECTED = dialect.MAV_RESULT_TEMPORARILY_REJECTED
+    DENIED = dialect.MAV_RESULT_DENIED
+    UNSUPPORTED = dialect.MAV_RESULT_UNSUPPORTED
+    FAILED = dialect.MAV_RESULT_FAILED
+    IN_PROGRESS = dialect.MAV_RESULT_IN_PROGRESS
+    COMMAND_LONG_ONLY = dialect.MAV_RESULT_COMMAND_LONG_ONLY
+    COMMAND_INT_ONLY = dialect.MAV_RESULT_COMMAND_INT_ONLY
+
+
+MAV_CMD_SET_MESSAGE_INTERVAL = dialect.MAV_CMD_SET_MESSAGE_INTERVAL
+"""511: stream a message at an interval (param1 message id, param2 interval [us]; 0 the
+default rate, -1 off)."""
+
+
+@dataclass(frozen=True, slots=True)
+class MessageIntervalRequest:
+    """COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL: what a component asks an autopilot for."""
+
+    target_system: int
+    target_component: int
+    message_id: int
+    interval_us: int
+    """> 0: that interval [us]; 0: the autopilot's default rate; -1: stop the stream."""
+    confirmation: int
+    """0 for the first send, +1 for each retry of the same request."""
+
+    @property
+    def rate_hz(self) -> float | None:
+        """The rate asked for [Hz]; None for the default (0) or off (-1)."""
+        return 1e6 / self.interval_us if self.interval_us > 0 else None
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    """COMMAND_ACK: an autopilot's answer to a command."""
+
+    command: int
+    """MAV_CMD answered."""
+    result: CommandResult | int
+    """MAV_RESULT (an int for a value this dialect does not know)."""
+    target_system: int
+    target_component: int
+
+
 @dataclass(frozen=True, slots=True)
 class WheelTelemetry:
     """One wheel's entry of BRAKE_STATUS."""
@@ -263,6 +311,32 @@ def build_brake_status(status: BrakeStatus) -> MAVLinkMessage:
         [int(f) for f in _pad([w.ema_faults for w in wheels])], len(wheels))
 
 
+def build_set_message_interval(target_system: int, target_component: int, message_id: int,
+                               interval_us: int, confirmation: int = 0) -> MAVLinkMessage:
+    """COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL asking for ``message_id`` every
+    ``interval_us`` [us] (0: default rate, -1: off); ProtocolError on an interval below -1."""
+    if interval_us < -1:
+        raise ProtocolError(f"message interval {interval_us} us below -1")
+    return _BUILD.command_long_encode(target_system, target_component,
+                                      MAV_CMD_SET_MESSAGE_INTERVAL, confirmation % 256,
+                                      float(message_id), float(interval_us), 0.0, 0.0, 0.0,
+                                      0.0, 0.0)
+
+
+def interval_us(rate_hz: float) -> int:
+    """The SET_MESSAGE_INTERVAL interval [us] of ``rate_hz`` [Hz] (> 0)."""
+    if not rate_hz > 0.0 or not math.isfinite(rate_hz):
+        raise ProtocolError(f"message rate {rate_hz} Hz must be finite and > 0")
+    return max(1, round(1e6 / rate_hz))
+
+
+def build_command_ack(command: int, result: int, target_system: int = 0,
+                      target_component: int = 0) -> MAVLinkMessage:
+    """COMMAND_ACK of ``command`` with MAV_RESULT ``result``."""
+    return _BUILD.command_ack_encode(command, int(result), 0, 0, target_system,
+                                     target_component)
+
+
 def build_heartbeat(system_status: int = dialect.MAV_STATE_ACTIVE) -> MAVLinkMessage:
     """HEARTBEAT of a companion component: MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID."""
     return _BUILD.heartbeat_encode(dialect.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -378,12 +452,39 @@ def parse_brake_status(msg: dialect.MAVLink_brake_status_message) -> BrakeStatus
         raise ProtocolError(f"BRAKE_STATUS: {error}") from error
 
 
+def parse_command_long(msg: dialect.MAVLink_command_long_message
+                       ) -> MessageIntervalRequest | None:
+    """COMMAND_LONG -> MessageIntervalRequest for MAV_CMD_SET_MESSAGE_INTERVAL (None for any
+    other command); ProtocolError on a message id or interval that is not a whole number in
+    range."""
+    if msg.command != MAV_CMD_SET_MESSAGE_INTERVAL:
+        return None
+    message_id, interval = msg.param1, msg.param2
+    if not (math.isfinite(message_id) and message_id.is_integer()
+            and 0 <= message_id <= 0xFFFFFF):
+        raise ProtocolError(f"SET_MESSAGE_INTERVAL message id {message_id} invalid")
+    if not (math.isfinite(interval) and interval.is_integer() and interval >= -1):
+        raise ProtocolError(f"SET_MESSAGE_INTERVAL interval {interval} us invalid")
+    return MessageIntervalRequest(msg.target_system, msg.target_component, int(message_id),
+                                  int(interval), msg.confirmation)
+
+
+def parse_command_ack(msg: dialect.MAVLink_command_ack_message) -> CommandAck:
+    """COMMAND_ACK -> CommandAck (the result as CommandResult when the dialect knows it)."""
+    try:
+        result: CommandResult | int = CommandResult(msg.result)
+    except ValueError:
+        result = int(msg.result)
+    return CommandAck(msg.command, result, getattr(msg, "target_system", 0),
+                      getattr(msg, "target_component", 0))
+
+
 ParsedMessage = (WheelDistance | GroundSpeed | BodyAccel | LandedStateReport | BrakeCommand
-                 | BrakeStatus)
+                 | BrakeStatus | MessageIntervalRequest | CommandAck)
 
 # Keyed by get_type(), the name the dialect gives each message class, so every parser gets the
 # class it is annotated for: the one relation a dict's value type cannot state, hence Any.
-_PARSERS: dict[str, Callable[[Any], ParsedMessage]] = {
+_PARSERS: dict[str, Callable[[Any], ParsedMessage | None]] = {
     "WHEEL_DISTANCE": parse_wheel_distance,
     "GLOBAL_POSITION_INT": parse_ground_speed,
     "VFR_HUD": parse_ground_speed,
@@ -392,6 +493,8 @@ _PARSERS: dict[str, Callable[[Any], ParsedMessage]] = {
     "EXTENDED_SYS_STATE": parse_landed_state,
     "BRAKE_COMMAND": parse_brake_command,
     "BRAKE_STATUS": parse_brake_status,
+    "COMMAND_LONG": parse_command_long,
+    "COMMAND_ACK": parse_command_ack,
 }
 CONSUMED_MESSAGES = frozenset(_PARSERS)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -51,10 +52,14 @@ class Inputs:
         self.ema: list[Stamped[cc.EmaStatus] | None] = [None] * n_wheels
         """value: the wheel's EMA status."""
         self.sender_clock: tuple[float, float] | None = None
-        """(sender time, local receive time) [s] of the latest wheel-distance message: the
-        high-rate stream that ties the autopilot's clock to ours. A ground-speed sample measured
+        """(sender time, local receive time) [s] of the latest wheel-distance message (or, with
+        none, acceleration message): the high-rate stream that ties the autopilot's clock to
+        ours. A ground-speed sample measured
         at sender time t was measured at local ``rx - (sender - t)``: only the clocks' rates
         must agree over the sample's latency, never their offset."""
+        self.wheel_distance_rx_s: deque[float] = deque()
+        """Receive times [s] of the recent WHEEL_DISTANCE messages (the receive thread appends,
+        the control loop trims): the MAVLink wheel speed's rate."""
         self.arm_refused = False
         """Written by the control thread (``SigningMismatchReporter``): True while the
         autopilot link's signing mismatch holds; no wheel arms and every one is in STANDBY."""
@@ -86,6 +91,7 @@ class MavlinkInputs:
         inp = self.inputs
         if isinstance(parsed, mc.WheelDistance):
             inp.sender_clock = (parsed.time_usec * 1e-6, now_s)
+            inp.wheel_distance_rx_s.append(now_s)
             prev, self._last_wheel_distance = self._last_wheel_distance, parsed
             if prev is not None and len(parsed.distances_m) >= self.n_wheels:
                 speeds = mc.wheel_speeds_mps(prev, parsed)
@@ -96,6 +102,9 @@ class MavlinkInputs:
                           else None)
             inp.ground_speed = inp.stamp((parsed.speed_mps, measured_s), now_s)
         elif isinstance(parsed, mc.BodyAccel):
+            if self._last_wheel_distance is None:
+                # No WHEEL_DISTANCE (wheel speed from CAN): the IMU's stream ties the clocks.
+                inp.sender_clock = (parsed.time_usec * 1e-6, now_s)
             inp.accel = inp.stamp(parsed.accel_x_mps2, now_s)
         elif isinstance(parsed, mc.LandedStateReport):
             inp.landed = inp.stamp(parsed.on_ground, now_s)

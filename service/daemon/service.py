@@ -56,6 +56,7 @@ from service.daemon.params import ParamServer, ParamTable
 from service.daemon.run_log import RunLog
 from service.daemon.signing import SigningTimestamps, signing_config
 from service.daemon.status_sync import StatusSync, Trigger
+from service.daemon.streams import StreamMonitor
 from service.daemon.telemetry import brake_status
 from service.daemon.timing import Deadlines, Every, LoopHealth, Watchdog
 from service.daemon.validation import InputCheck
@@ -102,7 +103,8 @@ class Service:
         self.pipeline = BrakePipeline(cfg.model, cfg.pipeline,
                                       lambda: cls(cfg.model, ref, self.params.gains), n)
         self.validator = cc.FrameValidator(
-            cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.HEARTBEAT},
+            cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.STATUS_WHEEL,
+                                  cc.FrameKind.HEARTBEAT},
             max_age_s=cfg.can.max_status_age_loops * self.period_s)
         self.ema = EmaBus(bus, cfg.can.nodes, self.validator, self.inputs, self.counters,
                           clock_s, cfg.can.command_validity_s, kernel_timestamps)
@@ -118,6 +120,8 @@ class Service:
                               1 if cfg.loop.sched_fifo_priority else 0)
         self.log_paths = self.run_log.paths
         self.events = Events(links, self.run_log, self.run_time_s, status)
+        self.streams = StreamMonitor(cfg.sensors, links[0], self.events.say)
+        """The streams asked of the autopilot (SET_MESSAGE_INTERVAL) and the arming floor."""
         self.fault_report = FaultReporter(self.events.say, self.counters)
         self.mode_report = ModeReporter(n, self.events.say, self.counters)
         self.signing_report = SigningMismatchReporter(links, self.inputs, self.events.say,
@@ -199,6 +203,8 @@ class Service:
     def _on_mavlink(self, link: MavlinkLink, msg: Any, now_s: float) -> None:
         """One message received on ``link`` at ``now_s`` [s]: the parameter protocol's, or an
         input. Raises ProtocolError (only) for an implausible one."""
+        if link is self.links[0]:
+            self.streams.heard(msg, now_s)
         if msg.get_type().startswith("PARAM_"):
             self.param_server.handle(link, msg)
         else:
@@ -246,6 +252,7 @@ class Service:
                 step = self.control.step(start_s)  # the EMAs have their commands
                 command_us = (time.perf_counter() - work_start_s) * 1e6
                 faults = self._report(step, start_s)
+                self.streams.service(start_s, step.inputs)
                 if status.due(start_s):
                     self._send_brake_status(step, faults, start_s)
                 if second.due(start_s):
@@ -339,8 +346,10 @@ class Service:
             overruns=self.counters.overruns, reference_speed_mps=step.reference_speed_mps,
             speed_age_s=ages.ground_speed_s, accel_mps2=checked.accel_mps2,
             accel_age_s=ages.accel_s, mode=aircraft_mode(Mode(o.mode) for o in step.outputs),
-            sensors=checked.sensors, wheel_speed_age_s=ages.wheel_speed_s, ema_age_s=ages.ema_s,
-            outputs=step.outputs, controller_states=self._controller_states(), faults=faults))
+            sensors=checked.sensors, wheel_speed_age_s=ages.wheel_speed_by_wheel_s,
+            ema_age_s=ages.ema_s, outputs=step.outputs,
+            controller_states=self._controller_states(), faults=faults,
+            wheel_speed_sources=checked.wheel_speed_sources))
 
     def _collect_garbage_if_idle(self, index: int, step: ControlStep) -> None:
         """With ``gc_freeze``: a collection every ``IDLE_GC_PERIOD_S``, only while nothing is
@@ -373,6 +382,7 @@ class Service:
         record = functools.partial(self.run_log.write_event, self.run_time_s(),
                                    dialect.MAV_SEVERITY_INFO)
         record("counters", counters_text(self.counters, self.validator.counts()))
+        record("streams", self.streams.summary())
         for link in self.links:
             record(f"mavlink {link.connection}", " ".join(
                 f"{k}={v}" for k, v in dataclasses.asdict(link.endpoint.counters).items()))

@@ -1,8 +1,13 @@
 """The checks between the inputs and the pipeline: which wheels are usable this loop, and which
-fault bits are up. A wheel goes to FAULT (its brake released) when its wheel speed or EMA
-status is stale, NaN or implausible, or its speed sensor reads as stuck; without ground speed
-(or with a frozen one) the reference coasts on the accelerometer for ``ground_speed_coast_s``,
-then every wheel is unusable. Release never locks a wheel.
+fault bits are up. Each wheel takes its wheel speed from the first source of ``[sensors]
+wheel_speed_sources`` that is fresh and plausible (the EMA board's, in EMA_STATUS_WHEEL, or
+WHEEL_DISTANCE); a wheel goes to FAULT (its brake released) when no source is, when its EMA
+status is stale, NaN or implausible, or when its speed sensor reads as stuck; without ground
+speed (or with a frozen one) the reference coasts on the accelerometer for
+``ground_speed_coast_s``, then every wheel is unusable. Below ``min_wheel_speed_rate_hz`` of a
+MAVLink wheel speed braked on, arming is refused. The age limits and the choice of source are
+``service.core.freshness``'s, which the lockstep simulator applies too. Release never locks a
+wheel.
 
 Time comes in as arguments; the only state is what the stuck-wheel and frozen-ground-speed
 checks remember between loops.
@@ -10,21 +15,32 @@ checks remember between loops.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
-from service.config import ServiceConfig
+from service.config import ServiceConfig, staleness_limits
+from service.core.freshness import (
+    MAX_WHEEL_SPEED_RADPS,
+    WheelSpeedChoice,
+    accel_or_zero,
+    arming_refused_for_rate,
+    choose_wheel_speed,
+    fresh,
+)
 from service.core.modes import Mode
 from service.core.pipeline import WheelOutput, WheelSensors
 from service.daemon.inputs import Inputs, Stamped, age_s
 
 BRAKE_DEMAND_THRESHOLD = 0.05
 """A brake demand at or below this is no demand [-]."""
-MAX_WHEEL_SPEED_RADPS = 150.0 / 0.3
-"""Faster than a 150 m/s roll is implausible for these wheels [rad/s] (checked with R)."""
+__all__ = ["MAX_WHEEL_SPEED_RADPS", "CheckedInputs", "InputAges", "InputCheck"]
+WHEEL_RATE_WINDOW_S = 0.5
+"""The MAVLink wheel speed's rate is measured over this last stretch of its arrivals [s]."""
 MAX_CLAMP_FORCE_MARGIN = 1.2
 """A clamp force above 1.2 x the stall force is implausible [-]."""
 STUCK_WHEEL_S = 0.5
@@ -53,8 +69,11 @@ class InputAges:
     ground_speed_s: float
     accel_s: float
     wheel_speed_s: float
+    """The MAVLink wheel speed (WHEEL_DISTANCE)."""
     ema_s: tuple[float, ...]
     """Per wheel."""
+    wheel_speed_by_wheel_s: tuple[float, ...] = ()
+    """Per wheel, the wheel speed taken (or reported: ``WheelSpeedChoice``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +99,13 @@ class CheckedInputs:
     ema: tuple[cc.EmaStatus | None, ...]
     """Per wheel: the EMA status read (None before the first)."""
     ages: InputAges
+    wheel_speed_sources: tuple[str | None, ...] = ()
+    """Per wheel: the wheel-speed source taken (None: none fresh and plausible)."""
+    mavlink_wheel_rate_hz: float = 0.0
+    """The MAVLink wheel speed's measured rate [Hz] (0 before two arrivals)."""
+    rate_refused: bool = False
+    """Arming refused: a wheel would brake on a MAVLink wheel speed slower than
+    ``min_wheel_speed_rate_hz``."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,13 +125,16 @@ class InputCheck:
     (``track_stuck_wheels``) and frozen-ground-speed checks need from the loops before."""
 
     def __init__(self, cfg: ServiceConfig, period_s: float) -> None:
-        self.limits = cfg.mavlink
-        """The age limits [s] of the MAVLink inputs."""
+        self.max_ema_age_s = cfg.can.max_status_age_loops * period_s
+        """[s]"""
+        self.limits = dataclasses.replace(staleness_limits(cfg),
+                                          ema_status_s=self.max_ema_age_s)
+        """The age limits [s] (``service.core.freshness``)."""
+        self.max_brake_command_age_s = cfg.mavlink.max_brake_command_age_s
+        """[s]"""
         self.period_s = period_s
         """The loop period [s]."""
         self.n_wheels = cfg.model.braked_wheels
-        self.max_ema_age_s = cfg.can.max_status_age_loops * period_s
-        """[s]"""
         self.max_clamp_force_n = cfg.model.stall_clamp_force_n * MAX_CLAMP_FORCE_MARGIN
         """[N]"""
         self.lock_protection_slip = cfg.pipeline.lock_protection_slip
@@ -123,32 +152,35 @@ class InputCheck:
         limits = self.limits
         faults = 0
         ws = inputs.wheel_speed
-        wheel_speed_ok = ws is not None and now_s - ws.rx_s <= limits.max_wheel_speed_age_s
-        if not wheel_speed_ok:
-            faults |= _WHEEL_SPEED_STALE
         emas = tuple(inputs.ema)
-        sensors, usable, wheel_faults = self._wheels(ws, wheel_speed_ok, emas, now_s)
+        choices = self._wheel_speeds(ws, emas, now_s)
+        if not all(c.fresh for c in choices):
+            faults |= _WHEEL_SPEED_STALE
+        sensors, usable, wheel_faults = self._wheels(choices, emas, now_s)
         faults |= wheel_faults
         landed = inputs.landed
         on_ground = landed is not None and bool(landed.value)
         acc = inputs.accel
-        accel = acc.value if acc is not None and now_s - acc.rx_s <= limits.max_accel_age_s \
-            else 0.0
+        accel = accel_or_zero(acc.value, age_s(acc, now_s), limits) if acc is not None else 0.0
         ground = inputs.ground_speed
         gs = self._ground_speed(ground, inputs.sender_clock, on_ground, now_s)
         if gs.frozen:
             faults |= _IMPLAUSIBLE_INPUT
-        if gs.age_s > limits.max_ground_speed_age_s:
+        if not fresh(gs.age_s, limits.ground_speed_s):
             faults |= _GROUND_SPEED_STALE
-        coasting_too_long = gs.age_s > limits.ground_speed_coast_s
+        coasting_too_long = not fresh(gs.age_s, limits.ground_speed_coast_s)
         br = inputs.brake
-        demand_ok = br is not None and now_s - br.rx_s <= limits.max_brake_command_age_s
+        demand_ok = br is not None and now_s - br.rx_s <= self.max_brake_command_age_s
         if br is not None and not demand_ok:
             faults |= _BRAKE_COMMAND_STALE
         allowed = bool(on_ground and demand_ok and br is not None and br.value[1]
                        and br.value[0] > BRAKE_DEMAND_THRESHOLD and not coasting_too_long)
         if coasting_too_long and on_ground:
             usable = (False,) * self.n_wheels
+        rate_hz = _rate_hz(inputs.wheel_distance_rx_s, now_s)
+        rate_refused = arming_refused_for_rate(choices, rate_hz, limits)
+        if rate_refused:
+            allowed = False  # STANDBY, released: the service says why (StreamMonitor)
         if inputs.arm_refused:
             # The autopilot's key does not match: released, and STANDBY rather than a FAULT of
             # the inputs the key keeps out (the fault bits still say which are missing).
@@ -158,9 +190,27 @@ class InputCheck:
             ground_speed_mps=gs.sample_mps, ground_speed_age_s=gs.sample_age_s,
             faults=faults, ema=tuple(e.value if e is not None else None for e in emas),
             ages=InputAges(age_s(ground, now_s), age_s(acc, now_s),
-                           age_s(ws, now_s), tuple(age_s(e, now_s) for e in emas)))
+                           age_s(ws, now_s), tuple(age_s(e, now_s) for e in emas),
+                           tuple(c.age_s for c in choices)),
+            wheel_speed_sources=tuple(c.source for c in choices),
+            mavlink_wheel_rate_hz=rate_hz, rate_refused=rate_refused)
 
-    def _wheels(self, ws: Stamped[tuple[float, ...]] | None, wheel_speed_ok: bool,
+    def _wheel_speeds(self, ws: Stamped[tuple[float, ...]] | None,
+                      emas: Sequence[Stamped[cc.EmaStatus] | None], now_s: float
+                      ) -> list[WheelSpeedChoice]:
+        """Per wheel, its wheel speed from the first configured source fresh and plausible."""
+        mav_age = age_s(ws, now_s)
+        out = []
+        for w in range(self.n_wheels):
+            ema = emas[w]
+            can_radps = ema.value.wheel_speed_radps if ema is not None else None
+            out.append(choose_wheel_speed(
+                self.limits, math.nan if can_radps is None else can_radps,
+                math.inf if can_radps is None else age_s(ema, now_s),
+                ws.value[w] if ws is not None else math.nan, mav_age))
+        return out
+
+    def _wheels(self, choices: Sequence[WheelSpeedChoice],
                 emas: Sequence[Stamped[cc.EmaStatus] | None], now_s: float
                 ) -> tuple[tuple[WheelSensors, ...], tuple[bool, ...], int]:
         """Per wheel: the sensors, whether usable, and the fault bits of them all."""
@@ -172,7 +222,9 @@ class InputCheck:
             ema_ok = ema is not None and now_s - ema.rx_s <= self.max_ema_age_s
             if not ema_ok:
                 faults |= _EMA_STATUS_STALE
-            omega = ws.value[w] if ws is not None else math.nan
+            choice = choices[w]
+            wheel_speed_ok = choice.fresh
+            omega = choice.speed_radps
             st = ema.value if ema is not None else None
             vals = (omega, st.motor_current_a if st else math.nan,
                     st.clamp_force_n if st else math.nan, st.motor_speed_radps if st else math.nan)
@@ -212,9 +264,14 @@ class InputCheck:
             # A frozen source ages like a lost one: coast, then release.
             return _GroundSpeed(None, 0.0, now_s - self._gs_frozen_since_s, True)
         self._gs_frozen_since_s = local_measured
-        if new and gs_age <= self.limits.max_ground_speed_age_s:
+        if new and fresh(gs_age, self.limits.ground_speed_s):
             return _GroundSpeed(speed, max(gs_age, 0.0), gs_age, False)
         return _GroundSpeed(None, 0.0, gs_age, False)
+
+    @property
+    def min_wheel_speed_rate_hz(self) -> float:
+        """The arming floor of a MAVLink wheel speed [Hz] (0: none)."""
+        return self.limits.min_wheel_speed_rate_hz
 
     def track_stuck_wheels(self, outputs: Sequence[WheelOutput],
                            reference_speed_mps: float | None,
@@ -231,3 +288,17 @@ class InputCheck:
             lock_slip = self.lock_protection_slip if lock_slips is None else lock_slips[w]
             high = fast and out.mode in (Mode.BRAKING, Mode.FAULT) and out.slip > lock_slip
             self._high_slip_loops[w] = self._high_slip_loops[w] + 1 if high else 0
+
+
+def _rate_hz(arrivals_s: deque[float], now_s: float) -> float:
+    """The rate of the arrivals in the last ``WHEEL_RATE_WINDOW_S`` before ``now_s`` [Hz]
+    (0 with fewer than two); drops the older ones (the deque is appended by the receive
+    thread, trimmed here)."""
+    oldest = now_s - WHEEL_RATE_WINDOW_S
+    while arrivals_s and arrivals_s[0] < oldest:
+        arrivals_s.popleft()
+    n = len(arrivals_s)
+    if n < 2:
+        return 0.0
+    span_s = arrivals_s[-1] - arrivals_s[0]
+    return (n - 1) / span_s if span_s > 0.0 else 0.0
