@@ -293,8 +293,8 @@ class EmulatorNode:
         if message_id in FIXED_RATE_MESSAGES:
             return mc.CommandResult.ACCEPTED
         stream = STREAM_OF_MESSAGE.get(message_id)
-        if stream is None:
-            return mc.CommandResult.UNSUPPORTED
+        if stream is None or (stream == "wheel_speed" and self.sensors.can_wheel_speed):
+            return mc.CommandResult.UNSUPPORTED  # an aircraft with its wheel speed on CAN
         self.granted_hz[message_id] = self.sensors.set_requested_rate(stream, request.rate_hz)
         return mc.CommandResult.ACCEPTED
 

@@ -126,7 +126,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
                 virtual_time: bool = False, gcs_connection: str = "",
                 status: Callable[[str], None] | None = None,
                 progress: Callable[[float, float], None] | None = None,
-                emulator_key: bytes | SameKey | None = SameKey.SERVICE) -> LandingRun:
+                emulator_key: bytes | SameKey | None = SameKey.SERVICE,
+                refuse_streams: tuple[int, ...] = ()) -> LandingRun:
     """Fly ``scenario`` against a service built from ``cfg`` (its MAVLink and CAN endpoints
     are replaced by loopback ones; ``gcs_connection`` is its ground-station endpoint, empty:
     none), with ``faults`` in the emulator. The service logs to ``log_dir``.
@@ -145,7 +146,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     ``status(line)`` with each service event as it happens; ``progress(t_s, speed_mps)`` once
     per plant second. ``emulator_key``: the emulator's MAVLink key, by default the
     service's (``emulator_signing_key``); None for an unsigned emulator, or another key (the
-    signing-mismatch tests)."""
+    signing-mismatch tests). ``refuse_streams``: MAVLink message ids whose
+    SET_MESSAGE_INTERVAL the emulator refuses (``EmulatorSettings.refuse_streams``)."""
     port = free_udp_port()
     # In real time as root both loops run SCHED_FIFO, as they would on the aircraft: a loaded
     # machine then distorts the landing far less.
@@ -179,7 +181,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     node = EmulatorNode(scenario, emu_link, emu_bus,
                         EmulatorSettings(rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes,
                                          cutoff_speed_mps=cfg.pipeline.cutoff_speed_mps,
-                                         sched_fifo_priority=fifo),
+                                         sched_fifo_priority=fifo,
+                                         refuse_streams=refuse_streams),
                         seed=seed, clock_s=clock_s, faults=injector)
     hook = None if on_tick is None else (lambda: on_tick(node, service))
     t0 = time.monotonic()
