@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import subprocess
@@ -355,3 +356,61 @@ def test_error_frame_as_the_linux_kernel_sends_it() -> None:
     assert error.describe() == "CONTROLLER(TX_PASSIVE)|BUS_OFF|tec=255 rec=3"
     assert decode_error_frame(0x100, b"").restarted
     assert decode_error_frame(0x4000, b"").describe() == "0x4000"
+
+
+wheel_statuses = st.builds(
+    EmaStatus,
+    motor_current_a=st.floats(-50, 50),
+    clamp_force_n=st.floats(-1000, 60000),
+    motor_speed_radps=st.floats(-1000, 1000),
+    temperature_degc=st.none(),
+    faults=st.integers(0, 15).map(EmaFault),
+    wheel_speed_radps=st.floats(0, 500),
+)
+
+
+@given(nodes, wheel_statuses, counters)
+def test_status_with_the_wheel_speed_round_trip(node: int, status: EmaStatus,
+                                                counter: int) -> None:
+    arbitration_id, data = encode_status(node, status, counter)
+    assert arbitration_id == 0x120 + node and len(data) == 8
+    frame = decode_frame(arbitration_id, data)
+    assert (frame.kind, frame.node, frame.counter) == (FrameKind.STATUS_WHEEL, node, counter)
+    got = frame.value
+    assert isinstance(got, EmaStatus) and got.temperature_degc is None
+    assert got.wheel_speed_radps == pytest.approx(status.wheel_speed_radps, abs=0.125 + 1e-9)
+    assert got.motor_current_a == pytest.approx(status.motor_current_a, abs=0.025 / 2 + 1e-9)
+    assert got.clamp_force_n == pytest.approx(status.clamp_force_n, abs=4 + 1e-9)
+    assert got.motor_speed_radps == pytest.approx(status.motor_speed_radps, abs=0.25 + 1e-9)
+    assert got.faults == status.faults
+    assert encode_status(node, got, counter) == (arbitration_id, data)
+    assert DATABASE.decode_message(arbitration_id, data)["WheelSpeed"] == got.wheel_speed_radps
+
+
+def test_a_status_carries_a_temperature_or_a_wheel_speed() -> None:
+    base = EmaStatus(1.0, 100.0, 0.0, 40.0)
+    with pytest.raises(ProtocolError, match="either a temperature"):
+        encode_status(0, EmaStatus(1.0, 100.0, 0.0, 40.0, wheel_speed_radps=10.0), 0)
+    with pytest.raises(ProtocolError, match="either a temperature"):
+        encode_status(0, EmaStatus(1.0, 100.0, 0.0, None), 0)
+    with pytest.raises(ProtocolError, match="WheelSpeed"):
+        encode_status(0, EmaStatus(1.0, 100.0, 0.0, None, wheel_speed_radps=501.0), 0)
+    arb, data = encode_status(0, EmaStatus(1.0, 100.0, 0.0, None, wheel_speed_radps=505.0), 0,
+                              check_range=False)
+    with pytest.raises(can_codec.FrameError) as info:
+        decode_frame(arb, data)
+    assert info.value.cause is RejectCause.OUT_OF_RANGE
+    # Its CRC covers its own id: the same payload under the STATUS id fails.
+    arb, data = encode_status(1, dataclasses.replace(base, temperature_degc=None,
+                                                     wheel_speed_radps=100.0), 3)
+    with pytest.raises(can_codec.FrameError) as info:
+        decode_frame(frame_id(FrameKind.STATUS, 1), data)
+    assert info.value.cause is RejectCause.BAD_CRC
+
+
+def test_the_wheel_speed_costs_no_bus_time_and_1_khz_fits_1_mbit() -> None:
+    # STATUS_WHEEL is 8 bytes like STATUS: 2 wheels at 1 kHz with wheel speed on CAN,
+    # 2*1000*(95+135) + 2*10*95 = 461,900 bit/s: 46 % of 1 Mbit/s, 92 % of 500 kbit/s.
+    assert DATABASE.get_message_by_frame_id(0x120).length == 8
+    assert bus_load(1000, 2, 1e6) == pytest.approx(0.4619)
+    assert bus_load(1000, 2, 1e6) < 0.5 < bus_load(1000, 2, 500e3)

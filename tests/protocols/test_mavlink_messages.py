@@ -274,3 +274,32 @@ def test_signing_helpers() -> None:
     assert "secret_key" not in repr(mc.SigningConfig(key, 0))
     with pytest.raises(ProtocolError):
         mc.SigningConfig(b"short", 0)
+
+
+@given(st.sampled_from([9000, 33, 105, 26, 245]), st.integers(-1, 10_000_000),
+       st.integers(0, 255))
+def test_set_message_interval_round_trip(message_id: int, interval: int,
+                                         confirmation: int) -> None:
+    got = mc.parse_message(_trip(mc.build_set_message_interval(1, 1, message_id, interval,
+                                                               confirmation)))
+    assert got == mc.MessageIntervalRequest(1, 1, message_id, interval, confirmation)
+    assert got.rate_hz == (1e6 / interval if interval > 0 else None)
+
+
+def test_interval_and_ack_codecs() -> None:
+    assert mc.interval_us(50.0) == 20_000 and mc.interval_us(3e6) == 1
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ProtocolError):
+            mc.interval_us(bad)
+    with pytest.raises(ProtocolError):
+        mc.build_set_message_interval(1, 1, 9000, -2)
+    ack = mc.parse_message(_trip(mc.build_command_ack(511, mc.CommandResult.DENIED, 1, 191)))
+    assert ack == mc.CommandAck(511, mc.CommandResult.DENIED, 1, 191)
+    unknown = mc.parse_message(_trip(mc.build_command_ack(511, 200)))
+    assert isinstance(unknown, mc.CommandAck) and unknown.result == 200
+    # Another command is not ours to parse; a broken interval request is implausible.
+    other = dialect.MAVLink(None).command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert mc.parse_message(_trip(other)) is None
+    broken = dialect.MAVLink(None).command_long_encode(1, 1, 511, 0, 9000.5, 100, 0, 0, 0, 0, 0)
+    with pytest.raises(ProtocolError, match="message id"):
+        mc.parse_message(_trip(broken))
