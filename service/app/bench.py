@@ -22,6 +22,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "demo": ("service.app.demo_bench", "run"),
     "surfaces": ("service.app.surfaces_bench", "run"),
     "model-error": ("service.app.surfaces_bench", "model_error"),
+    "sensor-rates": ("service.app.sensor_rates_bench", "run"),
 }
 
 

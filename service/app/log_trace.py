@@ -387,9 +387,12 @@ def read_intact(path: Path, progress: Progress | None, workers: int | None
 
 def plant_from_summary(summary: dict[str, Any]) -> PlantParams:
     """The ``PlantParams`` behind ``plant_emulator.sim.plant_summary(params)`` (the run
-    record's ``plant``). Raises ConfigError when a section or field is missing."""
+    record's ``plant``). Raises ConfigError when a section or a field without a default is
+    missing (a log written before a field with a default existed reads with that default)."""
     def build(cls: type, table: dict[str, Any], where: str) -> Any:
-        names = [f.name for f in dataclasses.fields(cls)]
+        names = [f.name for f in dataclasses.fields(cls)
+                 if f.name in table or (f.default is dataclasses.MISSING
+                                        and f.default_factory is dataclasses.MISSING)]
         try:
             return cls(**{n: table[n] for n in names})
         except (KeyError, TypeError) as e:

@@ -106,7 +106,8 @@ def choose_wheel_speed(limits: StalenessLimits, can_radps: float, can_age_s: flo
 def arming_refused_for_rate(choices: Sequence[WheelSpeedChoice], mavlink_rate_hz: float,
                             limits: StalenessLimits) -> bool:
     """Whether a loop whose wheels take ``choices`` must refuse to arm: some wheel brakes on
-    the MAVLink wheel speed and that stream runs below ``min_wheel_speed_rate_hz``."""
+    the MAVLink wheel speed and that stream runs below ``min_wheel_speed_rate_hz`` (a NaN
+    rate, not yet measured, is not below it)."""
     return limits.min_wheel_speed_rate_hz > 0.0 and \
         mavlink_rate_hz < limits.min_wheel_speed_rate_hz and \
         any(c.source == "mavlink" for c in choices)

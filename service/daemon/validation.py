@@ -101,8 +101,8 @@ class CheckedInputs:
     ages: InputAges
     wheel_speed_sources: tuple[str | None, ...] = ()
     """Per wheel: the wheel-speed source taken (None: none fresh and plausible)."""
-    mavlink_wheel_rate_hz: float = 0.0
-    """The MAVLink wheel speed's measured rate [Hz] (0 before two arrivals)."""
+    mavlink_wheel_rate_hz: float = math.nan
+    """The MAVLink wheel speed's measured rate [Hz] (NaN before two arrivals in its window)."""
     rate_refused: bool = False
     """Arming refused: a wheel would brake on a MAVLink wheel speed slower than
     ``min_wheel_speed_rate_hz``."""
@@ -291,14 +291,13 @@ class InputCheck:
 
 
 def _rate_hz(arrivals_s: deque[float], now_s: float) -> float:
-    """The rate of the arrivals in the last ``WHEEL_RATE_WINDOW_S`` before ``now_s`` [Hz]
-    (0 with fewer than two); drops the older ones (the deque is appended by the receive
+    """The rate of the arrivals in the last ``WHEEL_RATE_WINDOW_S`` before ``now_s`` [Hz];
+    NaN (not known, so not below any floor) with fewer than two: a stream that slow is stale
+    before it could be measured. Drops the older ones (the deque is appended by the receive
     thread, trimmed here)."""
     oldest = now_s - WHEEL_RATE_WINDOW_S
     while arrivals_s and arrivals_s[0] < oldest:
         arrivals_s.popleft()
     n = len(arrivals_s)
-    if n < 2:
-        return 0.0
-    span_s = arrivals_s[-1] - arrivals_s[0]
-    return (n - 1) / span_s if span_s > 0.0 else 0.0
+    span_s = arrivals_s[-1] - arrivals_s[0] if n >= 2 else 0.0
+    return (n - 1) / span_s if span_s > 0.0 else math.nan

@@ -190,9 +190,10 @@ def test_the_simulator_calls_a_15_hz_stream_stale_exactly_when_the_daemon_would(
     the simulator as in the daemon, and they never fault."""
     sc = with_sensors("light", wheel_speed_rate_hz=15.0)
     ref = SlipReference.parse("fixed:0.1")
-    asked_500 = simulate(sc, "pid", ref).trace["mode"]
+    asked_500 = simulate(sc, "pid", ref, service_config=write_config(
+        tmp_path, min_wheel_speed_rate_hz=0.0)).trace["mode"]
     asked_15 = simulate(sc, "pid", ref, service_config=write_config(
-        tmp_path, wheel_speed_rate_hz=15.0)).trace["mode"]
+        tmp_path, min_wheel_speed_rate_hz=0.0, wheel_speed_rate_hz=15.0)).trace["mode"]
     # 50 ms fresh of every 67: about a quarter of the loops fault.
     assert 0.15 < (asked_500 == "FAULT").mean() < 0.35
     assert "FAULT" not in set(asked_15.ravel()) and "BRAKING" in set(asked_15.ravel())
