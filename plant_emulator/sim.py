@@ -22,7 +22,13 @@ from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorFrame, Sensors
 from plant_emulator.surfaces import runway_optimal_slip
-from service.config import DEFAULT_CONFIG, SensorsConfig, load_service_config, staleness_limits
+from service.config import (
+    DEFAULT_CONFIG,
+    SensorsConfig,
+    ServiceConfig,
+    load_service_config,
+    staleness_limits,
+)
 from service.core import controllers
 from service.core.controllers.base import NominalModel, SlipReference
 from service.core.freshness import (
@@ -35,7 +41,7 @@ from service.core.freshness import (
 )
 from service.core.loop_record import loop_record
 from service.core.metrics import STOP_SPEED_MPS, controller_steps, landing_metrics, lock_slip
-from service.core.pipeline import BrakePipeline, PipelineConfig, WheelOutput, WheelSensors
+from service.core.pipeline import BrakePipeline, WheelOutput, WheelSensors
 
 LoopSink = Callable[[dict[str, Any]], None]
 """Receives one loop record per tick (the MCAP schema's ``/uavbrake/loop`` message)."""
@@ -91,19 +97,24 @@ class SimResult:
 def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
              slip_reference: SlipReference | None = None, seed: int = 0,
              gains: Mapping[str, Any] | None = None,
-             service_config: Path = DEFAULT_CONFIG,
+             service_config: Path | ServiceConfig = DEFAULT_CONFIG,
              loop_sink: LoopSink | None = None,
              progress: Callable[[float, float], None] | None = None) -> SimResult:
     """Run one landing to the stop (or ``scenario.max_time_s``).
 
     ``progress(t_s, speed_mps)`` is called about once per simulated second.
+    ``service_config``: the service configuration whose ``[pipeline]``, staleness limits,
+    requested rates and arming floor the landing runs with (a file, or one already loaded).
     """
     params = scenario.plant
     ref = slip_reference or scenario.slip_reference
     model = nominal_model(scenario.nominal_plant)      # [model_error]: the plant differs
-    config = PipelineConfig.load(service_config)
-    service = load_service_config(service_config)
-    limits = staleness_limits(service)
+    service = service_config if isinstance(service_config, ServiceConfig) \
+        else load_service_config(service_config)
+    config = service.pipeline
+    # The EMA status's bound is in loops: the scenario's.
+    limits = dataclasses.replace(staleness_limits(service), ema_status_s=(
+        service.can.max_status_age_loops / scenario.controller_rate_hz))
     controllers.create(controller, model, ref, gains)  # fail on bad gains before any work
     pipeline = BrakePipeline(model, config, lambda: controllers.create(controller, model, ref,
                                                                        gains),

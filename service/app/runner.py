@@ -142,7 +142,8 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
             scenario, cfg, config_path, [*settings, *([f"controller.name={controller}"]
                                                      if controller else [])],
             out_dir, seed, gcs, progress, speed)
-    lockstep = simulate(scenario, cfg.controller.name, cfg.slip_reference(), seed).metrics
+    lockstep = simulate(scenario, cfg.controller.name, cfg.slip_reference(), seed,
+                        service_config=cfg).metrics
     demo = DemoResult(out_dir, emulator, lockstep, service_stats, log_paths, gcs, mode)
     write_demo_report(demo, scenario, cfg)
     # The post-flight analysis of the service's own log: metrics, health, plots, report.html.

@@ -94,7 +94,7 @@ def run(quick: bool, workers: int | None = None) -> dict[str, Any]:
     names = [n for n in names if _default_path(n)]
     base = DEFAULT_CONFIG.read_text()
     with tempfile.TemporaryDirectory(prefix="uavbrake-sensor-rates-") as tmp:
-        jobs = []
+        jobs: list[tuple[str, str, str, float | None, float, str]] = []
         for key, source, rate_hz, latency_s in PATHS:
             settings = {"min_wheel_speed_rate_hz": 0.0}
             if rate_hz is not None:
