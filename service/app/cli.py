@@ -157,7 +157,8 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
                               f"and > 0")
         timeout = {"command_timeout_s": args.command_timeout_s}
     settings = EmulatorSettings(rate_hz=args.rate_hz, nodes=nodes,
-                                sched_fifo_priority=args.sched_fifo_priority, **timeout)
+                                sched_fifo_priority=args.sched_fifo_priority,
+                                refuse_streams=tuple(args.refuse_stream), **timeout)
     node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
                                 settings, args.seed, key, faults)
     def progress(t_s: float, speed_mps: float) -> None:
@@ -320,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "long (default: 20 ms, the requirement this project puts to the EMA, "
                           "docs/reliability.md); raise it only for a service run below 50 Hz")
     emu.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    emu.add_argument("--refuse-stream", type=int, action="append", default=[], metavar="MSG_ID",
+                     help="answer MAV_CMD_SET_MESSAGE_INTERVAL for this message id with DENIED "
+                          "(e.g. 9000, WHEEL_DISTANCE), as an autopilot that refuses; repeatable")
     emu.add_argument("--sched-fifo-priority", type=int, default=0, metavar="1..99",
                      help="run the emulator loop SCHED_FIFO (needs CAP_SYS_NICE; default off)")
     emu.add_argument("--result", help="also write the JSON result to this file")
