@@ -34,6 +34,7 @@ COMPILED = [
     "service/core/pipeline.py",
     "service/core/modes.py",
     "service/core/loop_record.py",
+    "service/core/freshness.py",
     "service/daemon/validation.py",
     "protocols/can_codec.py",
     "plant_emulator/friction.py",

@@ -301,13 +301,13 @@ class EmulatorNode:
     def _publish(self, tick: int, airborne: bool) -> None:
         pl, s = self.plant, self.settings
         faults = self.faults
-        # The sampling clock runs on in the air, where the plant stands still (plant time 0).
-        frame = faults.sensor_frame(self.sensors.sample(pl, tick / s.rate_hz - s.pre_roll_s),
-                                    pl.t_s)
+        # The sampling clock: the plant's on the ground; in the air, where the plant stands
+        # still at time 0, one that runs on to it.
+        now_s = tick / s.rate_hz - s.pre_roll_s if airborne else pl.t_s
+        frame = faults.sensor_frame(self.sensors.sample(pl, now_s), pl.t_s)
         # The sender clock counts ticks, in the air and on the ground alike, so every timestamp
         # (wheel distance, IMU, ground-speed measurement time) is on one clock.
         t_us = round(tick * 1e6 / s.rate_hz)
-        now_s = tick / s.rate_hz - s.pre_roll_s   # the sampling clock (sender time - pre-roll)
 
         def sender_us(measured_s: float) -> int:
             """The sender clock [us] of a measurement taken at ``measured_s`` [s]."""
@@ -344,10 +344,10 @@ class EmulatorNode:
                 demand=demand, armed=True)))
         # WHEEL_DISTANCE: each sample that has arrived, stamped with its measurement time.
         radius_m = self.scenario.plant.wheel.radius_m
-        per_count_m = 2.0 * math.pi / self.scenario.plant.sensors.encoder_counts_per_rev
+        counts_per_rad = self.scenario.plant.sensors.encoder_counts_per_rev / (2.0 * math.pi)
         for sample in frame.wheel_samples:
             distances = faults.wheel_distances(
-                [c * per_count_m * radius_m for c in sample.counts], pl.t_s)
+                [c / counts_per_rad * radius_m for c in sample.counts], pl.t_s)
             if distances is not None:
                 sent_us = sender_us(sample.measured_at_s)
                 self._send_mav(mc.build_wheel_distance(sent_us, distances)

@@ -314,16 +314,20 @@ class Sensors:
 
     def sample(self, plant: Plant, now_s: float | None = None) -> SensorFrame:
         """Measure the plant now. Call once per controller tick, after the plant steps.
-        ``now_s``: the sampling clock [s], by default the plant's time (the emulator passes
-        a clock that runs on in the air, where its plant stands still)."""
+        ``now_s``: the sampling clock of the streams but ground speed [s], by default the
+        plant's time (the emulator passes a clock that runs on in the air, where its plant
+        stands still)."""
         now = plant.t_s if now_s is None else now_s
         counts = tuple(self._counts(a) for a in plant.wheel_angle_rad)
         # The EMA board's wheel speed (CAN): its own counts, tick to tick.
         board_speed = self._speed(self._last_counts, self._last_t_s, counts, now) \
             if self.can_wheel_speed else None
         self._last_counts, self._last_t_s = counts, now
-        # Ground speed is measured on its own schedule and delivered after the latency.
-        while self._next_gs_s <= now + 1e-12:
+        # Ground speed is measured on its own schedule and delivered after the latency, on the
+        # plant's time: the GNSS of an aircraft in the air (the emulator's pre-roll, when its
+        # plant stands still) is the emulator's to send.
+        gs_now = plant.t_s
+        while self._next_gs_s <= gs_now + 1e-12:
             self._in_flight.append(GroundSpeedSample(
                 max(plant.speed_mps + self._gauss(0.0, self._ground_speed_noise_mps), 0.0),
                 self._next_gs_s))
@@ -335,7 +339,7 @@ class Sensors:
             self._gs_arrival_s.append(arrival)
             self._next_gs_s += self._gs_period_s
         arrived = None
-        while self._in_flight and self._gs_arrival_s[0] <= now + 1e-12:
+        while self._in_flight and self._gs_arrival_s[0] <= gs_now + 1e-12:
             arrived = self._in_flight.popleft()
             self._gs_arrival_s.popleft()
         # WHEEL_DISTANCE (MAVLink): counts on the stream's schedule, differenced on arrival.

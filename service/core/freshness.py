@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Final
 
 STALE_PERIODS = 2.5
 """A stream is stale once its last sample is this many of its periods old: one lost message
@@ -68,20 +69,29 @@ def plausible_wheel_speed(omega_radps: float) -> bool:
     return math.isfinite(omega_radps) and 0.0 <= omega_radps <= MAX_WHEEL_SPEED_RADPS
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(init=False, unsafe_hash=True, slots=True)
 class WheelSpeedChoice:
     """One wheel's wheel speed for a loop."""
 
-    source: str | None
+    source: Final[str | None]
     """The source taken (``can`` or ``mavlink``), None: no configured source is fresh and
     valid (the wheel is then faulted, as before there were two)."""
-    speed_radps: float
+    speed_radps: Final[float]
     """[rad/s]; NaN without a source."""
-    age_s: float
+    age_s: Final[float]
     """Its age since receipt [s]; inf without a source."""
-    fresh: bool
+    fresh: Final[bool]
     """Some configured source is fresh (if ``source`` is None, its value was implausible:
     ``speed_radps`` and ``age_s`` are then that source's)."""
+
+    # Final fields and an explicit __init__, not frozen=True: mypyc compiles this __init__
+    # (built per wheel and loop), as pipeline.WheelSensors.
+    def __init__(self, source: str | None, speed_radps: float, age_s: float,
+                 fresh: bool) -> None:
+        self.source = source
+        self.speed_radps = speed_radps
+        self.age_s = age_s
+        self.fresh = fresh
 
 
 def choose_wheel_speed(limits: StalenessLimits, can_radps: float, can_age_s: float,
