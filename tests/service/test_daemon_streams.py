@@ -242,3 +242,22 @@ def test_the_emulator_refuses_one_stream_and_the_service_reports_it(tmp_path: Pa
                        "EXTENDED_SYS_STATE": mc.CommandResult.ACCEPTED}
     assert run.emulator.stopped          # it streams the refused message all the same
     assert cc.FrameKind.STATUS_WHEEL in run.service.validator.kinds
+
+
+@pytest.mark.parametrize(("asked_hz", "measured_hz"), [(100.0, 40.0), (25.0, 25.0)])
+def test_the_emulator_grants_the_lower_of_its_rate_and_the_one_asked(
+        tmp_path: Path, asked_hz: float, measured_hz: float) -> None:
+    """The autopilot can deliver 40 Hz (a Plane's cap at its default 50 Hz loop): asked 100 it
+    grants 40 and the service says the stream is slower than asked; asked 25, it sends 25."""
+    sc = load_scenario(str(Path(__file__).parents[1] / "data" / "golden-short.toml"))
+    sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, sensors=dataclasses.replace(
+        sc.plant.sensors, wheel_speed_rate_hz=40.0)))
+    cfg = override(load_service_config(), loop={"rate_hz": 125.0},
+                   sensors={"wheel_speed_rate_hz": asked_hz, "min_wheel_speed_rate_hz": 0.0})
+    run = run_landing(sc, cfg, tmp_path, virtual_time=True)
+    wheel = run.service.streams.streams[0]
+    assert (wheel.name, wheel.result) == ("WHEEL_DISTANCE", mc.CommandResult.ACCEPTED)
+    assert wheel.measured_hz == pytest.approx(measured_hz, abs=1.5)
+    slow = [line for _, line in run.events if "stream WHEEL_DISTANCE at" in line]
+    assert len(slow) == (1 if measured_hz < 0.8 * asked_hz else 0)
+    assert run.emulator.stopped
