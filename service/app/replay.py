@@ -94,7 +94,13 @@ def replay_open_loop(trace: LogTrace, controller: str,
             if math.isnan(wh["slip_reference"][k, w]):
                 lock_releases += 1  # the pipeline released the wheel without stepping it
                 continue
-            values = (trace.speed_mps[k], trace.accel_mps2[k], wh["wheel_speed_radps"][k, w],
+            # The wheel speed the controller saw: the pipeline scales the measured one by the
+            # wheel's calibrated rolling radius, which the logged slip (eq. 2 on the scaled
+            # speed) carries: omega = v (1 - slip) / R_nom.
+            omega = wh["wheel_speed_radps"][k, w]
+            if "slip" in wh and math.isfinite(wh["slip"][k, w]) and trace.speed_mps[k] > 0.0:
+                omega = trace.speed_mps[k] * (1.0 - wh["slip"][k, w]) / model.wheel_radius_m
+            values = (trace.speed_mps[k], trace.accel_mps2[k], omega,
                       wh["motor_current_a"][k, w], wh["clamp_force_n"][k, w],
                       wh["motor_speed_radps"][k, w])
             if not all(math.isfinite(x) for x in values):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from service.app.cli import build_parser, main
-from tests.analysis.support import GOLDEN_LOG
+from tests.analysis.support import GOLDEN_LOG, GOLDEN_SIM_JSON
 
 
 @pytest.mark.parametrize("command", ["analyze", "replay"])
@@ -32,7 +32,8 @@ def test_analyze_json_and_report(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_analyze_table(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["analyze", str(GOLDEN_LOG), "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "stop distance [m]" in out and "57.12" in out and "complete" in out
+    stop_m = json.loads(GOLDEN_SIM_JSON.read_text())["stopping_distance_m"]
+    assert "stop distance [m]" in out and f"{stop_m:.2f}" in out and "complete" in out
 
 
 def test_replay_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
