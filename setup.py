@@ -31,6 +31,7 @@ COMPILED = [
     "service/core/controllers/pid.py",
     "service/core/controllers/bang_bang.py",
     "service/core/controllers/open_loop.py",
+    "service/core/controllers/peak_search.py",
     "service/core/pipeline.py",
     "service/core/modes.py",
     "service/core/loop_record.py",
