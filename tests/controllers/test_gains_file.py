@@ -34,5 +34,5 @@ def test_an_older_file_s_bank_keys_load_with_a_warning(tmp_path: Path) -> None:
 def test_a_gain_no_version_knows_is_still_an_error(tmp_path: Path) -> None:
     path = tmp_path / "gains.toml"
     path.write_text("[adaptive-optimal]\nk1_per_sec = 3.0\n")
-    with pytest.raises(ConfigError, match="unknown key.*k1_per_sec"):
+    with pytest.raises(ConfigError, match=r"unknown key.*k1_per_sec"):
         load_gains("adaptive-optimal", gains_file=path)
