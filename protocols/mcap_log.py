@@ -43,7 +43,6 @@ from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from protocols.can_codec import RawFrame, write_candump_log
 from protocols.errors import ProtocolError
 
 TOPIC_LOOP = "/uavbrake/loop"
@@ -594,6 +593,10 @@ def export_can_raw_candump(source: str | os.PathLike[str] | bytes, path: str | P
     """Write a log's /uavbrake/can_raw frames as a ``candump -L`` file; returns the count.
 
     Timestamps are the MCAP log times [s]. Recovers what it can from a damaged log."""
+    # Imported here: the daemon's log writer process imports this module and needs neither
+    # cantools nor python-can (a third of its start-up).
+    from protocols.can_codec import RawFrame, write_candump_log
+
     messages, _ = read_log(source)
     frames = []
     for message in messages.get(TOPIC_CAN_RAW, []):

@@ -36,7 +36,9 @@ class RunningService:
 
     def stop(self) -> None:
         self.service.stop()
-        self.thread.join(timeout=5.0)
+        # The loop's end closes its log, which waits for the writer process to finish the file
+        # (up to LogProcess.close's 10 s): a process still starting up in a slow VM takes long.
+        self.thread.join(timeout=20.0)
         assert not self.thread.is_alive(), "the control loop did not stop"
         self.bus.shutdown()
         for link in self.links:
