@@ -31,6 +31,7 @@ from service.config import ServiceConfig, override
 from service.daemon.counters import Counters
 from service.daemon.service import Service, make_links
 from service.daemon.signing import read_signing_key
+from service.daemon.status_sync import Trigger
 from service.runtime.realtime import SWITCH_INTERVAL_S
 from service.runtime.transports import MavlinkLink, open_can_bus
 
@@ -239,28 +240,40 @@ def _run_real_time(service: Service, node: EmulatorNode,
 
 def _run_lockstep(service: Service, emulator: Generator[float, None, EmulatorResult],
                   clock: VirtualClock) -> EmulatorResult:
-    """Both loops on this thread: whichever is due next runs, the emulator first on a tie (a
-    tick's sensor frames reach the service loop of the same instant; its commands reach the
-    emulator's next tick, one period later, as on the aircraft)."""
+    """Both loops on this thread (``land_in_lockstep``), the service's loop started after the
+    emulator's first tick."""
     control = service.loop()
     try:
         emulator_due_s = next(emulator)
         service.poll_io()
         control_due_s = next(control)
-        while True:
-            if emulator_due_s <= control_due_s + TIE_S:
-                clock.now_s = max(clock.now_s, emulator_due_s)
-                try:
-                    emulator_due_s = next(emulator)
-                except StopIteration as done:
-                    result: EmulatorResult = done.value
-                    return result
-            else:
-                if control_due_s > clock.now_s + TIE_S:  # else: the emulator's instant
-                    clock.now_s = control_due_s
-                service.poll_io()
-                control_due_s = next(control)
+        return land_in_lockstep(service, control, control_due_s, emulator, emulator_due_s,
+                                clock)[0]
     finally:
         service.stop()
         for _ in control:  # the loop sees stop(): it releases the brakes and closes its log
             pass
+
+
+def land_in_lockstep(service: Service, control: Generator[float, Trigger | None, Counters],
+                     control_due_s: float, emulator: Generator[float, None, EmulatorResult],
+                     emulator_due_s: float, clock: VirtualClock
+                     ) -> tuple[EmulatorResult, float]:
+    """One landing on ``clock``, both loops started (next due at ``control_due_s`` and
+    ``emulator_due_s`` [s]): whichever is due next runs, the emulator first on a tie (a tick's
+    sensor frames reach the service loop of the same instant; its commands reach the
+    emulator's next tick, one period later, as on the aircraft). The emulator's result and the
+    service loop's next due time (a daemon's loop runs on after a landing)."""
+    while True:
+        if emulator_due_s <= control_due_s + TIE_S:
+            clock.now_s = max(clock.now_s, emulator_due_s)
+            try:
+                emulator_due_s = next(emulator)
+            except StopIteration as done:
+                result: EmulatorResult = done.value
+                return result, control_due_s
+        else:
+            if control_due_s > clock.now_s + TIE_S:  # else: the emulator's instant
+                clock.now_s = control_due_s
+            service.poll_io()
+            control_due_s = next(control)

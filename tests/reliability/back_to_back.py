@@ -6,16 +6,20 @@ is ``service.app.soak_bench``."""
 
 from __future__ import annotations
 
-from collections.abc import Generator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario
-from service.app.harness import TIE_S, VirtualClock, emulator_endpoint, free_udp_port
+from service.app.harness import (
+    VirtualClock,
+    emulator_endpoint,
+    free_udp_port,
+    land_in_lockstep,
+)
 from service.config import ServiceConfig, override
 from service.daemon.counters import Counters
 from service.daemon.service import Service, make_links
-from service.daemon.status_sync import Trigger
 from service.runtime.transports import MavlinkLink, open_can_bus
 
 GAP_S = 2.0
@@ -52,8 +56,9 @@ def land_back_to_back(scenarios: Sequence[Scenario], cfg: ServiceConfig, log_dir
                 node = EmulatorNode(scenario, emu_link, emu_bus, EmulatorSettings(
                     rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes,
                     cutoff_speed_mps=cfg.pipeline.cutoff_speed_mps), seed=seed, clock_s=clock)
-                result, control_due_s = _land(service, control, control_due_s,
-                                              node.steps(), clock)
+                emulator = node.steps()
+                result, control_due_s = land_in_lockstep(service, control, control_due_s,
+                                                         emulator, next(emulator), clock)
                 results.append(result)
             finally:
                 emu_bus.shutdown()
@@ -67,23 +72,3 @@ def land_back_to_back(scenarios: Sequence[Scenario], cfg: ServiceConfig, log_dir
             link.close()
     return results, service.counters
 
-
-def _land(service: Service, control: Generator[float, Trigger | None, Counters],
-          control_due_s: float, emulator: Generator[float, None, EmulatorResult],
-          clock: VirtualClock) -> tuple[EmulatorResult, float]:
-    """One landing, whichever loop is due next running, the emulator first on a tie (as
-    ``harness._run_lockstep``); the result and the service's next due time."""
-    emulator_due_s = next(emulator)
-    while True:
-        if emulator_due_s <= control_due_s + TIE_S:
-            clock.now_s = max(clock.now_s, emulator_due_s)
-            try:
-                emulator_due_s = next(emulator)
-            except StopIteration as done:
-                result: EmulatorResult = done.value
-                return result, control_due_s
-        else:
-            if control_due_s > clock.now_s + TIE_S:
-                clock.now_s = control_due_s
-            service.poll_io()
-            control_due_s = next(control)
