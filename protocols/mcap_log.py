@@ -246,11 +246,6 @@ class LogWriter:
             raise ProtocolError(f"no channel {topic!r}")
         return self._put((topic, log_time_ns, bytes(data)))
 
-    @property
-    def writer_thread(self) -> threading.Thread:
-        """The thread that encodes and writes (for CPU accounting)."""
-        return self._thread
-
     def health(self) -> LogHealth:
         """Counters and state now; cheap, callable from any thread."""
         return LogHealth(
