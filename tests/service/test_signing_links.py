@@ -97,14 +97,19 @@ def test_a_signed_ground_station_lists_and_sets_parameters_and_an_unsigned_one_g
                 seen[m.param_id] = m.param_value
         assert set(seen) == set(ids)
         new = seen[pid] * 1.5
-        signed.mav.param_set_send(sys_id, comp_id, pid.encode(), new,
-                                  mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         reply = None
-        deadline = time.monotonic() + 3.0
-        while reply is None and time.monotonic() < deadline:
-            m = signed.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
-            if m is not None and m.param_id == pid and m.param_value != seen[pid]:
-                reply = m
+        # As the parameter protocol has a ground station do: PARAM_SET again when no
+        # PARAM_VALUE answers it (a datagram can be lost; one run in the full suite got none).
+        for _attempt in range(3):
+            signed.mav.param_set_send(sys_id, comp_id, pid.encode(), new,
+                                      mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+            deadline = time.monotonic() + 2.0
+            while reply is None and time.monotonic() < deadline:
+                m = signed.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+                if m is not None and m.param_id == pid and m.param_value != seen[pid]:
+                    reply = m
+            if reply is not None:
+                break
         assert reply is not None and reply.param_value == pytest.approx(new, rel=1e-6)
         assert signed.mav.signing.goodsig_count > len(ids)  # it checked our signatures
         signed.close()
