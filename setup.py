@@ -39,6 +39,7 @@ COMPILED = [
     "service/daemon/validation.py",
     "protocols/can_codec.py",
     "plant_emulator/friction.py",
+    "plant_emulator/oracle.py",
     "plant_emulator/plant.py",
     "plant_emulator/sensors.py",
     "plant_emulator/sim.py",

@@ -100,8 +100,12 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
              gains: Mapping[str, Any] | None = None,
              service_config: Path | ServiceConfig = DEFAULT_CONFIG,
              loop_sink: LoopSink | None = None,
-             progress: Callable[[float, float], None] | None = None) -> SimResult:
+             progress: Callable[[float, float], None] | None = None,
+             record_state: bool = True) -> SimResult:
     """Run one landing to the stop (or ``scenario.max_time_s``).
+
+    ``record_state`` False: the trace has no ``state.KEY`` columns (no metric reads them; a
+    campaign keeps only the metrics, and recording them is about a fifth of the loop's time).
 
     ``progress(t_s, speed_mps)`` is called about once per simulated second.
     ``service_config``: the service configuration whose ``[pipeline]``, staleness limits,
@@ -116,9 +120,12 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     # The EMA status's bound is in loops: the scenario's.
     limits = dataclasses.replace(staleness_limits(service), ema_status_s=(
         service.can.max_status_age_loops / scenario.controller_rate_hz))
-    controllers.create(controller, model, ref, gains)  # fail on bad gains before any work
-    pipeline = BrakePipeline(model, config, lambda: controllers.create(controller, model, ref,
-                                                                       gains),
+    # The gains read and checked once (a bad one fails here, before any work), then one
+    # controller per wheel from them: what controllers.create does, without reading the gains
+    # file again for every wheel.
+    make = controllers.controller_class(controller)
+    loaded = controllers.load_gains(controller, gains)
+    pipeline = BrakePipeline(model, config, lambda: make(model, ref, loaded),
                              params.aircraft.braked_wheels)
     plant = Plant(params)
     sensors = Sensors(params.sensors, plant, seed, requested_rates_hz(service.sensors),
@@ -207,15 +214,17 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
             current_cmd_rec.append(o.command.current_a)
             load_rec.append(plant.load_per_wheel_n)
             mode_rec.append(o.mode)
-        wheel_states = [c.state() for c in pipeline.controllers]
-        for key in wheel_states[0]:
-            column = states.setdefault(key, [])
-            for s in wheel_states:
-                row: Mapping[str, object] = s  # the float objects as they are, not re-boxed
-                column.append(row[key])
-        if loop_sink is not None:
-            loop_sink(_loop_record(tick, plant, frame, accel, v_ref, outputs, wheel_states,
-                                   choices, name_sources))
+        if record_state or loop_sink is not None:
+            wheel_states = [c.state() for c in pipeline.controllers]
+            if record_state:
+                for key in wheel_states[0]:
+                    column = states.setdefault(key, [])
+                    for s in wheel_states:
+                        row: Mapping[str, object] = s  # the float objects as they are
+                        column.append(row[key])
+            if loop_sink is not None:
+                loop_sink(_loop_record(tick, plant, frame, accel, v_ref, outputs,
+                                       wheel_states, choices, name_sources))
         if (onset_index is not None and plant.speed_mps <= STOP_SPEED_MPS) or \
                 plant.t_s >= scenario.max_time_s:
             break

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import json
 import logging
 import os
@@ -39,6 +40,7 @@ from plant_emulator.scenario import scenario_from_table
 from plant_emulator.sim import simulate
 from protocols.errors import ConfigError
 from service.app.campaign_spec import CampaignSpec, Comparison, Landing, load_spec, scenario_toml
+from service.config import ServiceConfig, load_service_config
 from service.core import controllers
 from service.core.controllers.base import SlipReference
 
@@ -74,6 +76,13 @@ def _cell(value: Any) -> Any:
     return json.dumps(value, allow_nan=True)
 
 
+@functools.cache
+def _service_config() -> ServiceConfig:
+    """The service configuration every landing of this worker process runs with, loaded once
+    (``uavbrake sim``'s: the shipped file, or ``$UAVBRAKE_CONFIG``)."""
+    return load_service_config()
+
+
 def run_landing(task: LandingTask) -> dict[str, Any]:
     """One row (runs on a worker): ``index``, ``case``, every metric of ``uavbrake sim --json``
     for this scenario, controller and seed, and the task's own wall and CPU time [s]."""
@@ -83,7 +92,8 @@ def run_landing(task: LandingTask) -> dict[str, Any]:
     c = task.comparison
     reference = SlipReference.parse(c.slip_reference) if c.slip_reference else None
     metrics = simulate(scenario, c.controller, reference, task.seed,
-                       controllers.parse_gain_overrides(list(c.set))).metrics
+                       controllers.parse_gain_overrides(list(c.set)),
+                       service_config=_service_config(), record_state=False).metrics
     row: dict[str, Any] = {"index": task.index, "case": c.case}
     row.update({k: _cell(v) for k, v in metrics.items()})
     row.setdefault("model_error", _cell({}))  # present in every row, so every part has it

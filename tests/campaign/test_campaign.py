@@ -183,7 +183,8 @@ def test_loopback_scheduler_and_workers_give_the_local_results(tmp_path: Path) -
 
 @pytest.mark.slow
 def test_a_worker_killed_mid_campaign_loses_and_duplicates_no_row(tmp_path: Path) -> None:
-    spec = tiny_spec(tmp_path, 90)
+    n = 240  # enough that the kill lands mid-campaign on a fast host too
+    spec = tiny_spec(tmp_path, n)
     out = tmp_path / "out"
     with loopback_cluster(2, tmp_path) as cluster:
         campaign = subprocess.Popen(
@@ -201,20 +202,23 @@ def test_a_worker_killed_mid_campaign_loses_and_duplicates_no_row(tmp_path: Path
                 campaign.kill()
                 campaign.wait(10)
     assert campaign.returncode == 0, stderr[-3000:]
-    assert written < 90                    # the kill was mid-campaign
+    assert written < n                     # the kill was mid-campaign
     keys = part_keys(out)
-    assert len(keys) == len(set(keys)) == 90
+    assert len(keys) == len(set(keys)) == n
     table = rows(out / "results.parquet")
-    assert [r["index"] for r in table] == list(range(90))
+    assert [r["index"] for r in table] == list(range(n))
     workers = {str(r["worker"]).rsplit(":", 1)[1] for r in table}
     assert str(victim.pid) in workers and len(workers) == 2   # rows from both, before the kill
-    assert "90 rows in results.parquet" in stdout
+    assert f"{n} rows in results.parquet" in stdout
 
 
 @pytest.mark.slow
 def test_resume_after_a_killed_campaign_completes_it_without_redoing_rows(
         tmp_path: Path) -> None:
-    spec = tiny_spec(tmp_path, 60)
+    # Enough landings that the client is killed mid-campaign on a fast host too (2 workers
+    # land about 25 of these a second; the first rows are on disk after a second).
+    n = 200
+    spec = tiny_spec(tmp_path, n)
     out = tmp_path / "out"
     with loopback_cluster(2, tmp_path) as cluster:
         campaign = subprocess.Popen(
@@ -226,19 +230,19 @@ def test_resume_after_a_killed_campaign_completes_it_without_redoing_rows(
             campaign.send_signal(signal.SIGKILL)   # the client dies; its rows in parts stay
             campaign.wait(10)
         before = part_keys(out)
-        assert 5 <= len(before) < 60 and not (out / "results.parquet").exists()
+        assert 5 <= len(before) < n and not (out / "results.parquet").exists()
         parts_before = {p.name: p.read_bytes() for p in (out / "results").glob("*.parquet")}
         # without --resume the folder is refused, not overwritten
         assert main(["campaign", str(spec), "--out", str(out), "--scheduler",
                      cluster.address, "--quiet"]) == 2
         result = run_campaign(spec, out, scheduler=cluster.address, resume=True,
                               progress=None)
-    assert result.skipped == len(before) and result.ran == 60 - len(before)
+    assert result.skipped == len(before) and result.ran == n - len(before)
     after = part_keys(out)
-    assert len(after) == len(set(after)) == 60 and set(before) <= set(after)
+    assert len(after) == len(set(after)) == n and set(before) <= set(after)
     for name, data in parts_before.items():   # earlier parts untouched
         assert (out / "results" / name).read_bytes() == data
-    assert [r["index"] for r in rows(out / "results.parquet")] == list(range(60))
+    assert [r["index"] for r in rows(out / "results.parquet")] == list(range(n))
     assert (out / "report.html").is_file()
 
 
@@ -265,7 +269,8 @@ def test_ctrl_c_stops_a_local_campaign_in_order(tmp_path: Path) -> None:
     worker tracebacks, the finished rows kept once each, no process left behind."""
     import os
 
-    spec = tiny_spec(tmp_path, 60)
+    n = 200  # enough that the interrupt lands mid-campaign on a fast host too
+    spec = tiny_spec(tmp_path, n)
     out = tmp_path / "out"
     campaign = subprocess.Popen(
         [str(BIN / "uavbrake"), "campaign", str(spec), "--out", str(out), "--workers", "2",
@@ -282,7 +287,7 @@ def test_ctrl_c_stops_a_local_campaign_in_order(tmp_path: Path) -> None:
     assert campaign.returncode == 130, stderr[-3000:]
     assert "uavbrake campaign: interrupted" in stderr and "Traceback" not in stderr
     keys = part_keys(out)
-    assert 5 <= len(keys) == len(set(keys)) < 60
+    assert 5 <= len(keys) == len(set(keys)) < n
     import time
 
     deadline = time.monotonic() + 20.0   # multiprocessing's helpers leave as their pipes close
