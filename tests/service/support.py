@@ -17,6 +17,17 @@ a wheel is asserted in lockstep, where no stall can reach it (tests/reliability/
 """
 
 
+class FakeLink:
+    """A MAVLink link that keeps what is sent on it (``sent``), for the daemon's unit tests."""
+
+    def __init__(self) -> None:
+        self.sent: list[Any] = []
+
+    def send(self, msg: Any) -> bool:
+        self.sent.append(msg)
+        return True
+
+
 class RunningService:
     """A Service on a python-can virtual bus and UDP loopback, in a thread."""
 

@@ -20,15 +20,7 @@ from service.runtime.journal import (
     log_to_stderr,
     logging_level,
 )
-
-
-class FakeLink:
-    def __init__(self) -> None:
-        self.sent: list[Any] = []
-
-    def send(self, msg: Any) -> bool:
-        self.sent.append(msg)
-        return True
+from tests.service.support import FakeLink
 
 
 class FakeRunLog:

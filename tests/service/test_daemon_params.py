@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import pytest
 
@@ -11,6 +10,7 @@ from protocols.errors import ConfigError
 from protocols.generated import uavbrake as dialect
 from service.daemon.counters import Counters
 from service.daemon.params import GainUpdate, ParamServer, ParamTable
+from tests.service.support import FakeLink
 
 SYSTEM_ID, COMPONENT_ID = 1, 191
 
@@ -23,15 +23,6 @@ class Gains:
     window: int = 8
     enabled: bool = True
     """Not a number to tune: no parameter."""
-
-
-class FakeLink:
-    def __init__(self) -> None:
-        self.sent: list[Any] = []
-
-    def send(self, msg: Any) -> bool:
-        self.sent.append(msg)
-        return True
 
 
 def _server(*links: FakeLink) -> tuple[ParamServer, Counters]:

@@ -22,6 +22,7 @@ from service.core.freshness import STALE_PERIODS, choose_wheel_speed, stale_afte
 from service.daemon.inputs import Inputs
 from service.daemon.streams import MESSAGE_IDS, REFUSAL_HOLD_S, StreamMonitor
 from service.daemon.validation import InputCheck
+from tests.service.support import FakeLink
 from tests.service.test_daemon_validation import NOW_S, STATUS, fresh_inputs
 
 CFG = load_service_config()
@@ -33,15 +34,6 @@ def heard(msg: Any) -> Any:
     """``msg`` as the service's parser hands it over: sent by the autopilot."""
     (out,) = SERVICE.feed(AUTOPILOT.pack(msg))
     return out
-
-
-class FakeLink:
-    def __init__(self) -> None:
-        self.sent: list[Any] = []
-
-    def send(self, msg: Any) -> bool:
-        self.sent.append(msg)
-        return True
 
 
 def monitor(**sensors: Any) -> tuple[StreamMonitor, FakeLink, list[tuple[int, str]]]:
