@@ -153,7 +153,10 @@ class StreamMonitor:
 
     def _judge(self, stream: StreamRequest, now_s: float) -> None:
         """The rate over ``RATE_WINDOW_S`` ending now; slower than asked is said."""
-        window = [t for t in stream.arrivals_s if t >= now_s - RATE_WINDOW_S]
+        # The receive thread appends to arrivals_s: copied at once (deque.copy runs in C,
+        # under the GIL), not iterated while it may grow ("deque mutated during iteration"
+        # crashed a vcan landing).
+        window = [t for t in stream.arrivals_s.copy() if t >= now_s - RATE_WINDOW_S]
         stream.measured_hz = len(window) / RATE_WINDOW_S
         if stream.measured_hz < SLOW_FRACTION * stream.rate_hz:
             self.say(dialect.MAV_SEVERITY_WARNING,
