@@ -312,7 +312,7 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
             client = Client(scheduler, timeout="20s")
         except OSError as e:
             raise ConfigError(f"--scheduler {scheduler}: cannot connect ({e})") from None
-        with client:
+        with client, _quiet_after_interrupt():
             yield client
         return
     n = workers if workers is not None else len(os.sched_getaffinity(0))
@@ -328,8 +328,28 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     finally:
         if handler is not None:
             signal.signal(signal.SIGINT, handler)
-    with cluster, Client(cluster) as client:
+    with cluster, Client(cluster) as client, _quiet_after_interrupt():
         yield client
+
+
+@contextmanager
+def _quiet_after_interrupt() -> Iterator[None]:
+    """Ctrl-C: the client's event-loop thread, cut off mid-call, may log a callback's traceback
+    while the cluster shuts down (tornado.application, distributed); the campaign says
+    "interrupted" and keeps its rows, so those loggers are silenced by the SIGINT handler
+    itself, before the KeyboardInterrupt reaches the client's call."""
+    def interrupted(signum: int, frame: Any) -> None:
+        for name in ("tornado.application", "tornado", "distributed", "asyncio"):
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, interrupted) \
+        if threading.current_thread() is threading.main_thread() else None
+    try:
+        yield
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 @dataclass(frozen=True, slots=True)
