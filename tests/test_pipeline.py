@@ -249,3 +249,15 @@ def test_a_pipeline_table_without_the_later_keys_keeps_the_fixed_lock_protection
     omega = 50.0 / model.wheel_radius_m
     pipe.step([WheelSensors(omega, 0.0, 1000.0, 0.0)], 0.0, 0.002, True, 50.0)
     assert pipe.lock_threshold(0) == cfg.lock_protection_slip == 0.35
+
+
+def test_a_nan_wheel_speed_does_not_spoil_the_radius_calibration() -> None:
+    """A NaN sample while rolling free (a reading the lockstep pipeline gets without
+    ``wheel_ok``) is not a free-rolling sample: the calibration still comes out."""
+    cfg = PipelineConfig.load(DEFAULT_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+    pipe = BrakePipeline(model, cfg, lambda: _TrackingController(0.1), 1)  # type: ignore[arg-type, return-value]
+    pipe.step([WheelSensors(50.0 / model.wheel_radius_m, 0.0, 0.0, 0.0)], 0.0, 0.002, False, 50.0)
+    pipe.step([WheelSensors(float("nan"), 0.0, 0.0, 0.0)], 0.0, 0.002, False)
+    _free_roll(pipe, 1.03 * model.wheel_radius_m, cfg.radius_calibration_s * 1.5)
+    assert pipe.radius_ratio[0] == pytest.approx(1.03, abs=2e-3)

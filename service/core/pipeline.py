@@ -314,8 +314,8 @@ class BrakePipeline:
         if v_ref_mps <= cfg.cutoff_speed_mps:
             return
         wheel_mps = self.model.wheel_radius_m * wheel_speed_radps
-        if abs(wheel_mps / v_ref_mps - 1.0) >= cfg.radius_error_max:
-            return  # not rolling free: in the air, spinning up, or a sensor fault
+        if not abs(wheel_mps / v_ref_mps - 1.0) < cfg.radius_error_max:
+            return  # not rolling free: in the air, spinning up, a sensor fault, or NaN
         self._free_roll_s[w] += dt_s
         self._free_roll_speed_m[w] += v_ref_mps * dt_s
         self._free_roll_wheel_m[w] += wheel_mps * dt_s
