@@ -9,7 +9,7 @@ import pytest
 
 from plant_emulator.friction import Burckhardt
 from plant_emulator.surfaces import burckhardt_from_peak
-from service.core.controllers.peak_search import PeakSearch
+from service.core.controllers.peak_search import PeakSearch, PeakSweep
 
 DT_S, KAPPA_S, DITHER_HZ = 0.002, 0.02, 3.0
 SCALE = 0.3 / 0.95                       # R/J_w
@@ -122,3 +122,56 @@ def test_at_the_torque_limit_the_estimate_does_not_rise() -> None:
     assert run(0.1, may_rise=True) > 0.15
     assert run(0.1, may_rise=False) == 0.1
     assert run(0.48, may_rise=False) < 0.46
+
+
+def _sweep(peak_slip: float, peak_mu: float, falloff: float,
+           load_rate_per_s: float) -> tuple[float, float, float]:
+    """A wheel whose slip follows the sweep's reference with a 0.05 s lag from a standstill of
+    the brake (slip 0), on a law in no table, the load growing at ``load_rate_per_s`` of
+    20 kN: (the sweep's peak slip, the largest slip reached, the sweep's duration [s])."""
+    law = Burckhardt(*burckhardt_from_peak(peak_slip, peak_mu, falloff))
+    friction = _FilteredFriction(law)
+    sweep = PeakSweep(time_constant_s=0.2, drop_fraction=0.02, lead_ratio=1.5,
+                      min_elasticity=0.05)
+    sweep.start(0.1)
+    slip = slip_max = t = 0.0
+    while sweep.active:
+        assert t < 2.0, "the sweep did not end"
+        reference = sweep.step(slip, 0.5, 0.01, False, DT_S)
+        slip += (DT_S / 0.05) * (reference - slip)
+        sweep.update(slip, friction(slip, 20000.0 * (1.0 + load_rate_per_s * t)), KAPPA_S,
+                     DT_S)
+        slip_max, t = max(slip_max, slip), t + DT_S
+    return sweep.peak_slip, slip_max, t
+
+
+@pytest.mark.parametrize(("peak_slip", "peak_mu", "falloff"),
+                         [(0.03, 1.0, 0.92), (0.03, 1.2, 0.41), (0.06, 0.3, 0.7),
+                          (0.17, 1.2, 0.6), (0.28, 1.3, 0.44), (0.40, 0.9, 0.92),
+                          (0.44, 0.6, 0.5)])
+@pytest.mark.parametrize("load_rate_per_s", [0.0, 0.1])
+def test_the_sweep_finds_the_peak_of_a_law_it_does_not_know(
+        peak_slip: float, peak_mu: float, falloff: float, load_rate_per_s: float) -> None:
+    """From 0.1, on laws in no table with peaks from 0.03 to 0.44, steep and flat fall-offs,
+    with the load steady or growing 10 %/s: the sweep ends within 0.6 s, at a slip whose
+    friction is within 4 % of the peak's, and the wheel never goes past max(0.5, (1 + peak)/2)
+    (the lock criterion). Measured limit: a peak below 0.1 is passed during the clamp-up,
+    faster than the filters' 20 ms, and the largest filtered friction comes after it. On the
+    steep 0.03 peak the sweep ends at 0.083-0.087 (friction 0.969-0.971 of the peak's), and
+    the search takes it down from there."""
+    law = Burckhardt(*burckhardt_from_peak(peak_slip, peak_mu, falloff))
+    found, deepest, duration_s = _sweep(peak_slip, peak_mu, falloff, load_rate_per_s)
+    assert duration_s < 0.6
+    assert law.mu_and_slope(found, 0.0)[0] >= 0.96 * peak_mu
+    assert deepest < max(0.5, (1.0 + peak_slip) / 2.0)
+
+
+def test_at_the_torque_limit_the_sweep_ends_where_it_is() -> None:
+    """A brake at its torque limit cannot follow the sweep upwards: it ends at once, at the
+    slip of the largest friction so far."""
+    sweep = PeakSweep(time_constant_s=0.2, drop_fraction=0.02, lead_ratio=1.5,
+                      min_elasticity=0.05)
+    sweep.start(0.1)
+    sweep.update(0.08, 100.0, KAPPA_S, DT_S)
+    assert sweep.step(0.08, 0.5, 0.01, True, DT_S) == pytest.approx(0.08)
+    assert not sweep.active

@@ -149,17 +149,8 @@ def nominal_distance_m() -> float:
                     ).metrics["stopping_distance_m"]
 
 
-UNMET = {"wheel_speed_lost_frozen_nan": (
-    "measured: a 0.014 s lock. The peak search holds dry's estimate at 0.23 against the 0.17 "
-    "peak in this in-the-loop run (a slope read while the reference climbs reads ahead), and "
-    "the wheel re-enters after the frozen sensor's FAULT towards it (docs/results.md)")}
-"""Cases whose no-lock target the controller does not meet yet, with the measured cause."""
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("case", [
-    pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=UNMET[c])) if c in UNMET else c
-    for c in sorted(CASES)])
+@pytest.mark.parametrize("case", sorted(CASES))
 def test_fault_is_detected_in_bound_and_the_aircraft_stops_without_lock(
         case: str, tmp_path: Path, nominal_distance_m: float) -> None:
     expects = CASES[case]

@@ -25,9 +25,12 @@ from protocols.errors import ConfigError
 from service.core.controllers.base import NominalModel, SlipReference, WheelCommand, WheelInput
 from service.core.controllers.critic import ActorCritic, SingleCritic
 from service.core.controllers.estimator import EstimatorGains, SurfaceBank, log_spaced
-from service.core.controllers.peak_search import PeakSearch
+from service.core.controllers.peak_search import PeakSearch, PeakSweep
 
 _GRAVITY_MPS2 = 9.80665
+_SWEEP_LEAD_RATIO = 1.5
+"""The sweep's reference leads the slip the wheel has reached by at most this ratio: the
+sweep goes as fast as the EMA can follow, and no faster."""
 _TORQUE_LIMIT_FRACTION = 0.9
 """A clamp force above this fraction of the EMA's stall force, with the command at the current
 limit, is the brake at its torque limit: the dither (8 % of the slip, a few % of the force)
@@ -117,6 +120,14 @@ class LoopGains:
     """Peak search: largest Newton step, as a fraction of the operating slip [-]."""
     search_time_constant_s: float
     """Peak search: time constant with which the estimate follows the Newton step [s]."""
+    sweep_time_constant_s: float
+    """Time constant of the first sweep's exponential rise in slip (``PeakSweep``) [s];
+    0 starts at ``slip_initial`` with the search alone."""
+    sweep_drop_fraction: float
+    """The sweep ends once the friction falls this fraction below its largest value [-] ..."""
+    sweep_min_elasticity: float
+    """... or grows, over a half octave of slip, with an elasticity d ln(friction)/d ln(slip)
+    below this [-]."""
     dither_hz: float
     """Probing dither frequency [Hz]."""
     excitation_min: float
@@ -211,7 +222,8 @@ class AdaptiveOptimalController:
         "bank_c2_max", "bank_size", "peak_slip_min", "peak_slip_max", "sigma_h_per_s",
         "sigma_ft_nps",
         "gamma_gradient", "initial_load_fraction", "search_highpass_s", "search_window_s",
-        "search_step_fraction", "search_time_constant_s"})
+        "search_step_fraction", "search_time_constant_s", "sweep_time_constant_s",
+        "sweep_drop_fraction", "sweep_min_elasticity"})
     """Gains built into the estimator bank and the critic at construction: a live change
     (a MAVLink PARAM_SET) would not reach them, so they are not offered as parameters."""
 
@@ -270,6 +282,9 @@ class AdaptiveOptimalController:
             self._critic = self._make_critic(model, gains, powers)
             self._search = PeakSearch(gains.search_highpass_s, gains.search_window_s,
                                       gains.search_step_fraction, gains.search_time_constant_s)
+            self._sweep = (PeakSweep(gains.sweep_time_constant_s, gains.sweep_drop_fraction,
+                                     _SWEEP_LEAD_RATIO, gains.sweep_min_elasticity)
+                           if gains.sweep_time_constant_s > 0.0 else None)
         except ValueError as e:
             raise ConfigError(str(e)) from None
         self._critic_keys = tuple(f"critic_w{k}" for k in range(len(powers)))
@@ -290,6 +305,7 @@ class AdaptiveOptimalController:
         self._lam_d_ddot = 0.0
         self._lam_out = fixed
         self._trusted = False
+        self._swept = False                 # the first sweep has started
         self._fitted = False                # the trusted estimate has fitted the data once
         self._change_timer_s = 0.0
         self._changes = 0
@@ -319,12 +335,17 @@ class AdaptiveOptimalController:
         self._restarted = False
 
     # ------------------------------------------------------------------ reference
-    def _update_reference(self, dt_s: float, speed_mps: float) -> tuple[float, float, float]:
+    def _update_reference(self, dt_s: float, speed_mps: float,
+                          slip: float) -> tuple[float, float, float]:
         """The slip reference and its first two derivatives for this step."""
         if not self._auto:
             return self._lam_d, 0.0, 0.0
         g = self._g
         bank = self._bank
+        sweep = self._sweep
+        if sweep is not None and not self._swept:
+            self._swept = True
+            sweep.start(self._lam_d)
         j = self._selected
         peak_accel = abs(bank.theta1[j]) * self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
         err = bank.y - (bank.theta1[j] * bank.psi_f1[j] + bank.theta2[j] * bank.psi_f2[j])
@@ -351,8 +372,20 @@ class AdaptiveOptimalController:
             self._changes += 1
             self._lam_d = min(self._lam_d, g.slip_initial)
             self._lam_d_dot = 0.0
+            if sweep is not None:
+                sweep.start(self._lam_d)
         if bank.excitation(j) >= g.excitation_min:
             self._trusted = True
+        if sweep is not None and sweep.active:
+            lam = sweep.step(slip, g.slip_max, g.dither_amplitude, self._saturated_high, dt_s)
+            if sweep.active:
+                self._lam_d_dot = (lam - self._lam_d) / dt_s
+                self._lam_d = self._target = lam
+                return lam, self._lam_d_dot, 0.0
+            # The sweep has passed the peak: the search goes on from the slip at the
+            # largest friction, and the reference steps back to it.
+            self._search.estimate = lam
+            self._lam_d, self._lam_d_dot = lam, 0.0
         lam_star = self._optimal_slip(j, dt_s)
         if self._trusted:
             margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
@@ -417,12 +450,14 @@ class AdaptiveOptimalController:
             amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
             self._search.update(x1, bank.y, g.filter_time_constant_s, dt_s, amp,
                                 2.0 * math.pi * g.dither_hz * self._t_s)
+            if self._sweep is not None:
+                self._sweep.update(x1, bank.y, g.filter_time_constant_s, dt_s)
         if v < g.hold_speed_mps:
             return self._hold(x1, x2, x3, dt_s)
         # Clamp force the slip loop needs, averaged: the hold below hold_speed_mps uses it.
         self._force_avg_n += (1.0 - math.exp(-dt_s / 0.1)) * (x2 - self._force_avg_n)
         j = self._select()
-        lam_d, lam_d_dot, lam_d_ddot = self._update_reference(dt_s, v)
+        lam_d, lam_d_dot, lam_d_ddot = self._update_reference(dt_s, v, x1)
 
         t1, t2 = bank.theta1[j], bank.theta2[j]
         # omega_dot: the filtered derivative z = y + F_f (low frequencies, measured), the known

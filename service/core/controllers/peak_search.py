@@ -24,11 +24,15 @@ from __future__ import annotations
 import math
 
 
+_CAP_WINDOWS = 3.0
+"""Windows of slope readings that the model's optimum may hold a rise of the estimate."""
+
+
 class PeakSearch:
     """The measured-slope search around the slip being tracked; one per wheel."""
 
     __slots__ = ("_c_lc", "_c_ls", "_c_yc", "_c_ys", "_highpass_s", "_lam_f", "_lam_hp1",
-                 "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_quiet_s", "_started",
+                 "_capped_s", "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_quiet_s", "_started",
                  "_step_fraction", "_time_constant_s", "_window_s", "_y_hp1", "_y_lp1",
                  "_y_lp2", "_y_mean", "estimate", "slope_per_slip", "valid")
 
@@ -42,6 +46,7 @@ class PeakSearch:
         self._time_constant_s = time_constant_s
         self._started = False
         self._quiet_s = 0.0
+        self._capped_s = 0.0
         self._lam_prev = self._lam_f = self._lam_op = 0.0
         self._lam_lp1 = self._lam_lp2 = self._lam_hp1 = 0.0
         self._y_lp1 = self._y_lp2 = self._y_hp1 = self._y_mean = 0.0
@@ -149,11 +154,107 @@ class PeakSearch:
             target = min(target, self.estimate)
         if not may_rise:
             target = min(target, self.estimate)
-        if model_slip > 0.0 and target > self.estimate:
-            target = min(target, max(model_slip, self.estimate))
+        # The cap holds a rise for at most _CAP_WINDOWS windows of positive slope: a reading
+        # biased by a climb lasts about one window, a model that fits the wrong curve for good.
+        if model_slip > 0.0 and target > max(model_slip, self.estimate) \
+                and self._capped_s < _CAP_WINDOWS * self._window_s:
+            self._capped_s += dt_s
+            target = max(model_slip, self.estimate)
+        elif self.slope_per_slip <= 0.0:
+            self._capped_s = 0.0
         if may_rise and self.slope_per_slip > 0.0 and min(target, model_slip) > self.estimate:
             self.estimate = min(target, model_slip)
         else:
             self.estimate += (1.0 - math.exp(-dt_s / self._time_constant_s)) * (
                 target - self.estimate)
         return self.estimate
+
+
+_HALF_OCTAVE = math.sqrt(2.0)
+
+
+class PeakSweep:
+    """The first look at the curve (``docs/derivation.md`` section 6): from ``slip_min`` the
+    reference rises exponentially, ``slip_min * exp(t / time_constant_s)``, never more than
+    ``lead_ratio`` times the slip the wheel has reached, and the filtered friction
+    acceleration ``y`` of eq. (8) is recorded against the slip filtered the same way (eq. (7)).
+    The sweep ends when ``y`` has fallen ``drop_fraction`` below its largest value at a higher
+    slip (the peak is passed), when the reference reaches ``slip_max``, or when the brake is at
+    its torque limit; ``peak_slip`` is then the slip at the largest ``y``. An exponential
+    sweep spends the same time on every octave of slip, as the peaks are spread (log-uniform
+    in 0.03-0.45), and overshoots each peak by the same fraction of it."""
+
+    __slots__ = ("_drop_fraction", "_lam_f", "_lam_prev", "_lead_ratio", "_started",
+                 "_lam_mark", "_min_elasticity", "_time_constant_s", "_y", "_y_mark", "_y_max", "active", "peak_slip", "reference")
+
+    def __init__(self, time_constant_s: float, drop_fraction: float,
+                 lead_ratio: float, min_elasticity: float) -> None:
+        if min(time_constant_s, drop_fraction) <= 0.0 or lead_ratio <= 1.0:
+            raise ValueError("peak sweep: the time constant and the drop must be > 0, the "
+                             "lead ratio > 1")
+        self._time_constant_s = time_constant_s
+        self._drop_fraction = drop_fraction
+        self._lead_ratio = lead_ratio
+        self._min_elasticity = min_elasticity
+        self._lam_mark = self._y_mark = 0.0
+        self._started = False
+        self._lam_f = self._lam_prev = 0.0
+        self._y = self._y_max = 0.0
+        self.active = False
+        """Whether the sweep drives the reference."""
+        self.peak_slip = math.nan
+        """The slip at the largest friction seen [-]; NaN before a sweep ends."""
+        self.reference = 0.0
+        """The sweep's slip reference [-]."""
+
+    def start(self, slip_from: float) -> None:
+        """Begin a sweep at ``slip_from`` [-] (the first braking, a runway change)."""
+        self.active = True
+        self.reference = slip_from
+        self.peak_slip = math.nan
+        self._y_max = 0.0
+        self._lam_mark = self._y_mark = 0.0
+
+    def update(self, slip: float, y_radps2: float, filter_time_constant_s: float,
+               dt_s: float) -> None:
+        """One sample of the measured slip and ``y`` (every step, as ``PeakSearch.update``)."""
+        if not self._started:
+            self._started = True
+            self._lam_f = self._lam_prev = slip
+        a = math.exp(-dt_s / filter_time_constant_s)
+        self._lam_f = a * self._lam_f + (1.0 - a) * 0.5 * (slip + self._lam_prev)
+        self._lam_prev = slip
+        self._y = y_radps2
+        if not self.active:
+            return
+        if y_radps2 > self._y_max:
+            self._y_max = y_radps2
+            self.peak_slip = self._lam_f
+        if self._lam_mark <= 0.0 and self._lam_f > 0.0 and y_radps2 > 0.0:
+            self._lam_mark, self._y_mark = self._lam_f, y_radps2
+
+    def step(self, slip: float, slip_max: float, resolution: float, at_torque_limit: bool,
+             dt_s: float) -> float:
+        """Advance the reference from the measured ``slip`` [-] and return it; the sweep ends
+        (``active`` False) when the peak is passed (the friction has fallen while the slip
+        went ``resolution`` [-] beyond the slip at its largest value), at ``slip_max`` or at
+        the torque limit."""
+        passed = (self._y_max > 0.0 and self._lam_f > self.peak_slip + resolution
+                  and self._y < (1.0 - self._drop_fraction) * self._y_max)
+        # Elasticity d ln y / d ln slip over each half octave of slip: the friction has
+        # stopped growing with the slip (a flat top past a low peak) though it has not fallen.
+        if self._lam_mark > 0.0 and self._lam_f >= _HALF_OCTAVE * self._lam_mark:
+            if self._lam_mark > resolution and (
+                    self._y <= 0.0 or math.log(self._y / self._y_mark)
+                    < self._min_elasticity * math.log(self._lam_f / self._lam_mark)):
+                passed = True
+            self._lam_mark, self._y_mark = self._lam_f, self._y
+        at_max = self.reference >= slip_max and self._lam_f >= slip_max / self._lead_ratio
+        if passed or at_torque_limit or at_max:
+            self.active = False
+            if math.isnan(self.peak_slip):
+                self.peak_slip = min(slip_max, max(slip, 0.0))
+            return self.peak_slip
+        self.reference = min(slip_max, self.reference * math.exp(dt_s / self._time_constant_s),
+                             max(self.reference, self._lead_ratio * slip))
+        return self.reference
