@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 
-
 _CAP_WINDOWS = 3.0
 """Windows of slope readings that the model's optimum may hold a rise of the estimate."""
 
@@ -31,9 +30,9 @@ _CAP_WINDOWS = 3.0
 class PeakSearch:
     """The measured-slope search around the slip being tracked; one per wheel."""
 
-    __slots__ = ("_c_lc", "_c_ls", "_c_yc", "_c_ys", "_highpass_s", "_lam_f", "_lam_hp1",
-                 "_capped_s", "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_quiet_s", "_started",
-                 "_step_fraction", "_time_constant_s", "_window_s", "_y_hp1", "_y_lp1",
+    __slots__ = ("_c_lc", "_c_ls", "_c_yc", "_c_ys", "_capped_s", "_highpass_s", "_lam_f",
+                 "_lam_hp1", "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_quiet_s",
+                 "_started", "_step_fraction", "_time_constant_s", "_window_s", "_y_hp1", "_y_lp1",
                  "_y_lp2", "_y_mean", "estimate", "slope_per_slip", "valid")
 
     def __init__(self, highpass_s: float, window_s: float, step_fraction: float,
@@ -184,8 +183,9 @@ class PeakSweep:
     sweep spends the same time on every octave of slip, as the peaks are spread (log-uniform
     in 0.03-0.45), and overshoots each peak by the same fraction of it."""
 
-    __slots__ = ("_drop_fraction", "_lam_f", "_lam_prev", "_lead_ratio", "_started",
-                 "_lam_mark", "_min_elasticity", "_time_constant_s", "_y", "_y_mark", "_y_max", "active", "peak_slip", "reference")
+    __slots__ = ("_drop_fraction", "_lam_f", "_lam_mark", "_lam_prev", "_lead_ratio",
+                 "_min_elasticity", "_started", "_time_constant_s", "_y", "_y_mark", "_y_max",
+                 "active", "peak_slip", "reference")
 
     def __init__(self, time_constant_s: float, drop_fraction: float,
                  lead_ratio: float, min_elasticity: float) -> None:
