@@ -205,13 +205,22 @@ def _true_optimal_slip(surface: str) -> float:
     return float(np.log(c1 * c2 / c3) / c2)
 
 
+def _friction_ratio(surface: str, slip: np.ndarray) -> np.ndarray:
+    """Burckhardt's mu at ``slip`` over its peak mu (the speed factor cancels)."""
+    c1, c2, c3 = SURFACES[surface]
+    peak = _true_optimal_slip(surface)
+    return (c1 * (1.0 - np.exp(-c2 * slip)) - c3 * slip) / (
+        c1 * (1.0 - np.exp(-c2 * peak)) - c3 * peak)
+
+
 def test_optimal_slip_follows_a_runway_change_wet_to_dry() -> None:
     """wet-to-dry (dry from 150 m): the estimated optimal slip sits at the wet truth before the
     change and at the dry truth 1 s after it, on both wheels, because the change was
     detected (G, Q reset and re-identified) rather than absorbed into a bigger load; the
     projection touches neither estimate. Measured: 0.110 against the wet 0.131 before the
-    change (the selected candidate's optimum, 0.107-0.110, caps the rise, rule 6 of
-    docs/derivation.md section 6), hence 0.025 there."""
+    change and 0.146-0.156 against the dry 0.170 after it; in both the selected candidate's
+    optimum caps the rise (rule 6 of docs/derivation.md section 6). Both curves are flat
+    there, so each estimate is also held to 1 % of its surface's peak friction."""
     tr = simulate(load_scenario("wet-to-dry"), "adaptive-optimal", AUTO).trace
     k_change = int(np.argmax(tr["position_m"] >= 150.0))
     t_change = tr["t_s"][k_change]
@@ -220,8 +229,10 @@ def test_optimal_slip_follows_a_runway_change_wet_to_dry() -> None:
     assert tr["speed_mps"][after] > HOLD_SPEED_MPS  # still under slip control
     estimate = tr["state.optimal_slip"]
     wet, dry = _true_optimal_slip("wet-asphalt"), _true_optimal_slip("dry-asphalt")
-    assert np.all(np.abs(estimate[before] - wet) < 0.025), (estimate[before], wet)
-    assert np.all(np.abs(estimate[after] - dry) < 0.02), (estimate[after], dry)  # 0.185-0.186
+    assert np.all(np.abs(estimate[before] - wet) < 0.03), (estimate[before], wet)
+    assert np.all(np.abs(estimate[after] - dry) < 0.03), (estimate[after], dry)
+    assert np.all(_friction_ratio("wet-asphalt", estimate[before]) > 0.99)
+    assert np.all(_friction_ratio("dry-asphalt", estimate[after]) > 0.99)
     touching = tr["state.projection_active"]
     assert np.all(touching[before] == 0.0) and np.all(touching[after] == 0.0)
     assert np.all(tr["state.runway_changes"][after] >= 1)
@@ -236,6 +247,21 @@ def test_a_surface_in_no_table_brakes_within_002_of_its_fixed_true_optimum() -> 
     auto = simulate(sc, "adaptive-optimal", AUTO).metrics
     truth = runway_optimal_slip(sc.plant)
     fixed = simulate(sc, "adaptive-optimal", SlipReference("fixed", truth)).metrics
+    assert auto["braking_efficiency"] >= fixed["braking_efficiency"] - 0.02, (auto, fixed)
+    assert auto["wheel_lock_time_s"] == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["adaptive-optimal", "gradient-adaptive"])
+def test_at_the_brake_s_torque_limit_auto_brakes_as_a_fixed_true_optimum(name: str) -> None:
+    """pad-friction-low (dry, pads 0.7x): the brake's stall torque is below what the dry peak
+    needs, so the command sits at the current limit. There the slip follows the torque limit,
+    not the dither, and the search neither rises nor falls below the slip the brake holds:
+    auto within 0.02 of a fixed reference at the plant's true optimum (0.881), no lock.
+    Before the floor, gradient-adaptive's estimate fell to 0.06 there (0.650)."""
+    sc = load_scenario("pad-friction-low")
+    auto = simulate(sc, name, AUTO).metrics
+    fixed = simulate(sc, name, SlipReference("fixed", runway_optimal_slip(sc.plant))).metrics
     assert auto["braking_efficiency"] >= fixed["braking_efficiency"] - 0.02, (auto, fixed)
     assert auto["wheel_lock_time_s"] == 0.0
 

@@ -100,28 +100,29 @@ def test_the_search_converges_to_the_true_peak_from_the_initial_slip(
 
 def test_at_the_torque_limit_the_estimate_does_not_rise() -> None:
     """Below a 0.40 peak the measured slope is positive, and the estimate climbs from 0.1;
-    with ``may_rise`` False (the brake at its torque limit) it stays at 0.1, and it still
-    comes down from above the peak."""
+    with ``may_rise`` False (the brake at its torque limit) it stays at 0.1. Above the peak it
+    comes down, and at the torque limit not below the slip the brake holds."""
     c1, c2, c3 = burckhardt_from_peak(0.40, 0.9, 0.45)
     law = Burckhardt(c1, c2, c3)
 
-    def run(start: float, may_rise: bool) -> float:
+    def run(start: float, held: float, may_rise: bool) -> float:
         friction, search = _FilteredFriction(law), _search()
         search.seed(start)
         for k in range(1500):
             t = k * DT_S
             phase = 2.0 * math.pi * DITHER_HZ * t
-            amp = max(0.01, 0.08 * start)
-            measured = start + amp * math.sin(phase)
+            amp = max(0.01, 0.08 * held)
+            measured = held + amp * math.sin(phase)
             search.update(measured, friction(measured, 20000.0), KAPPA_S, DT_S, amp, phase)
-            mu = law.mu_and_slope(start, 0.0)[0]
-            search.step(-c1 * c2 * c2 * math.exp(-c2 * start) / mu, 0.5, 0.02, 0.5, DT_S,
+            mu = law.mu_and_slope(held, 0.0)[0]
+            search.step(-c1 * c2 * c2 * math.exp(-c2 * held) / mu, 0.5, 0.02, 0.5, DT_S,
                         may_rise=may_rise)
         return search.estimate
 
-    assert run(0.1, may_rise=True) > 0.15
-    assert run(0.1, may_rise=False) == 0.1
-    assert run(0.48, may_rise=False) < 0.46
+    assert run(0.1, 0.1, may_rise=True) > 0.15
+    assert run(0.1, 0.1, may_rise=False) == 0.1
+    assert run(0.48, 0.48, may_rise=True) < 0.46
+    assert 0.445 < run(0.48, 0.45, may_rise=False) < 0.46
 
 
 def _sweep(peak_slip: float, peak_mu: float, falloff: float,

@@ -26,6 +26,7 @@ from service.core.controllers.base import NominalModel, SlipReference, WheelComm
 from service.core.controllers.critic import ActorCritic, SingleCritic
 from service.core.controllers.estimator import EstimatorGains, SurfaceBank, log_spaced
 from service.core.controllers.peak_search import PeakSearch, PeakSweep
+from service.core.metrics import LOCK_SLIP
 
 _GRAVITY_MPS2 = 9.80665
 _SWEEP_LEAD_RATIO = 1.5
@@ -523,7 +524,7 @@ class AdaptiveOptimalController:
                  + u_o) / self._k3_model                               # eq. (28)
         limit = m.current_limit_a
         u = min(limit, max(-limit, u_raw))
-        deep = e1 > max(g.deep_slip_error, g.deep_slip_fraction * lam_d)
+        deep = e1 > self._deep_slip_margin(lam_d)
         if deep:
             # Last line before a lock: the wheel is far past the peak, where slip diverges
             # faster (~1/v) than the loop can follow; release fully until it returns.
@@ -568,7 +569,7 @@ class AdaptiveOptimalController:
             self._holding = True
             self._hold_force_n = g.hold_force_fraction * self._force_avg_n
         limit = m.current_limit_a
-        if slip - self._lam_out > max(g.deep_slip_error, g.deep_slip_fraction * self._lam_out):
+        if slip - self._lam_out > self._deep_slip_margin(self._lam_out):
             if not self._hold_deep:
                 self._hold_force_n *= 0.9
             self._hold_deep = True
@@ -581,6 +582,16 @@ class AdaptiveOptimalController:
              - g.hold_damping_asprad * motor_speed_radps)
         self._u = u = min(limit, max(-limit, u))
         return WheelCommand(current_a=u, slip_reference=self._lam_out)
+
+    def _deep_slip_margin(self, reference: float) -> float:
+        """Slip above ``reference`` [-] beyond which the wheel is released fully until it is
+        back: ``max(deep_slip_error, deep_slip_fraction x reference)``, at most half-way to
+        the lock slip ``max(0.5, (1 + reference)/2)`` (``service.core.metrics.lock_slip``). On
+        a 0.45 peak the fraction alone put the release at 0.675, and the 24 kN there took
+        until 0.71 to come off: past the 0.706 lock slip."""
+        g = self._g
+        to_lock = max(LOCK_SLIP, 0.5 * (1.0 + reference)) - reference
+        return min(max(g.deep_slip_error, g.deep_slip_fraction * reference), 0.5 * to_lock)
 
     def _tracking_update(self, j: int, lam_d: float, v: float, e2: float,
                          dt_s: float) -> None:

@@ -136,9 +136,11 @@ class PeakSearch:
         lift dumps) reads ahead, and without the cap that positive feedback took a dry wheel's
         estimate from 0.1 to 0.40 against a 0.17 peak after a fault re-entry.
 
-        ``may_rise`` False (the brake is at its current limit): the estimate does not rise. The
-        slip then follows the brake's torque limit, not the dither, and a reference above it is
-        one the brake cannot reach."""
+        ``may_rise`` False (the brake is at its torque limit): the estimate does not rise, and
+        does not fall below the operating slip. The slip then follows the brake's torque limit,
+        not the dither: a reference above it is one the brake cannot reach, and the slope read
+        there is not the curve's (on ``pad-friction-low`` it read -0.2 to -0.4 /slip at 0.08,
+        below a 0.17 peak, and took gradient-adaptive's estimate to 0.06: 0.650)."""
         if math.isnan(self.estimate) or not self.valid or curvature_per_slip2 >= 0.0:
             return self.estimate
         op = self._lam_op
@@ -152,7 +154,8 @@ class PeakSearch:
         else:
             target = min(target, self.estimate)
         if not may_rise:
-            target = min(target, self.estimate)
+            # Nor below the slip the brake holds there: that slip is the most the brake gives.
+            target = min(self.estimate, max(target, op))
         # The cap holds a rise for at most _CAP_WINDOWS windows of positive slope: a reading
         # biased by a climb lasts about one window, a model that fits the wrong curve for good.
         if model_slip > 0.0 and target > max(model_slip, self.estimate) \
