@@ -6,6 +6,7 @@ Sims are shared through module-scoped fixtures so the file stays near a minute o
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -286,3 +287,32 @@ def test_the_low_speed_hold_lowers_its_force_once_per_deep_slip_excursion() -> N
         assert all(step(hold_speed - 1.0, 0.6) == -model.current_limit_a for _ in range(10))
         assert ctrl.state()["hold_force_n"] == pytest.approx(held * 0.9 ** excursion)
         assert step(hold_speed - 1.0, 0.1) > -model.current_limit_a
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_auto_reference_stays_in_its_bounds_whatever_the_inputs(seed: int) -> None:
+    """Irregular loop periods (0.1 ms to 0.3 s: a stalled host), wheel speeds from faster than
+    the aircraft (negative slip) to locked, re-entries after releases, clamp forces from 0 to
+    the stall force: every command is finite and the auto reference stays in [slip_min,
+    slip_max] widened by the dither. In the vcan VM a run of BRAKING/STANDBY re-entries near
+    the stop once started a sweep at a negative slip, whose exponential rise ran away
+    downwards until math.exp overflowed and the service died."""
+    rng = np.random.default_rng(seed)
+    model = nominal_model(load_scenario("dry").plant)
+    ctrl = controllers.create("adaptive-optimal", model, AUTO)
+    g = controllers.load_gains("adaptive-optimal")
+    low = g.slip_min - max(g.dither_amplitude, g.dither_fraction * g.slip_min)
+    high = g.slip_max * (1.0 + g.dither_fraction)
+    speed = 60.0
+    for k in range(3000):
+        dt = float(rng.choice([0.002, 0.002, 0.002, 1e-4, 0.05, 0.3]))
+        speed = max(13.0, speed - 8.0 * dt)
+        slip = float(rng.choice([rng.uniform(-0.05, 0.02), rng.uniform(0.0, 0.6), 1.0]))
+        omega = speed * (1.0 - slip) / model.wheel_radius_m
+        force = float(rng.uniform(0.0, model.stall_clamp_force_n))
+        cmd = ctrl.step(WheelInput(speed, -8.0, omega, float(rng.uniform(-40.0, 40.0)), force,
+                                   float(rng.normal(0.0, 50.0))), dt)
+        assert math.isfinite(cmd.current_a), k
+        assert low <= cmd.slip_reference <= high, (k, cmd.slip_reference)
+        if k % 200 == 199:
+            ctrl.restart()

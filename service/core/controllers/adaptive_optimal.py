@@ -346,7 +346,7 @@ class AdaptiveOptimalController:
         sweep = self._sweep
         if sweep is not None and not self._swept:
             self._swept = True
-            sweep.start(self._lam_d)
+            sweep.start(max(g.slip_min, self._lam_d))
         j = self._selected
         peak_accel = abs(bank.theta1[j]) * self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
         err = bank.y - (bank.theta1[j] * bank.psi_f1[j] + bank.theta2[j] * bank.psi_f2[j])
@@ -374,6 +374,7 @@ class AdaptiveOptimalController:
             self._lam_d = min(self._lam_d, g.slip_initial)
             self._lam_d_dot = 0.0
             if sweep is not None:
+                self._lam_d = max(g.slip_min, self._lam_d)
                 sweep.start(self._lam_d)
         if bank.excitation(j) >= g.excitation_min:
             self._trusted = True
@@ -385,6 +386,7 @@ class AdaptiveOptimalController:
                 return lam, self._lam_d_dot, 0.0
             # The sweep has passed the peak: the search goes on from the slip at the
             # largest friction, and the reference steps back to it.
+            lam = min(g.slip_max, max(g.slip_min, lam))
             self._search.estimate = lam
             self._lam_d, self._lam_d_dot = lam, 0.0
         lam_star = self._optimal_slip(j, dt_s)
@@ -392,14 +394,21 @@ class AdaptiveOptimalController:
             margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
             self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
         else:
-            # Before the model is trusted the search alone moves the reference, from
-            # slip_initial, on the measured slope: a peak far above or below slip_initial is
-            # approached before G is excited (on a flat curve that takes a second).
+            # Before the model is trusted the sweep's estimate and the search alone move the
+            # reference, on the measured slope: G is excited only later (on a flat curve a
+            # second later).
             self._target = min(g.slip_max, max(g.slip_min, lam_star))
+        # The critically damped shaping filter, in Euler steps of at most 0.1/wn: one step at
+        # the loop's period, and stable after a stall (single steps diverged from a 0.11 s
+        # loop period at 8 1/s).
         wn = g.slip_reference_bandwidth_per_s
-        acc = wn * wn * (self._target - self._lam_d) - 2.0 * wn * self._lam_d_dot
-        self._lam_d_dot += dt_s * acc
-        self._lam_d += dt_s * self._lam_d_dot
+        steps = max(1, math.ceil(wn * dt_s / 0.1))
+        h = dt_s / steps
+        acc = 0.0
+        for _ in range(steps):
+            acc = wn * wn * (self._target - self._lam_d) - 2.0 * wn * self._lam_d_dot
+            self._lam_d_dot += h * acc
+            self._lam_d += h * self._lam_d_dot
         w = 2.0 * math.pi * g.dither_hz
         amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
         s, c = math.sin(w * self._t_s), math.cos(w * self._t_s)

@@ -211,7 +211,10 @@ class PeakSweep:
         """The sweep's slip reference [-]."""
 
     def start(self, slip_from: float) -> None:
-        """Begin a sweep at ``slip_from`` [-] (the first braking, a runway change)."""
+        """Begin a sweep at ``slip_from`` [-] (the first braking, a runway change); > 0, or
+        the exponential rise would run away downwards."""
+        if not slip_from > 0.0:
+            raise ValueError(f"peak sweep: a start at slip {slip_from} is not above 0")
         self.active = True
         self.reference = slip_from
         self.peak_slip = math.nan
@@ -230,7 +233,7 @@ class PeakSweep:
         self._y = y_radps2
         if not self.active:
             return
-        if y_radps2 > self._y_max:
+        if y_radps2 > self._y_max and self._lam_f > 0.0:     # a braked sample of the curve
             self._y_max = y_radps2
             self.peak_slip = self._lam_f
         if self._lam_mark <= 0.0 and self._lam_f > 0.0 and y_radps2 > 0.0:
