@@ -45,6 +45,7 @@ def main() -> int:
             time.sleep(kill_after_s)
             kill_s = time.time()
             first.stop(signal.SIGKILL, timeout_s=10.0)
+            killed_s = time.time()          # the process has exited: it logged nothing later
             second, ready_s = start("second")
             _, emulator_err = emulator.communicate(timeout=EMULATOR_TIMEOUT_S)
         finally:
@@ -53,7 +54,7 @@ def main() -> int:
                     service.stop()
             if emulator.poll() is None:
                 emulator.kill()
-    result = {"kill_s": kill_s, "ready_after_kill_s": ready_s - kill_s,
+    result = {"kill_s": kill_s, "killed_s": killed_s, "ready_after_kill_s": ready_s - kill_s,
               "first_rc": first.popen.returncode,
               "second_rc": second.popen.returncode if second else None,
               "emulator_rc": emulator.returncode, "emulator_stderr": emulator_err[-2000:],

@@ -74,7 +74,9 @@ def test_sigkill_mid_landing_keeps_the_log_and_the_landing_safe(killed_landing: 
     assert loss.last_good_log_time_ns is not None
     lost_s = (kill_ns - loss.last_good_log_time_ns) / 1e9
     print(f"\nsigkill: killed log good up to {lost_s:.3f} s before the kill")
-    assert 0.0 <= lost_s <= LOG_AT_RISK_S
+    # The kill is sent after kill_s is taken: the service may log until it has exited (a
+    # record 0.1 ms after kill_s failed the bound 0 once).
+    assert killed_landing["kill_s"] - killed_landing["killed_s"] <= lost_s <= LOG_AT_RISK_S
     assert any(w["mode"] == "BRAKING" for m in msgs[TOPIC_LOOP] for w in m.data["wheels"]), \
         "the kill must come mid-landing, while braking"
     e = killed_landing["emulator"]
