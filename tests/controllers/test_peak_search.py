@@ -176,3 +176,18 @@ def test_at_the_torque_limit_the_sweep_ends_where_it_is() -> None:
     sweep.update(0.08, 100.0, KAPPA_S, DT_S)
     assert sweep.step(0.08, 0.5, 0.01, True, DT_S) == pytest.approx(0.08)
     assert not sweep.active
+
+
+def test_the_sweep_takes_a_friction_that_falls_to_zero_or_below() -> None:
+    """A friction reading at or below 0 (a wheel spinning up, a sensor glitch) while the sweep
+    runs: it ends or goes on, but never takes a log of a non-positive ratio."""
+    sweep = PeakSweep(time_constant_s=0.2, drop_fraction=0.02, lead_ratio=1.5,
+                      min_elasticity=0.05)
+    sweep.start(0.1)
+    slip = 0.02
+    for y in (100.0, 120.0, 0.0, -50.0, 80.0, 150.0, 160.0):
+        for _ in range(60):
+            slip *= 1.005
+            sweep.update(slip, y, KAPPA_S, DT_S)
+            reference = sweep.step(slip, 0.5, 0.01, False, DT_S)
+            assert math.isfinite(reference)

@@ -381,7 +381,7 @@ class AdaptiveOptimalController:
         if sweep is not None and sweep.active:
             lam = sweep.step(slip, g.slip_max, g.dither_amplitude, self._saturated_high, dt_s)
             if sweep.active:
-                self._lam_d_dot = (lam - self._lam_d) / dt_s
+                self._lam_d_dot = (lam - self._lam_d) / dt_s if dt_s > 0.0 else 0.0
                 self._lam_d = self._target = lam
                 return lam, self._lam_d_dot, 0.0
             # The sweep has passed the peak: the search goes on from the slip at the

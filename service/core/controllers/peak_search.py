@@ -176,15 +176,16 @@ _HALF_OCTAVE = math.sqrt(2.0)
 
 
 class PeakSweep:
-    """The first look at the curve (``docs/derivation.md`` section 6): from ``slip_min`` the
-    reference rises exponentially, ``slip_min * exp(t / time_constant_s)``, never more than
-    ``lead_ratio`` times the slip the wheel has reached, and the filtered friction
+    """The first look at the curve (``docs/derivation.md`` section 6): from the slip it is
+    started at, the reference rises exponentially, ``start * exp(t / time_constant_s)``, never
+    more than ``lead_ratio`` times the slip the wheel has reached, and the filtered friction
     acceleration ``y`` of eq. (8) is recorded against the slip filtered the same way (eq. (7)).
     The sweep ends when ``y`` has fallen ``drop_fraction`` below its largest value at a higher
-    slip (the peak is passed), when the reference reaches ``slip_max``, or when the brake is at
-    its torque limit; ``peak_slip`` is then the slip at the largest ``y``. An exponential
-    sweep spends the same time on every octave of slip, as the peaks are spread (log-uniform
-    in 0.03-0.45), and overshoots each peak by the same fraction of it."""
+    slip (the peak is passed), when ``y`` grows with an elasticity below ``min_elasticity``
+    over a half octave of slip (a flat top), when the reference reaches ``slip_max``, or when
+    the brake is at its torque limit; ``peak_slip`` is then the slip at the largest ``y``. An
+    exponential sweep spends the same time on every octave of slip, as the peaks are spread
+    (log-uniform in 0.03-0.45), and overshoots each peak by the same fraction of it."""
 
     __slots__ = ("_drop_fraction", "_lam_f", "_lam_mark", "_lam_prev", "_lead_ratio",
                  "_min_elasticity", "_started", "_time_constant_s", "_y", "_y_mark", "_y_max",
@@ -254,7 +255,12 @@ class PeakSweep:
                     self._y <= 0.0 or math.log(self._y / self._y_mark)
                     < self._min_elasticity * math.log(self._lam_f / self._lam_mark)):
                 passed = True
-            self._lam_mark, self._y_mark = self._lam_f, self._y
+            # The next half octave starts here; a mark needs a positive y, and without one
+            # ``update`` takes the next.
+            if self._y > 0.0:
+                self._lam_mark, self._y_mark = self._lam_f, self._y
+            else:
+                self._lam_mark = self._y_mark = 0.0
         at_max = self.reference >= slip_max and self._lam_f >= slip_max / self._lead_ratio
         if passed or at_torque_limit or at_max:
             self.active = False
