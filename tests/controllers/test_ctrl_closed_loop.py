@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from plant_emulator.friction import SURFACES
+from plant_emulator.friction import SURFACES, Burckhardt
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import SimResult, nominal_model, simulate
@@ -208,10 +208,9 @@ def _true_optimal_slip(surface: str) -> float:
 
 def _friction_ratio(surface: str, slip: np.ndarray) -> np.ndarray:
     """Burckhardt's mu at ``slip`` over its peak mu (the speed factor cancels)."""
-    c1, c2, c3 = SURFACES[surface]
-    peak = _true_optimal_slip(surface)
-    return (c1 * (1.0 - np.exp(-c2 * slip)) - c3 * slip) / (
-        c1 * (1.0 - np.exp(-c2 * peak)) - c3 * peak)
+    law = Burckhardt(*SURFACES[surface])
+    peak_mu = law.peak(0.0)[1]
+    return np.array([law.mu_and_slope(float(x), 0.0)[0] / peak_mu for x in slip])
 
 
 def test_optimal_slip_follows_a_runway_change_wet_to_dry() -> None:
