@@ -150,7 +150,8 @@ class LoopGains:
     """... plus this over the speed [m/s]: slip dynamics scale as 1/v, so at low speed the
     reference moves onto the stable side of the peak, where friction itself damps slip."""
     hold_speed_mps: float
-    """Below this speed the clamp force is held instead of the slip tracked [m/s]."""
+    """Below this speed the clamp force is held instead of the slip tracked [m/s]; below a
+    higher speed at which the settled slip loop needed a deep-slip release (``step``)."""
     hold_force_fraction: float
     """Held force as a fraction of the averaged force the slip loop needed [-]."""
     hold_force_gain_apn: float
@@ -324,6 +325,14 @@ class AdaptiveOptimalController:
         self._saturated_high = False
         """Whether the last command was at the brake's torque limit (the search holds)."""
         self._deep_releases = 0
+        self._deep = False
+        """Whether the last slip-loop step was a deep-slip release."""
+        self._settled_s = 0.0
+        """How long the reference has been on the search since the sweep and trust [s]."""
+        self._lost_at_mps = 0.0
+        """Speed of a deep-slip release of the settled loop, in progress [m/s] (0: none)."""
+        self._hold_from_mps = 0.0
+        """The hold starts below this speed too: a settled deep-slip release ended there."""
         self._slip_lp = 0.0
         self._force_avg_n = 0.0
         self._holding = False
@@ -371,6 +380,7 @@ class AdaptiveOptimalController:
             self._trusted = False
             self._change_timer_s = 0.0
             self._changes += 1
+            self._hold_from_mps = self._lost_at_mps = 0.0   # the evidence was the old surface's
             self._lam_d = min(self._lam_d, g.slip_initial)
             self._lam_d_dot = 0.0
             if sweep is not None:
@@ -462,7 +472,7 @@ class AdaptiveOptimalController:
                                 2.0 * math.pi * g.dither_hz * self._t_s)
             if self._sweep is not None:
                 self._sweep.update(x1, bank.y, g.filter_time_constant_s, dt_s)
-        if v < g.hold_speed_mps:
+        if v < max(g.hold_speed_mps, self._hold_from_mps):
             return self._hold(x1, x2, x3, dt_s)
         # Clamp force the slip loop needs, averaged: the hold below hold_speed_mps uses it.
         self._force_avg_n += (1.0 - math.exp(-dt_s / 0.1)) * (x2 - self._force_avg_n)
@@ -539,6 +549,7 @@ class AdaptiveOptimalController:
             # faster (~1/v) than the loop can follow; release fully until it returns.
             u_raw = u = -limit
             self._deep_releases += 1
+        self._note_deep_release(deep, v, dt_s)
         # Conditional integration: a RISE integral grows only if that does not push the
         # command further into saturation (both integrals raise u when they decrease).
         high, low = u_raw > limit, u_raw < -limit
@@ -591,6 +602,31 @@ class AdaptiveOptimalController:
              - g.hold_damping_asprad * motor_speed_radps)
         self._u = u = min(limit, max(-limit, u))
         return WheelCommand(current_a=u, slip_reference=self._lam_out)
+
+    def _note_deep_release(self, deep: bool, speed_mps: float, dt_s: float) -> None:
+        """A deep-slip release of the settled loop moves the hold up to the speed it began
+        at, once it has ended without a runway change. The loop lost the wheel there, on a
+        surface it had identified and tracked, and past the peak the slip diverges as 1/v:
+        it would lose it again at every lower speed, and at a lower speed the wheel reaches
+        the lock slip before the EMA has released (surfaces bench: of the 4 landings that
+        locked with the dynamic-surface filter at 8 ms, three had such a release at 12-17 m/s
+        first). A release that the runway-change detector explains in the meantime is the
+        surface's, and does not count. Settled: the sweep is over, the model trusted, and the
+        reference's critically damped filter has had 4/wn (0.5 s at 8 1/s; within 10 % of a
+        step) to reach the search's estimate: the onset's first releases, at 59 m/s on the
+        bench's low peaks, come before that."""
+        g = self._g
+        if self._trusted and (self._sweep is None or not self._sweep.active):
+            self._settled_s += dt_s
+        else:
+            self._settled_s = 0.0
+        settled = self._settled_s >= 4.0 / g.slip_reference_bandwidth_per_s
+        if deep and not self._deep and settled:
+            self._lost_at_mps = speed_mps
+        elif not deep and self._deep and self._lost_at_mps > 0.0:
+            self._hold_from_mps = max(self._hold_from_mps, self._lost_at_mps)
+            self._lost_at_mps = 0.0
+        self._deep = deep
 
     def _deep_slip_margin(self, reference: float) -> float:
         """Slip above ``reference`` [-] beyond which the wheel is released fully until it is
@@ -652,6 +688,8 @@ class AdaptiveOptimalController:
         self._restarted = True
         self._i1 = self._i2 = 0.0
         self._holding = False
+        self._deep = False
+        self._lost_at_mps = 0.0
 
     # ------------------------------------------------------------------ logging
     def state(self) -> dict[str, float]:
@@ -691,6 +729,7 @@ class AdaptiveOptimalController:
             "deep_slip_steps": float(self._deep_releases),
             "holding": 1.0 if self._holding else 0.0,
             "hold_force_n": self._hold_force_n,
+            "hold_from_mps": self._hold_from_mps,
             "critic_xi_norm": self._critic.xi_norm,
         }
         for key, wk in zip(self._critic_keys, w, strict=True):
