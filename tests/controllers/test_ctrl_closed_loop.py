@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from plant_emulator.friction import SURFACES, Burckhardt
+from plant_emulator.params import FrictionPatch, Runway
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import SimResult, nominal_model, simulate
@@ -286,6 +287,61 @@ def test_the_low_speed_hold_lowers_its_force_once_per_deep_slip_excursion() -> N
         assert all(step(hold_speed - 1.0, 0.6) == -model.current_limit_a for _ in range(10))
         assert ctrl.state()["hold_force_n"] == pytest.approx(held * 0.9 ** excursion)
         assert step(hold_speed - 1.0, 0.1) > -model.current_limit_a
+
+
+@pytest.mark.parametrize("settle_steps", [500, 10])
+def test_a_settled_deep_slip_release_moves_the_hold_up_to_its_speed(settle_steps: int) -> None:
+    """A deep-slip release of the settled loop (here 1 s on a fixed reference) starts the
+    hold below the speed it began at, once it has ended; one during the first 4/wn = 0.5 s
+    (the onset) does not."""
+    model = nominal_model(load_scenario("dry").plant)
+    ctrl = controllers.create("adaptive-optimal", model, SlipReference.parse("fixed:0.1"))
+    hold_speed = controllers.load_gains("adaptive-optimal").hold_speed_mps
+    lost_at = hold_speed + 8.0
+
+    def step(speed_mps: float, slip_now: float) -> float:
+        omega = speed_mps * (1.0 - slip_now) / model.wheel_radius_m
+        return ctrl.step(WheelInput(speed_mps, -8.0, omega, 10.0, 20000.0, 0.0), 0.002).current_a
+
+    for _ in range(settle_steps):
+        step(lost_at + 1.0, 0.1)
+    assert all(step(lost_at, 0.6) == -model.current_limit_a for _ in range(5))
+    assert ctrl.state()["hold_from_mps"] == 0.0     # counted only once the release is over
+    step(lost_at - 0.1, 0.1)
+    step(lost_at - 1.0, 0.1)
+    settled = settle_steps * 0.002 >= 0.5
+    assert ctrl.state()["hold_from_mps"] == (lost_at if settled else 0.0)
+    assert ctrl.state()["holding"] == (1.0 if settled else 0.0)
+
+
+def _uniform_burckhardt(c1: float, c2: float, c3: float, seed: int) -> SimResult:
+    base = load_scenario("dry")
+    patch = FrictionPatch(0.0, "in-no-table", "burckhardt", (c1, c2, c3, 0.0))
+    plant = dataclasses.replace(base.plant, runway=Runway(((patch,), (patch,))))
+    return simulate(dataclasses.replace(base, plant=plant), "adaptive-optimal", AUTO, seed=seed)
+
+
+@pytest.mark.slow
+def test_a_steep_grippy_low_peak_in_no_table_does_not_lock() -> None:
+    """A Burckhardt law in no table with its peak at slip 0.041, friction 1.20 and mu(1) at
+    0.52 of the peak (surface 96 of the surfaces bench). At 12 m/s the encoder's slip
+    quantum is half the peak slip; at the hand-over to the hold the clamp force was above
+    the peak force, and a hold force gain of 0.002 A/N did not pull it down before the wheel
+    locked (0.036 s at 11.8 m/s). No wheel locks."""
+    res = _uniform_burckhardt(1.2255325327016071, 138.08044561762568, 0.5979067458580004, 96)
+    assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
+    assert res.metrics["braking_efficiency"] > 0.95, res.metrics
+
+
+@pytest.mark.slow
+def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
+    """Surface 64 of the bench (in no table: peak 0.077, friction 1.31, mu(1) at 0.42 of the
+    peak): the settled loop needs a deep-slip release at about 19 m/s, the hold starts below
+    that speed, and the stop keeps 0.94 (0.934 while the slip loop went on to 12 m/s)."""
+    res = _uniform_burckhardt(1.39240718472698, 60.03101166791029, 0.8458294141054995, 64)
+    assert np.max(res.trace["state.hold_from_mps"]) > HOLD_SPEED_MPS + 4.0
+    assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
+    assert res.metrics["braking_efficiency"] > 0.94, res.metrics
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -606,17 +606,19 @@ class AdaptiveOptimalController:
     def _note_deep_release(self, deep: bool, speed_mps: float, dt_s: float) -> None:
         """A deep-slip release of the settled loop moves the hold up to the speed it began
         at, once it has ended without a runway change. The loop lost the wheel there, on a
-        surface it had identified and tracked, and past the peak the slip diverges as 1/v:
-        it would lose it again at every lower speed, and at a lower speed the wheel reaches
-        the lock slip before the EMA has released (surfaces bench: of the 4 landings that
-        locked with the dynamic-surface filter at 8 ms, three had such a release at 12-17 m/s
-        first). A release that the runway-change detector explains in the meantime is the
-        surface's, and does not count. Settled: the sweep is over, the model trusted, and the
-        reference's critically damped filter has had 4/wn (0.5 s at 8 1/s; within 10 % of a
-        step) to reach the search's estimate: the onset's first releases, at 59 m/s on the
-        bench's low peaks, come before that."""
+        surface it had identified and tracked (or on a fixed reference), and past the peak
+        the slip diverges as 1/v: it would lose it again at every lower speed, and at a
+        lower speed the wheel reaches the lock slip before the EMA has released (surfaces
+        bench: the landing that locked, surface 96, had five at 16.5-11.9 m/s first; with
+        the dynamic-surface filter at 8 ms, three of the four that locked had one at 12-17
+        m/s). A release that the runway-change detector explains in the meantime is the
+        surface's, and does not count. Settled: the sweep is over, the model trusted (auto),
+        and the reference's critically damped filter has had 4/wn (0.5 s at 8 1/s; within
+        10 % of a step) to reach the search's estimate: the onset's first releases, at
+        59 m/s on the bench's low peaks, come before that."""
         g = self._g
-        if self._trusted and (self._sweep is None or not self._sweep.active):
+        if (self._trusted or not self._auto) and (self._sweep is None
+                                                   or not self._sweep.active):
             self._settled_s += dt_s
         else:
             self._settled_s = 0.0
