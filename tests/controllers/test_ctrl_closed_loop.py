@@ -289,29 +289,25 @@ def test_the_low_speed_hold_lowers_its_force_once_per_deep_slip_excursion() -> N
         assert step(hold_speed - 1.0, 0.1) > -model.current_limit_a
 
 
-@pytest.mark.parametrize("settle_steps", [500, 10])
-def test_a_settled_deep_slip_release_moves_the_hold_up_to_its_speed(settle_steps: int) -> None:
-    """A deep-slip release of the settled loop (here 1 s on a fixed reference) starts the
-    hold below the speed it began at, once it has ended; one during the first 4/wn = 0.5 s
-    (the onset) does not."""
+def test_on_a_fixed_reference_a_deep_slip_release_does_not_move_the_hold() -> None:
+    """The early hold is ``auto``'s alone: on a fixed reference there is no estimate, so no
+    runway-change detector that could tell the surface's releases from a new surface's."""
     model = nominal_model(load_scenario("dry").plant)
     ctrl = controllers.create("adaptive-optimal", model, SlipReference.parse("fixed:0.1"))
     hold_speed = controllers.load_gains("adaptive-optimal").hold_speed_mps
-    lost_at = hold_speed + 8.0
+    lost_at = hold_speed + 6.0
 
     def step(speed_mps: float, slip_now: float) -> float:
         omega = speed_mps * (1.0 - slip_now) / model.wheel_radius_m
         return ctrl.step(WheelInput(speed_mps, -8.0, omega, 10.0, 20000.0, 0.0), 0.002).current_a
 
-    for _ in range(settle_steps):
+    for _ in range(500):
         step(lost_at + 1.0, 0.1)
     assert all(step(lost_at, 0.6) == -model.current_limit_a for _ in range(5))
-    assert ctrl.state()["hold_from_mps"] == 0.0     # counted only once the release is over
     step(lost_at - 0.1, 0.1)
     step(lost_at - 1.0, 0.1)
-    settled = settle_steps * 0.002 >= 0.5
-    assert ctrl.state()["hold_from_mps"] == (lost_at if settled else 0.0)
-    assert ctrl.state()["holding"] == (1.0 if settled else 0.0)
+    assert ctrl.state()["hold_from_mps"] == 0.0
+    assert ctrl.state()["holding"] == 0.0
 
 
 def _uniform_burckhardt(c1: float, c2: float, c3: float, seed: int) -> SimResult:
@@ -335,13 +331,13 @@ def test_a_steep_grippy_low_peak_in_no_table_does_not_lock() -> None:
 
 @pytest.mark.slow
 def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
-    """Surface 64 of the bench (in no table: peak 0.077, friction 1.31, mu(1) at 0.42 of the
-    peak): the settled loop needs a deep-slip release at about 19 m/s, the hold starts below
-    that speed, and the stop keeps 0.94 (0.934 while the slip loop went on to 12 m/s)."""
-    res = _uniform_burckhardt(1.39240718472698, 60.03101166791029, 0.8458294141054995, 64)
-    assert np.max(res.trace["state.hold_from_mps"]) > HOLD_SPEED_MPS + 4.0
+    """Surface 71 of the bench (in no table: peak 0.033, friction 1.21, mu(1) at 0.66 of the
+    peak): the settled loop needs a deep-slip release at about 14 m/s, the hold starts
+    below that speed, and no wheel locks."""
+    res = _uniform_burckhardt(1.2295206120339945, 194.34176419435815, 0.42644274439784485, 71)
+    assert np.max(res.trace["state.hold_from_mps"]) > HOLD_SPEED_MPS + 1.0
     assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
-    assert res.metrics["braking_efficiency"] > 0.94, res.metrics
+    assert res.metrics["braking_efficiency"] > 0.95, res.metrics
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -356,6 +356,54 @@ class AdaptiveOptimalController:
         if sweep is not None and not self._swept:
             self._swept = True
             sweep.start(max(g.slip_min, self._lam_d))
+        self._detect_change(dt_s)
+        j = self._selected
+        if bank.excitation(j) >= g.excitation_min:
+            self._trusted = True
+        if sweep is not None and sweep.active:
+            lam = sweep.step(slip, g.slip_max, g.dither_amplitude, self._saturated_high, dt_s)
+            if sweep.active:
+                self._lam_d_dot = (lam - self._lam_d) / dt_s if dt_s > 0.0 else 0.0
+                self._lam_d = self._target = lam
+                return lam, self._lam_d_dot, 0.0
+            # The sweep has passed the peak: the search goes on from the slip at the
+            # largest friction, and the reference steps back to it.
+            lam = min(g.slip_max, max(g.slip_min, lam))
+            self._search.reset()
+            self._search.estimate = lam
+            self._lam_d, self._lam_d_dot = lam, 0.0
+        lam_star = self._optimal_slip(j, dt_s)
+        if self._trusted:
+            margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
+            self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
+        else:
+            # Before the model is trusted the sweep's estimate and the search alone move the
+            # reference, on the measured slope: G is excited only later (on a flat curve a
+            # second later).
+            self._target = min(g.slip_max, max(g.slip_min, lam_star))
+        # The critically damped shaping filter, in Euler steps of at most 0.1/wn: one step at
+        # the loop's period, and stable after a stall (single steps diverged from a 0.11 s
+        # loop period at 8 1/s).
+        wn = g.slip_reference_bandwidth_per_s
+        steps = max(1, math.ceil(wn * dt_s / 0.1))
+        h = dt_s / steps
+        acc = 0.0
+        for _ in range(steps):
+            acc = wn * wn * (self._target - self._lam_d) - 2.0 * wn * self._lam_d_dot
+            self._lam_d_dot += h * acc
+            self._lam_d += h * self._lam_d_dot
+        w = 2.0 * math.pi * g.dither_hz
+        amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
+        s, c = math.sin(w * self._t_s), math.cos(w * self._t_s)
+        return (self._lam_d + amp * s, self._lam_d_dot + amp * w * c,
+                acc - amp * w * w * s)
+
+    def _detect_change(self, dt_s: float) -> None:
+        """The runway-change detector: the selected candidate's prediction error above
+        ``change_threshold`` of its peak for ``change_hold_s``; it runs in the slip loop."""
+        g = self._g
+        bank = self._bank
+        sweep = self._sweep
         j = self._selected
         peak_accel = abs(bank.theta1[j]) * self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
         err = bank.y - (bank.theta1[j] * bank.psi_f1[j] + bank.theta2[j] * bank.psi_f2[j])
@@ -386,44 +434,6 @@ class AdaptiveOptimalController:
             if sweep is not None:
                 self._lam_d = max(g.slip_min, self._lam_d)
                 sweep.start(self._lam_d)
-        if bank.excitation(j) >= g.excitation_min:
-            self._trusted = True
-        if sweep is not None and sweep.active:
-            lam = sweep.step(slip, g.slip_max, g.dither_amplitude, self._saturated_high, dt_s)
-            if sweep.active:
-                self._lam_d_dot = (lam - self._lam_d) / dt_s if dt_s > 0.0 else 0.0
-                self._lam_d = self._target = lam
-                return lam, self._lam_d_dot, 0.0
-            # The sweep has passed the peak: the search goes on from the slip at the
-            # largest friction, and the reference steps back to it.
-            lam = min(g.slip_max, max(g.slip_min, lam))
-            self._search.estimate = lam
-            self._lam_d, self._lam_d_dot = lam, 0.0
-        lam_star = self._optimal_slip(j, dt_s)
-        if self._trusted:
-            margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
-            self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
-        else:
-            # Before the model is trusted the sweep's estimate and the search alone move the
-            # reference, on the measured slope: G is excited only later (on a flat curve a
-            # second later).
-            self._target = min(g.slip_max, max(g.slip_min, lam_star))
-        # The critically damped shaping filter, in Euler steps of at most 0.1/wn: one step at
-        # the loop's period, and stable after a stall (single steps diverged from a 0.11 s
-        # loop period at 8 1/s).
-        wn = g.slip_reference_bandwidth_per_s
-        steps = max(1, math.ceil(wn * dt_s / 0.1))
-        h = dt_s / steps
-        acc = 0.0
-        for _ in range(steps):
-            acc = wn * wn * (self._target - self._lam_d) - 2.0 * wn * self._lam_d_dot
-            self._lam_d_dot += h * acc
-            self._lam_d += h * self._lam_d_dot
-        w = 2.0 * math.pi * g.dither_hz
-        amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
-        s, c = math.sin(w * self._t_s), math.cos(w * self._t_s)
-        return (self._lam_d + amp * s, self._lam_d_dot + amp * w * c,
-                acc - amp * w * w * s)
 
     def _optimal_slip(self, j: int, dt_s: float) -> float:
         """The optimal slip the reference follows: the peak search (``PeakSearch``) stepped
@@ -604,26 +614,31 @@ class AdaptiveOptimalController:
         return WheelCommand(current_a=u, slip_reference=self._lam_out)
 
     def _note_deep_release(self, deep: bool, speed_mps: float, dt_s: float) -> None:
-        """A deep-slip release of the settled loop moves the hold up to the speed it began
-        at, once it has ended without a runway change. The loop lost the wheel there, on a
-        surface it had identified and tracked (or on a fixed reference), and past the peak
-        the slip diverges as 1/v: it would lose it again at every lower speed, and at a
-        lower speed the wheel reaches the lock slip before the EMA has released (surfaces
-        bench: the landing that locked, surface 96, had five at 16.5-11.9 m/s first; with
-        the dynamic-surface filter at 8 ms, three of the four that locked had one at 12-17
-        m/s). A release that the runway-change detector explains in the meantime is the
-        surface's, and does not count. Settled: the sweep is over, the model trusted (auto),
-        and the reference's critically damped filter has had 4/wn (0.5 s at 8 1/s; within
-        10 % of a step) to reach the search's estimate: the onset's first releases, at
-        59 m/s on the bench's low peaks, come before that."""
+        """A deep-slip release of the settled loop below twice ``hold_speed_mps`` moves the
+        hold up to the speed it began at, once it has ended without a runway change. The
+        loop lost the wheel there, on a surface it had identified and tracked (``auto``
+        only), and past the peak the slip diverges as 1/v: it would lose it again at every
+        lower speed, and at a lower speed the wheel reaches the lock slip before the EMA has
+        released (surfaces bench: with the dynamic-surface filter at 8 ms, three of the four
+        landings that locked had one at 12-17 m/s first). A release that the runway-change
+        detector explains in the meantime is the new surface's, and does not count.
+
+        Twice the hold speed: there the encoder's slip quantum (0.23/v) is still half what it
+        is at the hold speed, and the hold's limits are the hold's own (a runway change in
+        the hold is met only by its deep-slip releases). Unbounded, a release at 52 m/s on
+        ``dry-ice-patch`` ended before the detector fired, and the hold held the dry force on
+        ice: three locks. The detector run in the hold instead fired falsely at 14 m/s on a
+        steep low peak (the quantum is half the peak slip there), and the restarted loop did
+        not re-apply (0.64). Settled: the sweep is over, the model trusted, and the
+        reference's critically damped filter has had 4/wn (0.5 s at 8 1/s; within 10 % of a
+        step) to reach the search's estimate: the onset's first releases come before that."""
         g = self._g
-        if (self._trusted or not self._auto) and (self._sweep is None
-                                                   or not self._sweep.active):
+        if self._trusted and (self._sweep is None or not self._sweep.active):
             self._settled_s += dt_s
         else:
             self._settled_s = 0.0
         settled = self._settled_s >= 4.0 / g.slip_reference_bandwidth_per_s
-        if deep and not self._deep and settled:
+        if deep and not self._deep and settled and speed_mps < 2.0 * g.hold_speed_mps:
             self._lost_at_mps = speed_mps
         elif not deep and self._deep and self._lost_at_mps > 0.0:
             self._hold_from_mps = max(self._hold_from_mps, self._lost_at_mps)

@@ -58,8 +58,10 @@ class PeakSearch:
         """Whether the dither has excited the regression enough for a slope."""
 
     def reset(self) -> None:
-        """Forget the regression and the estimate (a runway change)."""
+        """Forget the regression and the estimate (a runway change, the sweep's end); no
+        slope is read until a window of new samples is in."""
         self._c_ls = self._c_lc = self._c_ys = self._c_yc = 0.0
+        self._quiet_s = 0.0
         self.estimate = math.nan
         self.valid = False
 
