@@ -161,12 +161,14 @@ def test_auto_efficiency_and_no_lock(scenario: str, minimum: float) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("scenario", "seed"), [
-    ("snow", 0), ("snow", 3), ("ice", 0),
+    ("snow", 0), ("snow", 3), ("ice", 0), ("ice", 1), ("ice", 2), ("ice", 3),
 ])
 def test_no_runway_change_is_detected_on_a_uniform_runway(scenario: str, seed: int) -> None:
     """A uniform runway has no change to detect. Before the detector required the first
     estimate to have fitted once, it fired 10 ms after that estimate became trusted here
-    (snow seed 3 cost 0.008 of efficiency; ice detected three)."""
+    (snow seed 3 cost 0.008 of efficiency; ice detected three). Before it predicted at the
+    filtered slip, it fired on ice at 12-17 m/s in seeds 1-3, where the encoder's slip
+    quantum is half the peak slip."""
     tr = simulate(load_scenario(scenario), "adaptive-optimal", AUTO, seed=seed).trace
     assert np.all(tr["state.runway_changes"][-1] == 0), tr["state.runway_changes"][-1]
 

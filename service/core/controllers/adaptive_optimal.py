@@ -406,7 +406,17 @@ class AdaptiveOptimalController:
         sweep = self._sweep
         j = self._selected
         peak_accel = abs(bank.theta1[j]) * self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
-        err = bank.y - (bank.theta1[j] * bank.psi_f1[j] + bank.theta2[j] * bank.psi_f2[j])
+        # The prediction at the filtered slip, Theta_hat^T Psi(slip_f), not the filtered
+        # regressor Theta_hat^T Psi_f of eq. (7): they agree while the slip varies slowly
+        # against kappa, but near the hold speed the encoder's slip quantum (0.23/v, 0.017 at
+        # 13.5 m/s) is half ice's peak slip, the measured slip steps between counts, and
+        # Psi of a steep candidate (1 - exp(-c2 slip), c2 = 238) steps between 0 and 1 with
+        # it. Psi_f then fell well below the friction the wheel had, and the detector fired
+        # on a uniform runway: on `ice` at 12-17 m/s, in seeds 1-3 (1-5 times per wheel).
+        lam_f = self._search.filtered_slip
+        scale = self._m.wheel_radius_m / self._m.wheel_inertia_kgm2
+        err = bank.y - scale * (bank.theta1[j] * (1.0 - math.exp(-bank.c2(j) * lam_f))
+                                - bank.theta2[j] * lam_f)
         # Only a trusted estimate can be contradicted; after a reset the detector waits for
         # the re-identified surface, or it would reset again before G had any data. The first
         # estimate must also have fitted once: it starts from the nominal prior, not from a

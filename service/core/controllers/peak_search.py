@@ -57,6 +57,11 @@ class PeakSearch:
         self.valid = False
         """Whether the dither has excited the regression enough for a slope."""
 
+    @property
+    def filtered_slip(self) -> float:
+        """The slip through the filter of eq. (7) (trapezoid, as Psi_f) [-]."""
+        return self._lam_f
+
     def reset(self) -> None:
         """Forget the regression and the estimate (a runway change, the sweep's end); no
         slope is read until a window of new samples is in."""
