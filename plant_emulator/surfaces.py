@@ -13,12 +13,13 @@ bisection, then ``c2 = x/lambda*``, ``c1 = mu_peak/(1 - (1 + x)*exp(-x))``, ``c3
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from dataclasses import dataclass
 
 from plant_emulator.friction import make_law
-from plant_emulator.params import PlantParams
+from plant_emulator.params import FrictionPatch, PlantParams, Runway
 
 PEAK_SLIP_RANGE = (0.03, 0.45)
 """Peak slip, drawn log-uniform [-]."""
@@ -88,6 +89,15 @@ def draw_surfaces(count: int, seed: int) -> list[DrawnSurface]:
         c1, c2, c3 = burckhardt_from_peak(peak_slip, peak_mu, falloff)
         out.append(DrawnSurface(k, peak_slip, peak_mu, falloff, c1, c2, c3))
     return out
+
+
+def with_uniform_burckhardt(params: PlantParams, surface: str,
+                            coefficients: tuple[float, float, float]) -> PlantParams:
+    """``params`` on a runway that is one Burckhardt surface ``(c1, c2, c3)`` under every
+    braked wheel, named ``surface``."""
+    patch = FrictionPatch(0.0, surface, "burckhardt", (*coefficients, 0.0))
+    return dataclasses.replace(params, runway=Runway(
+        tuple((patch,) for _ in range(params.aircraft.braked_wheels))))
 
 
 def runway_optimal_slip(params: PlantParams) -> float:

@@ -42,17 +42,14 @@ CASES: tuple[tuple[str, str, str], ...] = (
 
 def _land(job: tuple[int, str, str, str, tuple[float, float, float]]) -> dict[str, Any]:
     """One landing: ``job`` = (surface index, key, controller, reference, (c1, c2, c3))."""
-    from plant_emulator.params import FrictionPatch, Runway
     from plant_emulator.scenario import load_scenario
     from plant_emulator.sim import simulate
-    from plant_emulator.surfaces import runway_optimal_slip
+    from plant_emulator.surfaces import runway_optimal_slip, with_uniform_burckhardt
     from service.core.controllers.base import SlipReference
 
     index, key, controller, reference, coefficients = job
     base = load_scenario(BASE_SCENARIO)
-    patch = FrictionPatch(0.0, f"drawn-{index}", "burckhardt", (*coefficients, 0.0))
-    plant = dataclasses.replace(base.plant, runway=Runway(
-        tuple((patch,) for _ in range(base.plant.aircraft.braked_wheels))))
+    plant = with_uniform_burckhardt(base.plant, f"drawn-{index}", coefficients)
     scenario = dataclasses.replace(base, name=f"surface-{index}", plant=plant)
     if reference == "fixed:TRUE":
         reference = f"fixed:{runway_optimal_slip(plant):.6f}"

@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 
 from plant_emulator.friction import SURFACES, Burckhardt
-from plant_emulator.params import FrictionPatch, Runway
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import SimResult, nominal_model, simulate
-from plant_emulator.surfaces import runway_optimal_slip
+from plant_emulator.surfaces import runway_optimal_slip, with_uniform_burckhardt
 from service.core import controllers
 from service.core.controllers.base import SlipReference, WheelInput
 from service.core.modes import Mode
@@ -314,8 +313,7 @@ def test_on_a_fixed_reference_a_deep_slip_release_does_not_move_the_hold() -> No
 
 def _uniform_burckhardt(c1: float, c2: float, c3: float, seed: int) -> SimResult:
     base = load_scenario("dry")
-    patch = FrictionPatch(0.0, "in-no-table", "burckhardt", (c1, c2, c3, 0.0))
-    plant = dataclasses.replace(base.plant, runway=Runway(((patch,), (patch,))))
+    plant = with_uniform_burckhardt(base.plant, "in-no-table", (c1, c2, c3))
     return simulate(dataclasses.replace(base, plant=plant), "adaptive-optimal", AUTO, seed=seed)
 
 

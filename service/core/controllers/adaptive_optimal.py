@@ -151,7 +151,8 @@ class LoopGains:
     reference moves onto the stable side of the peak, where friction itself damps slip."""
     hold_speed_mps: float
     """Below this speed the clamp force is held instead of the slip tracked [m/s]; below a
-    higher speed at which the settled slip loop needed a deep-slip release (``step``)."""
+    higher speed at which the settled slip loop needed a deep-slip release
+    (``_note_deep_release``)."""
     hold_force_fraction: float
     """Held force as a fraction of the averaged force the slip loop needed [-]."""
     hold_force_gain_apn: float
@@ -494,7 +495,7 @@ class AdaptiveOptimalController:
                 self._sweep.update(x1, bank.y, g.filter_time_constant_s, dt_s)
         if v < max(g.hold_speed_mps, self._hold_from_mps):
             return self._hold(x1, x2, x3, dt_s)
-        # Clamp force the slip loop needs, averaged: the hold below hold_speed_mps uses it.
+        # Clamp force the slip loop needs, averaged: the hold (``_hold``) starts from it.
         self._force_avg_n += (1.0 - math.exp(-dt_s / 0.1)) * (x2 - self._force_avg_n)
         j = self._select()
         lam_d, lam_d_dot, lam_d_ddot = self._update_reference(dt_s, v, x1)
