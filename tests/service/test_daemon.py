@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from plant_emulator.scenario import load_scenario
 from protocols import mavlink_codec as mc
 from protocols.errors import ConfigError
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
@@ -50,12 +51,20 @@ def test_the_main_job_lands_as_lockstep_does_with_the_service_in_a_process_of_it
     assert e.stopped and ls["stopped"]
     assert abs(e.stopping_distance_m / ls["stopping_distance_m"] - 1.0) < 0.05
     assert e.wheel_lock_time_s <= REAL_TIME_LOCK_BOUND_S
-    # No command is refused. A frame may be lost: each unix_dgram node's queue holds
+    # No command fails a content check. A frame may be lost: each unix_dgram node's queue holds
     # net.unix.max_dgram_qlen datagrams (10 by default), 5 loops of commands, so an emulator the
-    # host stalls for longer loses the oldest, as a CAN node that cannot keep up does.
-    refused = {k: v for k, v in e.command_rejects.items() if k != "lost_frames"}
-    assert e.commands_accepted > 1000 and sum(refused.values()) == 0, refused
-    assert e.command_rejects["lost_frames"] <= 0.01 * e.commands_accepted
+    # host stalls for longer loses frames, as a CAN node that cannot keep up does. A stall that
+    # loses max_counter_jump or more of one wheel's commands in a row (16 ms: 8 ticks, 7 of them
+    # late) ends in one counter jump for that wheel, and the validator re-synchronises on it
+    # (one command refused, protocols/can_codec.py). So a sequence reject needs late ticks.
+    rejects = e.command_rejects
+    content = {k: v for k, v in rejects.items()
+               if k not in ("lost_frames", "counter_jump", "repeated_counter")}
+    assert e.commands_accepted > 1000 and sum(content.values()) == 0, rejects
+    n_wheels = load_scenario("dry").plant.aircraft.braked_wheels
+    assert rejects["counter_jump"] + rejects["repeated_counter"] <= n_wheels * e.late_ticks, \
+        (rejects, e.late_ticks)
+    assert rejects["lost_frames"] <= 0.01 * e.commands_accepted
     msgs, loss = read_log(demo.log_paths[0])
     assert loss.complete
     loops = msgs[TOPIC_LOOP]
