@@ -120,6 +120,8 @@ def _ext_modules() -> list[object]:
             group_name="service._compiled"))
     except (Exception, SystemExit) as e:  # mypyc reports a type error with sys.exit(1)
         _say(f"mypyc failed ({e!r}, its messages above): installing pure Python")
+        if "editable_wheel" in sys.argv:
+            _remove_stale_extensions()
         return []
     for ext in extensions:
         # IEEE arithmetic as CPython does it: no fused multiply-add where the CPU has one, so

@@ -331,10 +331,10 @@ def test_a_steep_grippy_low_peak_in_no_table_does_not_lock() -> None:
 
 @pytest.mark.slow
 def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
-    """Surface 71 of the bench (in no table: peak 0.033, friction 1.21, mu(1) at 0.66 of the
-    peak): the settled loop needs a deep-slip release at about 14 m/s, the hold starts
+    """Surface 152 of the bench (in no table: peak 0.067, friction 1.31, mu(1) at 0.42 of the
+    peak): the settled loop needs a deep-slip release at about 14.6 m/s, the hold starts
     below that speed, and no wheel locks."""
-    res = _uniform_burckhardt(1.2295206120339945, 194.34176419435815, 0.42644274439784485, 71)
+    res = _uniform_burckhardt(1.3724823364057255, 71.34455893852159, 0.8215472049255937, 152)
     assert np.max(res.trace["state.hold_from_mps"]) > HOLD_SPEED_MPS + 1.0
     assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
     assert res.metrics["braking_efficiency"] > 0.95, res.metrics

@@ -94,7 +94,7 @@ def test_the_search_converges_to_the_true_peak_from_the_initial_slip(
         search.update(measured, friction(measured, 20000.0), KAPPA_S, DT_S, amp, phase)
         mu = law.mu_and_slope(slip, 0.0)[0]
         curvature = -wrong * c1 * c2 * c2 * math.exp(-c2 * slip) / mu     # wrong x F''/F
-        search.step(curvature, 0.5, 0.02, 0.5, DT_S)
+        search.step(curvature, c2, 0.5, 0.02, 0.5, DT_S)
     assert search.estimate == pytest.approx(peak_slip, rel=0.05)
 
 
@@ -115,7 +115,7 @@ def test_at_the_torque_limit_the_estimate_does_not_rise() -> None:
             measured = held + amp * math.sin(phase)
             search.update(measured, friction(measured, 20000.0), KAPPA_S, DT_S, amp, phase)
             mu = law.mu_and_slope(held, 0.0)[0]
-            search.step(-c1 * c2 * c2 * math.exp(-c2 * held) / mu, 0.5, 0.02, 0.5, DT_S,
+            search.step(-c1 * c2 * c2 * math.exp(-c2 * held) / mu, c2, 0.5, 0.02, 0.5, DT_S,
                         may_rise=may_rise)
         return search.estimate
 

@@ -374,14 +374,13 @@ class AdaptiveOptimalController:
             self._search.estimate = lam
             self._lam_d, self._lam_d_dot = lam, 0.0
         lam_star = self._optimal_slip(j, dt_s)
-        if self._trusted:
-            margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
-            self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
-        else:
-            # Before the model is trusted the sweep's estimate and the search alone move the
-            # reference, on the measured slope: G is excited only later (on a flat curve a
-            # second later).
-            self._target = min(g.slip_max, max(g.slip_min, lam_star))
+        # The margin holds whether or not the model is trusted: it is the slip dynamics' (1/v),
+        # not the model's. Off before trust, a brake at its torque limit (no dither gets
+        # through, so G is never excited) tracked the search's estimate itself: at friction
+        # 1.4 on a 0.05 peak the estimate sat at 0.064 and the wheel crossed the peak at
+        # 12.4 m/s (a 0.036 s lock; surfaces drawn with seed 18, surface 59).
+        margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
+        self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
         # The critically damped shaping filter, in Euler steps of at most 0.1/wn: one step at
         # the loop's period, and stable after a stall (single steps diverged from a 0.11 s
         # loop period at 8 1/s).
@@ -460,7 +459,7 @@ class AdaptiveOptimalController:
         ex = math.exp(-c2 * lam)
         force = t1 * (1.0 - ex) - bank.theta2[j] * lam
         curvature = -t1 * c2 * c2 * ex / force if force > 0.0 else 0.0
-        return search.step(curvature, model_slip, g.peak_slip_min, g.peak_slip_max, dt_s,
+        return search.step(curvature, c2, model_slip, g.peak_slip_min, g.peak_slip_max, dt_s,
                            may_rise=not self._saturated_high)
 
     def _select(self) -> int:

@@ -13,10 +13,13 @@ where the wheel is instead, from the probing dither alone:
 - both are demodulated at the dither frequency over ``window_s``, and the ratio of their
   components gives the measured slope ``s = (dy/dslip)/y`` [1/slip], relative to the
   friction at the operating point, so it does not depend on the load;
-- a Newton step on the measured slope with the model's curvature,
-  ``peak = slip_op - s / (F''/F)``, limited to ``step_fraction`` of the estimate, is followed by
-  the estimate with ``time_constant_s``. At the peak ``s = 0`` whatever the model's curvature,
-  so the fixed point is the true peak; a wrong curvature changes only the rate.
+- a step to where the candidate's exponential puts the peak, from the measured slope and the
+  model's curvature ``F''/F`` at the operating point: with ``a = -(F''/F)/c2``, the slope
+  ``F'/F`` falls from ``s`` to 0 over ``ln(a/(a - s))/c2`` of slip (to first order Newton's
+  ``-s/(F''/F)``, which undershoots from below a Burckhardt peak: its curvature fades towards
+  the peak). Limited to ``step_fraction`` of the estimate, it is followed by the estimate with
+  ``time_constant_s``. At the peak ``s = 0`` whatever the model's curvature, so the fixed
+  point is the true peak; a wrong curvature changes only the rate.
 """
 
 from __future__ import annotations
@@ -126,17 +129,20 @@ class PeakSearch:
             self.slope_per_slip = ((self._c_ys * self._c_ls + self._c_yc * self._c_lc)
                                    / power / self._y_mean)
 
-    def step(self, curvature_per_slip2: float, model_slip: float, slip_min: float,
-             slip_max: float, dt_s: float, may_rise: bool = True) -> float:
-        """Move the estimate towards the Newton step ``slip_op - s/curvature`` [-], with
-        ``curvature_per_slip2`` the model's F''/F at the operating point [1/slip^2] (< 0); the
-        estimate stays put while the slope is not valid or the curvature is not negative.
+    def step(self, curvature_per_slip2: float, exponent_per_slip: float, model_slip: float,
+             slip_min: float, slip_max: float, dt_s: float, may_rise: bool = True) -> float:
+        """Move the estimate towards ``slip_op + ln(a/(a - s))/c2`` [-], the peak of the
+        candidate's exponential through the measured slope ``s``: ``curvature_per_slip2`` is
+        the model's F''/F at the operating point [1/slip^2] (< 0), ``exponent_per_slip`` its
+        c2 [1/slip], and ``a = -curvature/c2``. A slope at or above ``a`` (no peak on that
+        exponential) steps by the limit. The estimate stays put while the slope is not valid
+        or the curvature is not negative. The tangent's Newton step, ``-s/curvature``, had a
+        fixed point below a steep peak: on ``ice`` (0.0315) from 0.020 it reached 0.023, the
+        reference runs 0.2/v below the estimate, and the search settled at 0.025.
 
-        On the rising side (``s > 0``) with both the Newton step and the model's optimum
-        ``model_slip`` above the estimate, the estimate goes at once to the lower of the two:
-        from below the peak of a Burckhardt curve the Newton step undershoots (its curvature
-        falls towards the peak), and the model caps it. Everywhere else it follows the step
-        with ``time_constant_s``.
+        On the rising side (``s > 0``) with both the step's target and the model's optimum
+        ``model_slip`` above the estimate, the estimate goes at once to the lower of the two,
+        and the model caps it. Everywhere else it follows the step with ``time_constant_s``.
 
         Once the model is trusted (``model_slip`` > 0), the estimate does not rise above the
         model's optimum: a slope read while the reference climbs (or while the load grows as
@@ -152,7 +158,10 @@ class PeakSearch:
             return self.estimate
         op = self._lam_op
         limit = self._step_fraction * max(op, self.estimate)
-        step = min(limit, max(-limit, -self.slope_per_slip / curvature_per_slip2))
+        slope = self.slope_per_slip
+        reach = -curvature_per_slip2 / exponent_per_slip
+        step = math.log(reach / (reach - slope)) / exponent_per_slip if slope < reach else limit
+        step = min(limit, max(-limit, step))
         target = min(slip_max, max(slip_min, op + step))
         # The slope's sign says on which side of the operating slip the peak lies: an
         # estimate is not moved against it (the operating slip lags a rising reference).
