@@ -118,9 +118,9 @@ class LoopGains:
     search_window_s: float
     """Peak search: window of the measured-slope regression [s]."""
     search_step_fraction: float
-    """Peak search: largest Newton step, as a fraction of the operating slip [-]."""
+    """Peak search: largest step, as a fraction of the operating slip [-]."""
     search_time_constant_s: float
-    """Peak search: time constant with which the estimate follows the Newton step [s]."""
+    """Peak search: time constant with which the estimate follows the step [s]."""
     sweep_time_constant_s: float
     """Time constant of the first sweep's exponential rise in slip (``PeakSweep``) [s];
     0 starts at ``slip_initial`` with the search alone."""
