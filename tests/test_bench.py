@@ -67,3 +67,28 @@ def test_status_to_command_counts_each_status_once_at_its_first_loop() -> None:
              loop(1.010, (0.005, 0.005), 70.0)]
     assert status_to_command_us(loops) == pytest.approx(
         [150.0, 250.0, 160.0, 5070.0, 5070.0])
+
+
+@pytest.mark.slow
+def test_the_surfaces_bench_draws_other_runways_on_request(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """``--surface-seed`` draws runways that the shipped draw (seed 14) does not hold, and the
+    section reports each controller's summary on them, with every drawn surface inside the
+    requirement's ranges."""
+    from plant_emulator.surfaces import draw_surfaces
+    from service.app.surfaces_bench import CASES, QUICK_COUNT, SURFACE_SEED
+
+    assert main(["bench", "--quick", "--json", "--only", "surfaces", "--surface-seed", "3"]) == 0
+    out = json.loads(capsys.readouterr().out)["surfaces"]
+    assert out["seed"] == 3 and out["surfaces"] == QUICK_COUNT
+    shipped = {(s.c1, s.c2, s.c3) for s in draw_surfaces(QUICK_COUNT, SURFACE_SEED)}
+    drawn = [(s["c1"], s["c2"], s["c3"]) for s in out["per_surface"]]
+    assert not shipped & set(drawn)
+    for s in out["per_surface"]:
+        assert 0.03 <= s["peak_slip"] <= 0.45 and 0.05 <= s["peak_mu"] <= 1.4
+        assert 0.4 <= s["falloff_ratio"] <= 0.95
+    for key, _, _ in CASES:
+        summary = out[key]
+        assert summary["landings"] == QUICK_COUNT
+        assert summary["efficiency_min"] <= summary["efficiency_p5"] \
+            <= summary["efficiency_median"] <= 1.0

@@ -89,7 +89,10 @@ def build_info() -> dict[str, str]:
 
 
 def run_benchmarks(quick: bool, only: list[str] | None = None,
-                   progress: Callable[[str], None] | None = None) -> dict[str, object]:
+                   progress: Callable[[str], None] | None = None,
+                   surface_seed: int | None = None) -> dict[str, object]:
+    """Each section in ``only`` (default all); ``surface_seed`` draws the ``surfaces``
+    section's runways with another seed than its default."""
     names = only or list(SECTIONS)
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
@@ -103,7 +106,9 @@ def run_benchmarks(quick: bool, only: list[str] | None = None,
         if progress:
             progress(f"bench {name} ...")
         module, func = SECTIONS[name]
-        results[name] = getattr(importlib.import_module(module), func)(quick)
+        options = {"seed": surface_seed} if name == "surfaces" and surface_seed is not None \
+            else {}
+        results[name] = getattr(importlib.import_module(module), func)(quick, **options)
         if progress:
             progress(f"  {results[name]}")
     return results

@@ -137,7 +137,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from service.app.bench import run_benchmarks
 
     results = run_benchmarks(quick=args.quick, only=args.only,
-                             progress=None if args.json else print)
+                             progress=None if args.json else print,
+                             surface_seed=args.surface_seed)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -295,6 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="print one JSON object keyed by benchmark name")
     bench.add_argument("--only", action="append", metavar="NAME",
                        help="run only this benchmark; repeat")
+    bench.add_argument("--surface-seed", type=int, metavar="N",
+                       help="draw the surfaces bench's 200 runways with seed N instead of 14: "
+                            "surfaces nothing was tuned on")
     bench.set_defaults(func=_cmd_bench)
 
     rep = sub.add_parser(

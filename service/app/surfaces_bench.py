@@ -27,7 +27,7 @@ SURFACE_COUNT = 200
 QUICK_COUNT = 12
 """Surfaces in a ``--quick`` run (the first of the same draw)."""
 SURFACE_SEED = 14
-"""Seed of the draw."""
+"""Seed of the draw (``uavbrake bench --surface-seed`` draws another)."""
 BASE_SCENARIO = "dry"
 """The scenario whose runway each drawn surface replaces."""
 CASES: tuple[tuple[str, str, str], ...] = (
@@ -72,13 +72,14 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "landings": len(rows)}
 
 
-def run(quick: bool, count: int | None = None, workers: int | None = None) -> dict[str, Any]:
-    """The section's JSON: the draw, then one summary per ``CASES`` key, and per surface the
-    drawn numbers and each controller's efficiency."""
+def run(quick: bool, count: int | None = None, workers: int | None = None,
+        seed: int = SURFACE_SEED) -> dict[str, Any]:
+    """The section's JSON: the draw (``seed``), then one summary per ``CASES`` key, and per
+    surface the drawn numbers and each controller's efficiency."""
     from plant_emulator.surfaces import draw_surfaces
 
     n = count if count is not None else (QUICK_COUNT if quick else SURFACE_COUNT)
-    surfaces = draw_surfaces(n, SURFACE_SEED)
+    surfaces = draw_surfaces(n, seed)
     jobs = [(s.index, key, controller, reference, (s.c1, s.c2, s.c3))
             for s in surfaces for key, controller, reference in CASES]
     rows: list[dict[str, Any]] = []
@@ -96,7 +97,7 @@ def run(quick: bool, count: int | None = None, workers: int | None = None) -> di
                     "falloff_ratio": s.falloff_ratio, "c1": s.c1, "c2": s.c2, "c3": s.c3,
                     **{key: by_key[key][i]["efficiency"] for key, _, _ in CASES}}
                    for i, s in enumerate(surfaces)]
-    return {"surfaces": n, "seed": SURFACE_SEED, "base_scenario": BASE_SCENARIO,
+    return {"surfaces": n, "seed": seed, "base_scenario": BASE_SCENARIO,
             **{key: _summary(by_key[key]) for key, _, _ in CASES},
             "per_surface": per_surface}
 
