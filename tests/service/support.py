@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+import pytest
 
 from service.config import ServiceConfig
 from service.daemon.service import Service, make_links
@@ -15,6 +18,39 @@ REAL_TIME_LOCK_BOUND_S = 0.1
 stall of the service can cost a short one (docs/reliability.md, "Limits"). That no fault locks
 a wheel is asserted in lockstep, where no stall can reach it (tests/reliability/test_faults.py).
 """
+
+
+RIG_LATE_FRACTION_MAX = 0.05
+"""A real-time landing whose emulator made up more than this fraction of its ticks late did
+not run the plant in real time, and measures the host, not the product: the emulator is the
+test's stand-in for physics, which never stalls. Measured on the 2-vCPU development VM: a quiet
+host 0.02-0.8 % (1-36 of about 4900 ticks); a noisy hour, whose bare CPython floor missed
+3.2-3.6 % of its deadlines, 2.1-10 %; a host that stalls both cores for 60 ms in every 0.5 s,
+3.5-3.7 %, and the stop stays within 2.4 % of lockstep; the CI run that stalled it 8.6-9 %
+stopped 12-15 % long. Below 5 % the stop stayed within the tests' 5 % in every run measured."""
+LANDING_ATTEMPTS = 3
+"""Landings tried before a test gives up on the host (``land_in_real_time``)."""
+
+_Landing = TypeVar("_Landing")
+
+
+def land_in_real_time(land: Callable[[int], _Landing],
+                      late_and_ticks: Callable[[_Landing], tuple[int, int]]) -> _Landing:
+    """``land(attempt)`` until its emulator has run the plant in real time (at most
+    ``RIG_LATE_FRACTION_MAX`` of its ticks made up late), at most ``LANDING_ATTEMPTS`` times;
+    each landing the host stalled is reported. The landing returned is the one the test
+    judges, by the same margins as ever; a host that stalls every attempt fails the test."""
+    seen: list[str] = []
+    for attempt in range(1, LANDING_ATTEMPTS + 1):
+        result = land(attempt)
+        late, ticks = late_and_ticks(result)
+        if late <= RIG_LATE_FRACTION_MAX * ticks:
+            return result
+        seen.append(f"{late} of {ticks}")
+        print(f"\nattempt {attempt}: the host stalled the emulator ({late} of its {ticks} ticks "
+              f"made up late, more than {RIG_LATE_FRACTION_MAX:.0%}); landing again")
+    pytest.fail(f"the host stalled the emulator in every one of {LANDING_ATTEMPTS} landings "
+                f"(ticks made up late: {', '.join(seen)}): no real-time landing to judge")
 
 
 class FakeLink:

@@ -22,7 +22,7 @@ from plant_emulator.sim import simulate
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
 from service.app import namespaces
 from service.config import load_service_config
-from tests.service.support import REAL_TIME_LOCK_BOUND_S
+from tests.service.support import REAL_TIME_LOCK_BOUND_S, land_in_real_time
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -55,8 +55,10 @@ def test_dry_landing_across_processes_on_udp_multicast(tmp_path: Path) -> None:
     why_not = namespaces.unavailable("-n")
     if why_not is not None:
         pytest.skip(f"a private network namespace: {why_not}")
-    result = _landing(tmp_path, "udp_multicast", "239.74.163.2", 500, 300,
-                      private_network=True)
+    result = land_in_real_time(
+        lambda attempt: _landing(tmp_path / f"attempt-{attempt}", "udp_multicast",
+                                 "239.74.163.2", 500, 300, private_network=True),
+        lambda r: (r["emulator"]["late_ticks"], r["emulator"]["ticks"]))
     e = result["emulator"]
     cfg = load_service_config()
     lockstep = simulate(load_scenario("dry"), cfg.controller.name, cfg.slip_reference()).metrics

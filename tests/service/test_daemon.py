@@ -28,7 +28,7 @@ from service.daemon.signing import read_signing_key
 from service.daemon.timing import LoopHealth
 from service.runtime.sdnotify import SdNotify
 from service.runtime.transports import MavlinkLink
-from tests.service.support import REAL_TIME_LOCK_BOUND_S, RunningService
+from tests.service.support import REAL_TIME_LOCK_BOUND_S, RunningService, land_in_real_time
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -37,12 +37,17 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_the_main_job_lands_as_lockstep_does_with_the_service_in_a_process_of_its_own(
         tmp_path: Path) -> None:
     """``uavbrake demo`` as ``./run landing`` runs it: the service a ``uavbrake service``
-    process at the product's 500 Hz, the emulator in this one, CAN on unix_dgram, at the first
-    attempt (no rerun): the two loops share no interpreter. The margins are for a slow, shared
-    2-core machine, whose host stalls both processes now and then (up to 24 ms measured): 5 %
-    and ``REAL_TIME_LOCK_BOUND_S``. The product's figures (3 %, no lock, misses) are
-    ``uavbrake bench --only demo``'s (docs/benchmarks.md)."""
-    demo = run_demo("dry", None, 0, tmp_path, None, progress=lambda _line: None)
+    process at the product's 500 Hz, the emulator in this one, CAN on unix_dgram: the two
+    loops share no interpreter. The margins are for a slow, shared 2-core machine, whose host
+    stalls both processes now and then (up to 24 ms measured): 5 % and
+    ``REAL_TIME_LOCK_BOUND_S``. A landing is judged once its emulator, the test's physics, ran
+    in real time (``land_in_real_time``: landed again only if the host stalled the emulator
+    itself). The product's figures (3 %, no lock, misses) are ``uavbrake bench --only
+    demo``'s (docs/benchmarks.md)."""
+    demo = land_in_real_time(
+        lambda attempt: run_demo("dry", None, 0, tmp_path / f"attempt-{attempt}", None,
+                                 progress=lambda _line: None),
+        lambda d: (d.emulator.late_ticks, d.emulator.ticks))
     e, ls = demo.emulator, demo.lockstep
     print(f"\ndemo: stop {e.stopping_distance_m:.1f} m (lockstep "
           f"{ls['stopping_distance_m']:.1f} m), lock {e.wheel_lock_time_s:.3f} s, "
