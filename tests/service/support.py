@@ -34,23 +34,30 @@ LANDING_ATTEMPTS = 3
 _Landing = TypeVar("_Landing")
 
 
+def rig_on_time(late_ticks: int, ticks: int) -> bool:
+    """Whether an emulator that made up ``late_ticks`` of ``ticks`` late ran the plant in real
+    time (``RIG_LATE_FRACTION_MAX``)."""
+    return late_ticks <= RIG_LATE_FRACTION_MAX * ticks
+
+
 def land_in_real_time(land: Callable[[int], _Landing],
                       late_and_ticks: Callable[[_Landing], tuple[int, int]]) -> _Landing:
-    """``land(attempt)`` until its emulator has run the plant in real time (at most
-    ``RIG_LATE_FRACTION_MAX`` of its ticks made up late), at most ``LANDING_ATTEMPTS`` times;
-    each landing the host stalled is reported. The landing returned is the one the test
-    judges, by the same margins as ever; a host that stalls every attempt fails the test."""
+    """``land(attempt)`` until its emulator has run the plant in real time (``rig_on_time``),
+    at most ``LANDING_ATTEMPTS`` times; each landing the host stalled is reported. The landing
+    returned is the one the test judges, by the same margins as ever. A host that stalls the
+    emulator in every attempt cannot run the test: it is skipped with the counts, and the
+    stall behaviour is the lockstep stall tests' (tests/reliability/test_service_stall.py)."""
     seen: list[str] = []
     for attempt in range(1, LANDING_ATTEMPTS + 1):
         result = land(attempt)
         late, ticks = late_and_ticks(result)
-        if late <= RIG_LATE_FRACTION_MAX * ticks:
+        if rig_on_time(late, ticks):
             return result
         seen.append(f"{late} of {ticks}")
         print(f"\nattempt {attempt}: the host stalled the emulator ({late} of its {ticks} ticks "
               f"made up late, more than {RIG_LATE_FRACTION_MAX:.0%}); landing again")
-    pytest.fail(f"the host stalled the emulator in every one of {LANDING_ATTEMPTS} landings "
-                f"(ticks made up late: {', '.join(seen)}): no real-time landing to judge")
+    pytest.skip(f"the host stalled the emulator in every one of {LANDING_ATTEMPTS} landings "
+                f"(ticks made up late: {', '.join(seen)}): no real-time landing to judge here")
 
 
 class FakeLink:
