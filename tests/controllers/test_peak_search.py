@@ -72,6 +72,31 @@ def test_a_ramping_slip_reads_the_slope_a_little_ahead() -> None:
     assert 0.05 < _measured_slope(law, peak, 0.0, 0.02) < 0.15
 
 
+@pytest.mark.parametrize(("law", "slip_op"),
+                         [(Burckhardt(0.857, 33.822, 0.347), 0.09),     # wet asphalt, peak 0.131
+                          (Burckhardt(1.0, 40.0, 0.3), 0.09)])          # in no table, peak 0.122
+def test_one_step_from_below_lands_on_the_peak_of_the_law_s_exponential(
+        law: Burckhardt, slip_op: float) -> None:
+    """From a slip well below the peak, with the law's own curvature and exponent, one step
+    lands within 5 % of the peak: the step follows the exponential's slope to zero. The
+    tangent's Newton step, ``-s/(F''/F)``, falls 12-14 % short of these peaks."""
+    c1, c2 = law.c1, law.c2
+    peak = law.peak(0.0)[0]
+    friction, search = _FilteredFriction(law), _search()
+    amp = 0.01
+    for k in range(1500):
+        phase = 2.0 * math.pi * DITHER_HZ * k * DT_S
+        slip = slip_op + amp * math.sin(phase - 0.6)
+        search.update(slip, friction(slip, 20000.0), KAPPA_S, DT_S, amp, phase)
+    assert search.valid
+    search.seed(slip_op)
+    mu = law.mu_and_slope(slip_op, 0.0)[0]
+    curvature = -c1 * c2 * c2 * math.exp(-c2 * slip_op) / mu                  # F''/F
+    newton = slip_op - search.slope_per_slip / curvature
+    assert newton < 0.9 * peak
+    assert search.step(curvature, c2, 0.5, 0.02, 0.5, DT_S) == pytest.approx(peak, rel=0.05)
+
+
 @pytest.mark.parametrize("wrong", [0.7, 1.5])
 @pytest.mark.parametrize(("peak_slip", "peak_mu", "falloff"),
                          [(0.05, 1.3, 0.6), (0.17, 0.5, 0.8), (0.40, 0.9, 0.45)])
