@@ -330,6 +330,18 @@ def test_a_steep_grippy_low_peak_in_no_table_does_not_lock() -> None:
 
 
 @pytest.mark.slow
+def test_the_speed_margin_holds_before_the_model_is_trusted() -> None:
+    """Surface 59 of the surfaces drawn with seed 18 (in no table: peak 0.050, friction 1.40,
+    mu(1) at 0.41 of the peak): the brake sits at its torque limit, no dither gets through and
+    the model is never trusted. With the 0.2/v margin applied only once trusted, the reference
+    tracked the search's estimate (0.064) and the wheel crossed the peak at 12.4 m/s, a 0.036 s
+    lock. No wheel locks."""
+    res = _uniform_burckhardt(1.4476684334200438, 102.06676462736547, 0.8761690782637189, 59)
+    assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
+    assert res.metrics["braking_efficiency"] > 0.95, res.metrics
+
+
+@pytest.mark.slow
 def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
     """Surface 152 of the bench (in no table: peak 0.067, friction 1.31, mu(1) at 0.42 of the
     peak): the settled loop needs a deep-slip release at about 14.6 m/s, the hold starts
