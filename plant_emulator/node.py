@@ -41,7 +41,12 @@ from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ProtocolError
 from service.core.metrics import STOP_SPEED_MPS, lock_slip, stop_and_lock_metrics
-from service.runtime.realtime import restore_thread_scheduling, run_in_real_time, set_thread_fifo
+from service.runtime.realtime import (
+    collection_paused,
+    restore_thread_scheduling,
+    run_in_real_time,
+    set_thread_fifo,
+)
 from service.runtime.transports import MavlinkLink, frame_kind
 
 MAX_CATCH_UP_TICKS = 50
@@ -211,11 +216,13 @@ class EmulatorNode:
     # --- the loop ------------------------------------------------------------------------
     def run(self, progress: Callable[[float, float], None] | None = None,
             on_tick: Callable[[], None] | None = None) -> EmulatorResult:
-        """Land once in real time on the calling thread (SCHED_FIFO while it runs, if set)."""
+        """Land once in real time on the calling thread (SCHED_FIFO while it runs, if set),
+        with no garbage collection in this process meanwhile (``collection_paused``)."""
         priority = self.settings.sched_fifo_priority
         set_thread_fifo(priority)
         try:
-            return run_in_real_time(self.steps(progress, on_tick), self.clock_s)
+            with collection_paused():
+                return run_in_real_time(self.steps(progress, on_tick), self.clock_s)
         finally:
             restore_thread_scheduling(priority)
 

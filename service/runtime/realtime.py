@@ -13,7 +13,7 @@ import select
 import sys
 import threading
 import time
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Iterator
 from typing import TypeVar
 
 log = logging.getLogger(__name__)
@@ -74,6 +74,27 @@ def realtime_setup(*, mlockall: bool, gc_freeze: bool) -> None:
         gc.collect()
         gc.freeze()
         gc.disable()
+
+
+@contextlib.contextmanager
+def collection_paused() -> Iterator[None]:
+    """No garbage collection while the block runs, for a bounded real-time run in a process
+    that is not the service's (the emulator on the demo's thread or a test's): what lives at
+    entry is frozen out of every collection (``gc.freeze``) and automatic collection is off;
+    both are given back at exit. A full collection holds the GIL for as long as it walks the
+    heap: late in the test session it took 0.15-0.25 s, and one at 0.55 s into braking stalled
+    the emulator for 80 ticks and the landing stopped 4.4 % long. Objects frozen before entry
+    (the service's ``realtime_setup``) stay frozen."""
+    enabled, frozen = gc.isenabled(), gc.get_freeze_count()
+    gc.disable()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        if frozen == 0:
+            gc.unfreeze()
+        if enabled:
+            gc.enable()
 
 
 def set_thread_fifo(priority: int, warn: Callable[[str], None] = log.warning,

@@ -5,6 +5,7 @@ it arrived and that timeout, as a real EMA would."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 from collections.abc import Iterator
 
 import can
@@ -91,3 +92,22 @@ def test_the_ema_timeout_applies_when_it_is_shorter_than_the_validity(
     _received(node, [cc.EmaCommand(40.0, cc.EmaMode.CURRENT, 0.016)] * 2)
     assert node._ema_currents(0.010) == [40.0, 40.0]
     assert node._ema_currents(0.012) == [node.plant.release_current_a(w) for w in range(2)]
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_the_real_time_landing_runs_with_no_garbage_collection(node: EmulatorNode) -> None:
+    """``run`` lands with collection paused (``collection_paused``), and gives it back."""
+    enabled: list[bool] = []
+
+    def on_tick() -> None:
+        enabled.append(gc.isenabled())
+        if len(enabled) == 5:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        node.run(on_tick=on_tick)
+    assert enabled == [False] * 5
+    assert gc.isenabled() and gc.get_freeze_count() == 0
