@@ -342,6 +342,24 @@ def test_the_speed_margin_holds_before_the_model_is_trusted() -> None:
 
 
 @pytest.mark.slow
+def test_a_sweep_cut_short_by_the_torque_limit_keeps_its_start() -> None:
+    """Surface 29 of the surfaces bench (in no table: peak 0.070, friction 1.38, mu(1) at
+    0.72 of the peak): the lift dumpers' load step at 1.0 s fires the runway-change detector,
+    and the new sweep meets the torque limit at once. Ended at the slip of its largest
+    friction, the few samples of the step's slip dip, it put the estimate at 0.032 and the
+    brake spent 0.8 s below its torque limit (0.950). It ends at its start instead; the
+    estimate stays above half the peak slip from there, and no wheel locks."""
+    res = _uniform_burckhardt(1.4112542883223396, 80.14833262387447, 0.4166697643749862, 29)
+    t = np.asarray(res.trace["t_s"])
+    changes = np.asarray(res.trace["state.runway_changes"])
+    assert changes[-1].min() >= 1, "the load step no longer fires the detector: a new case"
+    after = (t > 1.2) & (np.asarray(res.trace["speed_mps"]) > 2.0 * HOLD_SPEED_MPS)
+    assert np.asarray(res.trace["state.optimal_slip"])[after].min() > 0.035
+    assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
+    assert res.metrics["braking_efficiency"] > 0.958, res.metrics
+
+
+@pytest.mark.slow
 def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
     """Surface 152 of the bench (in no table: peak 0.067, friction 1.31, mu(1) at 0.42 of the
     peak): the settled loop needs a deep-slip release at about 14.6 m/s, the hold starts

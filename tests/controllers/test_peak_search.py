@@ -192,14 +192,30 @@ def test_the_sweep_finds_the_peak_of_a_law_it_does_not_know(
     assert deepest < max(0.5, (1.0 + peak_slip) / 2.0)
 
 
-def test_at_the_torque_limit_the_sweep_ends_where_it_is() -> None:
+@pytest.mark.parametrize(("start", "ends_at"), [(0.05, 0.08), (0.1, 0.1)])
+def test_at_the_torque_limit_the_sweep_ends_where_it_is(start: float, ends_at: float) -> None:
     """A brake at its torque limit cannot follow the sweep upwards: it ends at once, at the
-    slip of the largest friction so far."""
+    slip of the largest friction so far, and not below the slip it started from (that slip
+    is where the brake stopped, not where the peak is: a sweep restarted by a load step ended
+    at the few samples of the step's slip dip)."""
+    sweep = PeakSweep(time_constant_s=0.2, drop_fraction=0.02, lead_ratio=1.5,
+                      min_elasticity=0.05)
+    sweep.start(start)
+    sweep.update(0.08, 100.0, KAPPA_S, DT_S)
+    assert sweep.step(0.08, 0.5, 0.01, True, DT_S) == pytest.approx(ends_at)
+    assert not sweep.active
+
+
+def test_a_sweep_that_passed_the_peak_ends_there_even_at_the_torque_limit() -> None:
+    """The start is a floor only for a sweep the torque limit cut short: one that has seen
+    the friction fall past its largest value ends at that value's slip."""
     sweep = PeakSweep(time_constant_s=0.2, drop_fraction=0.02, lead_ratio=1.5,
                       min_elasticity=0.05)
     sweep.start(0.1)
-    sweep.update(0.08, 100.0, KAPPA_S, DT_S)
-    assert sweep.step(0.08, 0.5, 0.01, True, DT_S) == pytest.approx(0.08)
+    for slip, y in ((0.05, 80.0), (0.06, 100.0), (0.08, 90.0), (0.09, 85.0)):
+        for _ in range(20):     # long enough for the filtered slip to reach each step
+            sweep.update(slip, y, KAPPA_S, DT_S)
+    assert sweep.step(0.09, 0.5, 0.01, True, DT_S) < 0.07
     assert not sweep.active
 
 

@@ -199,13 +199,14 @@ class PeakSweep:
     The sweep ends when ``y`` has fallen ``drop_fraction`` below its largest value at a higher
     slip (the peak is passed), when ``y`` grows with an elasticity below ``min_elasticity``
     over a half octave of slip (a flat top), when the reference reaches ``slip_max``, or when
-    the brake is at its torque limit; ``peak_slip`` is then the slip at the largest ``y``. An
+    the brake is at its torque limit; ``peak_slip`` is then the slip at the largest ``y``, and
+    at the torque limit not below the slip the sweep started from. An
     exponential sweep spends the same time on every octave of slip, as the peaks are spread
     (log-uniform in 0.03-0.45), and overshoots each peak by the same fraction of it."""
 
     __slots__ = ("_drop_fraction", "_lam_f", "_lam_mark", "_lam_prev", "_lead_ratio",
-                 "_min_elasticity", "_started", "_time_constant_s", "_y", "_y_mark", "_y_max",
-                 "active", "peak_slip", "reference")
+                 "_min_elasticity", "_start_slip", "_started", "_time_constant_s", "_y", "_y_mark",
+                 "_y_max", "active", "peak_slip", "reference")
 
     def __init__(self, time_constant_s: float, drop_fraction: float,
                  lead_ratio: float, min_elasticity: float) -> None:
@@ -217,6 +218,7 @@ class PeakSweep:
         self._lead_ratio = lead_ratio
         self._min_elasticity = min_elasticity
         self._lam_mark = self._y_mark = 0.0
+        self._start_slip = 0.0
         self._started = False
         self._lam_f = self._lam_prev = 0.0
         self._y = self._y_max = 0.0
@@ -233,6 +235,7 @@ class PeakSweep:
         if not slip_from > 0.0:
             raise ValueError(f"peak sweep: a start at slip {slip_from} is not above 0")
         self.active = True
+        self._start_slip = slip_from
         self.reference = slip_from
         self.peak_slip = math.nan
         self._y_max = 0.0
@@ -282,6 +285,15 @@ class PeakSweep:
             self.active = False
             if math.isnan(self.peak_slip):
                 self.peak_slip = min(slip_max, max(slip, 0.0))
+            if at_torque_limit and not passed:
+                # The brake has no torque left before the peak is passed: the slip at the
+                # largest friction so far says where the brake stopped, not where the peak
+                # is, so the sweep does not end below the slip it started from. A sweep
+                # restarted by the lift dumpers' load step (the runway-change detector fires
+                # on it) ended at once at the torque limit on high-friction surfaces, at the
+                # few samples of the step's slip dip: 0.032 on a 0.070 peak (surfaces drawn
+                # with seed 14, surface 29: 0.950, and 0.963 with this).
+                self.peak_slip = max(self.peak_slip, self._start_slip)
             return self.peak_slip
         self.reference = min(slip_max, self.reference * math.exp(dt_s / self._time_constant_s),
                              max(self.reference, self._lead_ratio * slip))
