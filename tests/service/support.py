@@ -40,6 +40,11 @@ def rig_on_time(late_ticks: int, ticks: int) -> bool:
     return late_ticks <= RIG_LATE_FRACTION_MAX * ticks
 
 
+def demo_late_and_ticks(demo: Any) -> tuple[int, int]:
+    """The late and total ticks of a ``run_demo`` landing's emulator (``land_in_real_time``)."""
+    return demo.emulator.late_ticks, demo.emulator.ticks
+
+
 def land_in_real_time(land: Callable[[int], _Landing],
                       late_and_ticks: Callable[[_Landing], tuple[int, int]]) -> _Landing:
     """``land(attempt)`` until its emulator has run the plant in real time (``rig_on_time``),

@@ -28,7 +28,12 @@ from service.daemon.signing import read_signing_key
 from service.daemon.timing import LoopHealth
 from service.runtime.sdnotify import SdNotify
 from service.runtime.transports import MavlinkLink
-from tests.service.support import REAL_TIME_LOCK_BOUND_S, RunningService, land_in_real_time
+from tests.service.support import (
+    REAL_TIME_LOCK_BOUND_S,
+    RunningService,
+    demo_late_and_ticks,
+    land_in_real_time,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,7 +52,7 @@ def test_the_main_job_lands_as_lockstep_does_with_the_service_in_a_process_of_it
     demo = land_in_real_time(
         lambda attempt: run_demo("dry", None, 0, tmp_path / f"attempt-{attempt}", None,
                                  progress=lambda _line: None),
-        lambda d: (d.emulator.late_ticks, d.emulator.ticks))
+        demo_late_and_ticks)
     e, ls = demo.emulator, demo.lockstep
     print(f"\ndemo: stop {e.stopping_distance_m:.1f} m (lockstep "
           f"{ls['stopping_distance_m']:.1f} m), lock {e.wheel_lock_time_s:.3f} s, "

@@ -19,7 +19,12 @@ from protocols.mcap_log import TOPIC_EVENT, read_log
 from service.app.process_harness import Buses, emulator_argv, service_signing_key_file
 from service.app.runner import run_demo
 from service.config import ServiceConfig, override
-from tests.service.support import REAL_TIME_LOCK_BOUND_S, RunningService, land_in_real_time
+from tests.service.support import (
+    REAL_TIME_LOCK_BOUND_S,
+    RunningService,
+    demo_late_and_ticks,
+    land_in_real_time,
+)
 
 MISMATCH = mc.BrakeFault.MAVLINK_SIGNING_MISMATCH
 UNSIGNED_TIMEOUT_S = 10.0
@@ -143,20 +148,17 @@ def test_the_main_job_signed_lands_as_the_unsigned_one(tmp_path: Path) -> None:
     lockstep one (docs/results.md), so 3 % between the two holds; a host stall can cost a
     short lock (``REAL_TIME_LOCK_BOUND_S``). Each landing is judged only once its emulator ran
     the plant in real time (``land_in_real_time``): one CI run's signed landing, whose emulator
-    made up 292 of its 4046 ticks late, stopped 4.2 % beyond an unsigned one with 115."""
+    made up 292 of its 4046 ticks late, stopped 4.2 % beyond an unsigned one with 115 (that
+    stall was a garbage collection of this process, now paused: ``collection_paused``)."""
     key = _key_file(tmp_path)
     quiet: Any = lambda _line: None  # noqa: E731
-
-    def late_and_ticks(demo: Any) -> tuple[int, int]:
-        return demo.emulator.late_ticks, demo.emulator.ticks
-
     unsigned = land_in_real_time(
         lambda attempt: run_demo("dry", None, 0, tmp_path / f"unsigned-{attempt}", None,
-                                 progress=quiet), late_and_ticks)
+                                 progress=quiet), demo_late_and_ticks)
     signed = land_in_real_time(
         lambda attempt: run_demo("dry", None, 0, tmp_path / f"signed-{attempt}", None,
                                  progress=quiet, settings=[f"mavlink.signing_key_file={key}"]),
-        late_and_ticks)
+        demo_late_and_ticks)
     u, s = unsigned.emulator, signed.emulator
     print(f"\nsigned demo: {s.stopping_distance_m:.1f} m, unsigned {u.stopping_distance_m:.1f} "
           f"m, lockstep {signed.lockstep['stopping_distance_m']:.1f} m")
