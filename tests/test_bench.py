@@ -3,6 +3,7 @@ asserted: figures live in the benchmark, not in tests)."""
 
 from __future__ import annotations
 
+import gc
 import json
 
 import pytest
@@ -43,6 +44,21 @@ def test_the_floor_loop_counts_a_miss_when_its_work_ends_after_the_next_deadline
     # Compute longer than the period: every loop's work ends after its next deadline.
     never = floor_loop(rate_hz=1000.0, compute_us=1500.0, fifo=0, loops=20)
     assert never["deadline_misses_pct"] == 100.0
+
+
+def test_the_floor_loop_gives_the_garbage_collector_back() -> None:
+    """It pauses collection while it runs and gives it back: called in the test process, it
+    left collection off for the rest of the session."""
+    from service.app.service_bench import floor_loop
+
+    was_enabled = gc.isenabled()
+    gc.enable()
+    try:
+        floor_loop(rate_hz=1000.0, compute_us=10.0, fifo=0, loops=5)
+        assert gc.isenabled()
+    finally:
+        if not was_enabled:
+            gc.disable()
 
 
 def test_the_cpu_hog_stops_by_itself() -> None:

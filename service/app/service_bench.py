@@ -21,7 +21,6 @@ skipped without it.
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import math
 import os
@@ -46,6 +45,7 @@ from service.app.process_harness import (
     run_emulator,
 )
 from service.core.modes import Mode
+from service.runtime.realtime import collection_paused
 
 EMULATOR_TIMEOUT_S = 900.0
 EMULATOR_FIFO_PRIORITY = 40
@@ -66,22 +66,22 @@ def floor_loop(rate_hz: float, compute_us: float, fifo: int, loops: int) -> dict
     ``loops`` times; a miss is a loop whose work ends after its next deadline."""
     if fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
-    gc.disable()
-    period_ns = 1e9 / rate_hz
-    due_ns = time.perf_counter_ns() + period_ns
-    lateness_us, misses = [], 0
-    for _ in range(loops):
-        now_ns = time.perf_counter_ns()
-        if due_ns > now_ns:
-            time.sleep((due_ns - now_ns) / 1e9)
-        start_ns = time.perf_counter_ns()
-        lateness_us.append((start_ns - due_ns) / 1e3)
-        stop_ns = start_ns + compute_us * 1e3
-        while time.perf_counter_ns() < stop_ns:
-            pass
-        due_ns += period_ns
-        if time.perf_counter_ns() > due_ns:
-            misses += 1
+    with collection_paused():
+        period_ns = 1e9 / rate_hz
+        due_ns = time.perf_counter_ns() + period_ns
+        lateness_us, misses = [], 0
+        for _ in range(loops):
+            now_ns = time.perf_counter_ns()
+            if due_ns > now_ns:
+                time.sleep((due_ns - now_ns) / 1e9)
+            start_ns = time.perf_counter_ns()
+            lateness_us.append((start_ns - due_ns) / 1e3)
+            stop_ns = start_ns + compute_us * 1e3
+            while time.perf_counter_ns() < stop_ns:
+                pass
+            due_ns += period_ns
+            if time.perf_counter_ns() > due_ns:
+                misses += 1
     return {"rate_hz": rate_hz, "compute_us": compute_us, "sched_fifo_priority": fifo,
             "loops": loops, "deadline_misses_pct": 100.0 * misses / loops,
             "lateness_us": _percentiles(lateness_us)}

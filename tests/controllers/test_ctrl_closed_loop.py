@@ -360,6 +360,26 @@ def test_a_sweep_cut_short_by_the_torque_limit_keeps_its_start() -> None:
 
 
 @pytest.mark.slow
+def test_near_the_hold_speed_the_dither_s_crest_stays_below_the_estimated_peak() -> None:
+    """Surface 193 of the surfaces drawn with seed 20 (in no table: peak 0.30, friction 1.29,
+    mu(1) at 0.40 of the peak). With the dither at 8 % of the reference (0.024) and the 0.2/v
+    margin 0.017 at 12 m/s, the reference's crest stood above the estimated peak, the wheel
+    went past the peak at 12.4 m/s with the brake at its torque limit and locked for 0.038 s;
+    the crest stood up to 0.015 above the estimated peak between 12 and 20 m/s. From the hold
+    speed to 20 m/s, where the 0.2/v margin is at least the dither's 0.01 floor, the crest
+    is at most the estimated peak, within the shaping filter's lag (0.002 measured), and no
+    wheel locks."""
+    res = _uniform_burckhardt(1.8595317381967824, 8.05684684340609, 1.33839009104929, 193)
+    speed = np.asarray(res.trace["speed_mps"])
+    band = (speed > HOLD_SPEED_MPS) & (speed < 0.2 / 0.01)
+    crest = np.asarray(res.trace["slip_reference"])[band]
+    peak = np.asarray(res.trace["state.optimal_slip"])[band]
+    assert band.any() and np.all(crest <= peak + 0.004), float(np.max(crest - peak))
+    assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
+    assert res.metrics["braking_efficiency"] > 0.95, res.metrics
+
+
+@pytest.mark.slow
 def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
     """Surface 152 of the bench (in no table: peak 0.067, friction 1.31, mu(1) at 0.42 of the
     peak): the settled loop needs a deep-slip release at about 14.6 m/s, the hold starts

@@ -107,7 +107,16 @@ def test_the_real_time_landing_runs_with_no_garbage_collection(node: EmulatorNod
         if len(enabled) == 5:
             raise _Stop
 
-    with pytest.raises(_Stop):
-        node.run(on_tick=on_tick)
-    assert enabled == [False] * 5
-    assert gc.isenabled() and gc.get_freeze_count() == 0
+    was_enabled, was_frozen = gc.isenabled(), gc.get_freeze_count()
+    gc.enable()
+    gc.unfreeze()
+    try:
+        with pytest.raises(_Stop):
+            node.run(on_tick=on_tick)
+        assert enabled == [False] * 5
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+    finally:
+        if was_frozen:
+            gc.freeze()
+        if not was_enabled:
+            gc.disable()

@@ -307,6 +307,8 @@ class AdaptiveOptimalController:
         self._lam_d_dot = 0.0
         self._lam_d_ddot = 0.0
         self._lam_out = fixed
+        self._peak_margin = 0.0
+        """The reference's margin below the estimated peak, last computed [-]."""
         self._trusted = False
         self._swept = False                 # the first sweep has started
         self._fitted = False                # the trusted estimate has fitted the data once
@@ -379,8 +381,8 @@ class AdaptiveOptimalController:
         # through, so G is never excited) tracked the search's estimate itself: at friction
         # 1.4 on a 0.05 peak the estimate sat at 0.064 and the wheel crossed the peak at
         # 12.4 m/s (a 0.036 s lock; surfaces drawn with seed 18, surface 59).
-        margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
-        self._target = min(g.slip_max, max(g.slip_min, lam_star - margin))
+        self._peak_margin = g.peak_margin_fraction * lam_star + g.peak_margin_speed_mps / speed_mps
+        self._target = min(g.slip_max, max(g.slip_min, lam_star - self._peak_margin))
         # The critically damped shaping filter, in Euler steps of at most 0.1/wn: one step at
         # the loop's period, and stable after a stall (single steps diverged from a 0.11 s
         # loop period at 8 1/s).
@@ -393,10 +395,29 @@ class AdaptiveOptimalController:
             self._lam_d_dot += h * acc
             self._lam_d += h * self._lam_d_dot
         w = 2.0 * math.pi * g.dither_hz
-        amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
+        amp = self._dither_amplitude(speed_mps)
         s, c = math.sin(w * self._t_s), math.cos(w * self._t_s)
         return (self._lam_d + amp * s, self._lam_d_dot + amp * w * c,
                 acc - amp * w * w * s)
+
+    def _dither_amplitude(self, speed_mps: float) -> float:
+        """The probing dither's amplitude on the auto reference [-]: ``max(dither_amplitude,
+        dither_fraction x reference)``, and below twice ``hold_speed_mps`` at most the margin
+        below the estimated peak (``_peak_margin``; not below ``dither_amplitude``, which the
+        search needs to read a slope), so that the reference's crest is not above the
+        estimated peak there (above 20 m/s, where 0.2/v is below the 0.01 floor, by at most
+        their difference). Past the peak the slip diverges as 1/v: at high speed the loop
+        meets the crest's short excursion, near the hold speed it did not. With 8 % of a 0.30
+        peak (0.024) against the 0.2/v margin (0.017 at 12 m/s), the crest stood 0.007 above
+        the estimate, the wheel went past the peak at 12.4 m/s with the brake at its torque
+        limit, the deep-slip release came at slip 0.57, and it locked for 0.038 s (surfaces
+        drawn with seed 20, surface 193: peak 0.30, friction 1.29, fall-off 0.40). Twice the
+        hold speed is the band of ``_note_deep_release``."""
+        g = self._g
+        amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
+        if speed_mps < 2.0 * g.hold_speed_mps:
+            amp = min(amp, max(g.dither_amplitude, self._peak_margin))
+        return amp
 
     def _detect_change(self, dt_s: float) -> None:
         """The runway-change detector: the selected candidate's prediction error above
@@ -487,7 +508,7 @@ class AdaptiveOptimalController:
         bank = self._bank
         bank.update(x1, omega, known, dt_s)                            # eqs. (7)-(12), (23)
         if self._auto:
-            amp = max(g.dither_amplitude, g.dither_fraction * self._lam_d)
+            amp = self._dither_amplitude(v)
             self._search.update(x1, bank.y, g.filter_time_constant_s, dt_s, amp,
                                 2.0 * math.pi * g.dither_hz * self._t_s)
             if self._sweep is not None:
