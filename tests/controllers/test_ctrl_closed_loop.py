@@ -311,10 +311,16 @@ def test_on_a_fixed_reference_a_deep_slip_release_does_not_move_the_hold() -> No
     assert ctrl.state()["holding"] == 0.0
 
 
-def _uniform_burckhardt(c1: float, c2: float, c3: float, seed: int) -> SimResult:
-    base = load_scenario("dry")
+def _uniform_burckhardt(c1: float, c2: float, c3: float, seed: int, base_scenario: str = "dry",
+                        true_optimum: bool = False) -> SimResult:
+    """A landing of ``base_scenario`` on a uniform Burckhardt runway, ``auto`` or (with
+    ``true_optimum``) at the runway's fixed true optimal slip."""
+    base = load_scenario(base_scenario)
     plant = with_uniform_burckhardt(base.plant, "in-no-table", (c1, c2, c3))
-    return simulate(dataclasses.replace(base, plant=plant), "adaptive-optimal", AUTO, seed=seed)
+    reference = (SlipReference.parse(f"fixed:{runway_optimal_slip(plant):.6f}")
+                 if true_optimum else AUTO)
+    return simulate(dataclasses.replace(base, plant=plant), "adaptive-optimal", reference,
+                    seed=seed)
 
 
 @pytest.mark.slow
@@ -377,6 +383,24 @@ def test_near_the_hold_speed_the_dither_s_crest_stays_below_the_estimated_peak()
     assert band.any() and np.all(crest <= peak + 0.004), float(np.max(crest - peak))
     assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
     assert res.metrics["braking_efficiency"] > 0.95, res.metrics
+
+
+@pytest.mark.slow
+def test_a_light_aircraft_s_first_sweep_reads_no_flat_top_in_the_encoder_s_noise() -> None:
+    """`light` (3.5 t, 50 m/s) on surface 26 of the surfaces bench (in no table: peak 0.38,
+    friction 0.41, mu(1) at 0.57 of the peak). At slip 0.015 the friction reading steps by
+    a fifth between two encoder counts; read there as a flat top, it ended the first sweep
+    at slip 0.015, and the search took 3.5 s to climb to the peak (0.886 against the fixed
+    true optimum's 0.992). The sweep now reaches the high peak, and the landing brakes
+    within 0.02 of the fixed true optimum."""
+    law = (0.6208413487873847, 5.853458138776338, 0.38928549493374376)
+    res = _uniform_burckhardt(*law, 26, base_scenario="light")
+    truth = _uniform_burckhardt(*law, 26, base_scenario="light", true_optimum=True)
+    t = np.asarray(res.trace["t_s"])
+    early = (t > 1.5) & (t < 2.0)
+    assert np.asarray(res.trace["state.optimal_slip"])[early].min() > 0.25
+    assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
+    assert res.metrics["braking_efficiency"] > truth.metrics["braking_efficiency"] - 0.02
 
 
 @pytest.mark.slow

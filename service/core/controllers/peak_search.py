@@ -269,8 +269,14 @@ class PeakSweep:
                   and self._y < (1.0 - self._drop_fraction) * self._y_max)
         # Elasticity d ln y / d ln slip over each half octave of slip: the friction has
         # stopped growing with the slip (a flat top past a low peak) though it has not fallen.
+        # Only from twice the resolution: below it, at touchdown speed, a half octave spans
+        # about one of the encoder's slip quanta (0.23/v, 0.0046 at 50 m/s), and y steps by
+        # the count-to-count noise (one count over kappa, ~40 rad/s^2), a fifth of a light
+        # aircraft's friction there. On `light` (3.5 t) with a 0.38 peak at friction 0.41
+        # (surfaces drawn with seed 14, surface 26), y read 196 then 155 at slip 0.015-0.017,
+        # the sweep ended there, and the search took 3.5 s to climb to the peak (0.886).
         if self._lam_mark > 0.0 and self._lam_f >= _HALF_OCTAVE * self._lam_mark:
-            if self._lam_mark > resolution and (
+            if self._lam_mark >= 2.0 * resolution and (
                     self._y <= 0.0 or math.log(self._y / self._y_mark)
                     < self._min_elasticity * math.log(self._lam_f / self._lam_mark)):
                 passed = True
