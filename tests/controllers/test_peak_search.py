@@ -232,3 +232,24 @@ def test_the_sweep_takes_a_friction_that_falls_to_zero_or_below() -> None:
             sweep.update(slip, y, KAPPA_S, DT_S)
             reference = sweep.step(slip, 0.5, 0.01, False, DT_S)
             assert math.isfinite(reference)
+
+
+def test_below_twice_the_resolution_noise_is_not_a_flat_top() -> None:
+    """The encoder's count-to-count noise at a light aircraft's low friction: the reading
+    falls from 150 to 140 over the half octave from slip 0.011 to 0.016. Below 0.02 (twice
+    the 0.01 resolution) that is not a flat top, and the sweep goes on (it ended there on
+    `light`); the same fall above 0.02 ends it."""
+    sweep = PeakSweep(time_constant_s=0.2, drop_fraction=0.02, lead_ratio=1.5,
+                      min_elasticity=0.05)
+    sweep.start(0.1)
+
+    def hold(slip: float, y: float, samples: int) -> None:
+        for _ in range(samples):
+            sweep.update(slip, y, KAPPA_S, DT_S)
+            sweep.step(slip, 0.5, 0.01, False, DT_S)
+
+    hold(0.011, 150.0, 100)
+    hold(0.016, 140.0, 100)         # the filtered slip passes sqrt(2) x 0.011
+    assert sweep.active, "noise below slip 0.02 ended the sweep"
+    hold(0.05, 140.0, 200)
+    assert not sweep.active
