@@ -86,6 +86,28 @@ def test_status_to_command_counts_each_status_once_at_its_first_loop() -> None:
 
 
 @pytest.mark.slow
+def test_the_surfaces_bench_lands_under_another_aircraft_on_request(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """``--surface-base light`` lands the same runways under `light`'s aircraft (3.5 t,
+    50 m/s): the ideal stops are shorter than under `dry`'s (5 t, 60 m/s), so the efficiencies
+    differ, and the JSON names the base. An unknown scenario is a clear error, before any
+    landing."""
+    from protocols.errors import ConfigError
+    from service.app.surfaces_bench import run
+
+    assert main(["bench", "--quick", "--json", "--only", "surfaces",
+                 "--surface-base", "light"]) == 0
+    light = json.loads(capsys.readouterr().out)["surfaces"]
+    assert light["base_scenario"] == "light"
+    dry = run(quick=True, count=2)
+    assert dry["base_scenario"] == "dry"
+    assert [s["adaptive-optimal"] for s in light["per_surface"][:2]] \
+        != [s["adaptive-optimal"] for s in dry["per_surface"]]
+    with pytest.raises(ConfigError):
+        run(quick=True, count=1, base_scenario="no-such-aircraft")
+
+
+@pytest.mark.slow
 def test_the_surfaces_bench_draws_other_runways_on_request(
         capsys: pytest.CaptureFixture[str]) -> None:
     """``--surface-seed`` draws runways that the shipped draw (seed 14) does not hold, and the

@@ -90,9 +90,11 @@ def build_info() -> dict[str, str]:
 
 def run_benchmarks(quick: bool, only: list[str] | None = None,
                    progress: Callable[[str], None] | None = None,
-                   surface_seed: int | None = None) -> dict[str, object]:
+                   surface_seed: int | None = None,
+                   surface_base: str | None = None) -> dict[str, object]:
     """Each section in ``only`` (default all); ``surface_seed`` draws the ``surfaces``
-    section's runways with another seed than its default."""
+    section's runways with another seed than its default, and ``surface_base`` lands them
+    under another scenario than ``dry``."""
     names = only or list(SECTIONS)
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
@@ -106,8 +108,12 @@ def run_benchmarks(quick: bool, only: list[str] | None = None,
         if progress:
             progress(f"bench {name} ...")
         module, func = SECTIONS[name]
-        options = {"seed": surface_seed} if name == "surfaces" and surface_seed is not None \
-            else {}
+        options: dict[str, object] = {}
+        if name == "surfaces":
+            if surface_seed is not None:
+                options["seed"] = surface_seed
+            if surface_base is not None:
+                options["base_scenario"] = surface_base
         results[name] = getattr(importlib.import_module(module), func)(quick, **options)
         if progress:
             progress(f"  {results[name]}")

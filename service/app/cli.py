@@ -138,7 +138,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     results = run_benchmarks(quick=args.quick, only=args.only,
                              progress=None if args.json else print,
-                             surface_seed=args.surface_seed)
+                             surface_seed=args.surface_seed, surface_base=args.surface_base)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -299,6 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--surface-seed", type=int, metavar="N",
                        help="draw the surfaces bench's 200 runways with seed N instead of 14: "
                             "surfaces nothing was tuned on")
+    bench.add_argument("--surface-base", metavar="SCENARIO",
+                       help="land the surfaces bench's runways under this scenario's aircraft, "
+                            "speed and brake instead of dry's (e.g. light, heavy, or a path to "
+                            "a scenario file of your own)")
     bench.set_defaults(func=_cmd_bench)
 
     rep = sub.add_parser(

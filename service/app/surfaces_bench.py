@@ -29,7 +29,8 @@ QUICK_COUNT = 12
 SURFACE_SEED = 14
 """Seed of the draw (``uavbrake bench --surface-seed`` draws another)."""
 BASE_SCENARIO = "dry"
-"""The scenario whose runway each drawn surface replaces."""
+"""The scenario whose runway each drawn surface replaces (``uavbrake bench --surface-base``
+lands them under another scenario's aircraft, speed and brake)."""
 CASES: tuple[tuple[str, str, str], ...] = (
     ("adaptive-optimal", "adaptive-optimal", "auto"),
     ("gradient-adaptive", "gradient-adaptive", "auto"),
@@ -40,15 +41,16 @@ CASES: tuple[tuple[str, str, str], ...] = (
 """(key, registered controller, slip reference); ``fixed:TRUE`` is the surface's true optimum."""
 
 
-def _land(job: tuple[int, str, str, str, tuple[float, float, float]]) -> dict[str, Any]:
-    """One landing: ``job`` = (surface index, key, controller, reference, (c1, c2, c3))."""
+def _land(job: tuple[str, int, str, str, str, tuple[float, float, float]]) -> dict[str, Any]:
+    """One landing: ``job`` = (base scenario, surface index, key, controller, reference,
+    (c1, c2, c3))."""
     from plant_emulator.scenario import load_scenario
     from plant_emulator.sim import simulate
     from plant_emulator.surfaces import runway_optimal_slip, with_uniform_burckhardt
     from service.core.controllers.base import SlipReference
 
-    index, key, controller, reference, coefficients = job
-    base = load_scenario(BASE_SCENARIO)
+    base_scenario, index, key, controller, reference, coefficients = job
+    base = load_scenario(base_scenario)
     plant = with_uniform_burckhardt(base.plant, f"drawn-{index}", coefficients)
     scenario = dataclasses.replace(base, name=f"surface-{index}", plant=plant)
     if reference == "fixed:TRUE":
@@ -73,14 +75,17 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run(quick: bool, count: int | None = None, workers: int | None = None,
-        seed: int = SURFACE_SEED) -> dict[str, Any]:
-    """The section's JSON: the draw (``seed``), then one summary per ``CASES`` key, and per
-    surface the drawn numbers and each controller's efficiency."""
+        seed: int = SURFACE_SEED, base_scenario: str = BASE_SCENARIO) -> dict[str, Any]:
+    """The section's JSON: the draw (``seed``) and the scenario it lands under
+    (``base_scenario``), then one summary per ``CASES`` key, and per surface the drawn numbers
+    and each controller's efficiency."""
+    from plant_emulator.scenario import load_scenario
     from plant_emulator.surfaces import draw_surfaces
 
+    load_scenario(base_scenario)        # a bad name fails here, before any worker starts
     n = count if count is not None else (QUICK_COUNT if quick else SURFACE_COUNT)
     surfaces = draw_surfaces(n, seed)
-    jobs = [(s.index, key, controller, reference, (s.c1, s.c2, s.c3))
+    jobs = [(base_scenario, s.index, key, controller, reference, (s.c1, s.c2, s.c3))
             for s in surfaces for key, controller, reference in CASES]
     rows: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=workers or min(2, os.cpu_count() or 1)) as pool:
@@ -97,7 +102,7 @@ def run(quick: bool, count: int | None = None, workers: int | None = None,
                     "falloff_ratio": s.falloff_ratio, "c1": s.c1, "c2": s.c2, "c3": s.c3,
                     **{key: by_key[key][i]["efficiency"] for key, _, _ in CASES}}
                    for i, s in enumerate(surfaces)]
-    return {"surfaces": n, "seed": seed, "base_scenario": BASE_SCENARIO,
+    return {"surfaces": n, "seed": seed, "base_scenario": base_scenario,
             **{key: _summary(by_key[key]) for key, _, _ in CASES},
             "per_surface": per_surface}
 
