@@ -404,6 +404,25 @@ def test_a_light_aircraft_s_first_sweep_reads_no_flat_top_in_the_encoder_s_noise
 
 
 @pytest.mark.slow
+def test_a_heavy_aircraft_at_its_torque_limit_keeps_its_estimate_below_a_grippy_peak() -> None:
+    """`heavy` (5.6 t, 65 m/s) on surface 132 of the surfaces bench (in no table: peak 0.118,
+    friction 1.28, mu(1) at 0.57 of the peak). The peak's friction needs nearly all of the
+    EMA's stall force, and the command touches the current limit and leaves it from one
+    sample to the next. A single sample off the limit let the search's estimate go at once to
+    a newly selected candidate's model optimum (0.125 to 0.19), the reference followed, and
+    the wheel crossed the peak at 13 m/s and locked for 0.012 s. The estimate now stays within
+    0.02 of the true peak until the hold, and no wheel locks."""
+    law = (1.372105388447203, 37.157421417206734, 0.6448947893746441)
+    res = _uniform_burckhardt(*law, 132, base_scenario="heavy")
+    speed = np.asarray(res.trace["speed_mps"])
+    braking = (speed > HOLD_SPEED_MPS) & (np.asarray(res.trace["t_s"]) > 2.0)
+    estimate = np.asarray(res.trace["state.optimal_slip"])[braking]
+    assert estimate.max() < 0.118 + 0.02, estimate.max()
+    assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
+    assert res.metrics["braking_efficiency"] > 0.95, res.metrics
+
+
+@pytest.mark.slow
 def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
     """Surface 152 of the bench (in no table: peak 0.067, friction 1.31, mu(1) at 0.42 of the
     peak): the settled loop needs a deep-slip release at about 14.6 m/s, the hold starts

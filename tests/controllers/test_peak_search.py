@@ -3,6 +3,7 @@ dither, and the optimum it converges to, checked on the law's own slope and peak
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -123,31 +124,51 @@ def test_the_search_converges_to_the_true_peak_from_the_initial_slip(
     assert search.estimate == pytest.approx(peak_slip, rel=0.05)
 
 
+def _held_at(law: Burckhardt, start: float, held: float, limit_steps: int,
+             steps: int = 1500) -> list[float]:
+    """The search's estimate at every step of a dithered slip around ``held``, with the brake
+    at its torque limit for the first ``limit_steps`` steps."""
+    c1, c2 = law.c1, law.c2
+    friction, search = _FilteredFriction(law), _search()
+    search.seed(start)
+    estimates = []
+    for k in range(steps):
+        t = k * DT_S
+        phase = 2.0 * math.pi * DITHER_HZ * t
+        amp = max(0.01, 0.08 * held)
+        measured = held + amp * math.sin(phase)
+        search.update(measured, friction(measured, 20000.0), KAPPA_S, DT_S, amp, phase)
+        mu = law.mu_and_slope(held, 0.0)[0]
+        estimates.append(search.step(-c1 * c2 * c2 * math.exp(-c2 * held) / mu, c2, 0.5, 0.02,
+                                     0.5, DT_S, at_torque_limit=k < limit_steps))
+    return estimates
+
+
 def test_at_the_torque_limit_the_estimate_does_not_rise() -> None:
     """Below a 0.40 peak the measured slope is positive, and the estimate climbs from 0.1;
-    with ``may_rise`` False (the brake at its torque limit) it stays at 0.1. Above the peak it
-    comes down, and at the torque limit not below the slip the brake holds."""
-    c1, c2, c3 = burckhardt_from_peak(0.40, 0.9, 0.45)
-    law = Burckhardt(c1, c2, c3)
+    with the brake at its torque limit it stays at 0.1. Above the peak it comes down, and at
+    the torque limit not below the slip the brake holds."""
+    law = Burckhardt(*burckhardt_from_peak(0.40, 0.9, 0.45))
+    assert _held_at(law, 0.1, 0.1, 0)[-1] > 0.15
+    assert _held_at(law, 0.1, 0.1, 1500)[-1] == 0.1
+    assert _held_at(law, 0.48, 0.48, 0)[-1] < 0.46
+    assert 0.445 < _held_at(law, 0.48, 0.45, 1500)[-1] < 0.46
 
-    def run(start: float, held: float, may_rise: bool) -> float:
-        friction, search = _FilteredFriction(law), _search()
-        search.seed(start)
-        for k in range(1500):
-            t = k * DT_S
-            phase = 2.0 * math.pi * DITHER_HZ * t
-            amp = max(0.01, 0.08 * held)
-            measured = held + amp * math.sin(phase)
-            search.update(measured, friction(measured, 20000.0), KAPPA_S, DT_S, amp, phase)
-            mu = law.mu_and_slope(held, 0.0)[0]
-            search.step(-c1 * c2 * c2 * math.exp(-c2 * held) / mu, c2, 0.5, 0.02, 0.5, DT_S,
-                        may_rise=may_rise)
-        return search.estimate
 
-    assert run(0.1, 0.1, may_rise=True) > 0.15
-    assert run(0.1, 0.1, may_rise=False) == 0.1
-    assert run(0.48, 0.48, may_rise=True) < 0.46
-    assert 0.445 < run(0.48, 0.45, may_rise=False) < 0.46
+def test_for_one_window_after_the_torque_limit_the_estimate_does_not_jump() -> None:
+    """The slope is demodulated over the search's window (0.33 s), so a reading still holds
+    samples of the torque limit for a window after the brake leaves it. Below a 0.40 peak,
+    with the model's optimum at 0.5, the estimate held at 0.1 by the limit moves in that
+    window by at most the search's time-constant step (0.25 s: under 0.8 % of the gap a
+    step), not at once to the step's target (0.05 above it), and climbs after it."""
+    law = Burckhardt(*burckhardt_from_peak(0.40, 0.9, 0.45))
+    window_steps = round(0.33 / DT_S)
+    estimates = _held_at(law, 0.1, 0.1, 600)
+    assert max(estimates[:600]) == 0.1
+    in_window = estimates[599:600 + window_steps - 1]
+    step_bound = (1.0 - math.exp(-DT_S / 0.25)) * (0.5 - 0.1)
+    assert max(b - a for a, b in itertools.pairwise(in_window)) <= step_bound
+    assert estimates[-1] > 0.15
 
 
 def _sweep(peak_slip: float, peak_mu: float, falloff: float,

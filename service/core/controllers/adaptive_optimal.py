@@ -481,7 +481,7 @@ class AdaptiveOptimalController:
         force = t1 * (1.0 - ex) - bank.theta2[j] * lam
         curvature = -t1 * c2 * c2 * ex / force if force > 0.0 else 0.0
         return search.step(curvature, c2, model_slip, g.peak_slip_min, g.peak_slip_max, dt_s,
-                           may_rise=not self._saturated_high)
+                           at_torque_limit=self._saturated_high)
 
     def _select(self) -> int:
         """Best-fitting candidate; its residual must be below ``switch_residual_ratio`` of the

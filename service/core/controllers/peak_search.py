@@ -34,9 +34,9 @@ class PeakSearch:
     """The measured-slope search around the slip being tracked; one per wheel."""
 
     __slots__ = ("_c_lc", "_c_ls", "_c_yc", "_c_ys", "_capped_s", "_highpass_s", "_lam_f",
-                 "_lam_hp1", "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_quiet_s",
-                 "_started", "_step_fraction", "_time_constant_s", "_window_s", "_y_hp1", "_y_lp1",
-                 "_y_lp2", "_y_mean", "estimate", "slope_per_slip", "valid")
+                 "_lam_hp1", "_lam_lp1", "_lam_lp2", "_lam_op", "_lam_prev", "_off_limit_s",
+                 "_quiet_s", "_started", "_step_fraction", "_time_constant_s", "_window_s",
+                 "_y_hp1", "_y_lp1", "_y_lp2", "_y_mean", "estimate", "slope_per_slip", "valid")
 
     def __init__(self, highpass_s: float, window_s: float, step_fraction: float,
                  time_constant_s: float) -> None:
@@ -49,6 +49,7 @@ class PeakSearch:
         self._started = False
         self._quiet_s = 0.0
         self._capped_s = 0.0
+        self._off_limit_s = window_s
         self._lam_prev = self._lam_f = self._lam_op = 0.0
         self._lam_lp1 = self._lam_lp2 = self._lam_hp1 = 0.0
         self._y_lp1 = self._y_lp2 = self._y_hp1 = self._y_mean = 0.0
@@ -130,7 +131,8 @@ class PeakSearch:
                                    / power / self._y_mean)
 
     def step(self, curvature_per_slip2: float, exponent_per_slip: float, model_slip: float,
-             slip_min: float, slip_max: float, dt_s: float, may_rise: bool = True) -> float:
+             slip_min: float, slip_max: float, dt_s: float,
+             at_torque_limit: bool = False) -> float:
         """Move the estimate towards ``slip_op + ln(a/(a - s))/c2`` [-], the peak of the
         candidate's exponential through the measured slope ``s``: ``curvature_per_slip2`` is
         the model's F''/F at the operating point [1/slip^2] (< 0), ``exponent_per_slip`` its
@@ -149,11 +151,20 @@ class PeakSearch:
         lift dumps) reads ahead, and without the cap that positive feedback took a dry wheel's
         estimate from 0.1 to 0.40 against a 0.17 peak after a fault re-entry.
 
-        ``may_rise`` False (the brake is at its torque limit): the estimate does not rise, and
-        does not fall below the operating slip. The slip then follows the brake's torque limit,
-        not the dither: a reference above it is one the brake cannot reach, and the slope read
-        there is not the curve's (on ``pad-friction-low`` it read -0.2 to -0.4 /slip at 0.08,
-        below a 0.17 peak, and took gradient-adaptive's estimate to 0.06: 0.650)."""
+        ``at_torque_limit`` (the brake is at its torque limit): the estimate does not rise,
+        and does not fall below the operating slip. The slip then follows the brake's torque
+        limit, not the dither: a reference above it is one the brake cannot reach, and the
+        slope read there is not the curve's (on ``pad-friction-low`` it read -0.2 to -0.4
+        /slip at 0.08, below a 0.17 peak, and took gradient-adaptive's estimate to 0.06:
+        0.650). For one window after the limit the estimate rises only with
+        ``time_constant_s``, not at once: the slope is demodulated over ``window_s``, so
+        until a window of samples off the limit is in, the reading still holds samples taken
+        at it. Where the command touched the limit and left it from one sample to the next,
+        one sample off it took the estimate at once to a newly selected candidate's model
+        optimum (0.125 to 0.19 on a 0.118 peak), and the wheel crossed the peak at 13 m/s and
+        locked for 0.012 s (``heavy``, surfaces drawn with seed 14, surface 132)."""
+        self._off_limit_s = 0.0 if at_torque_limit else self._off_limit_s + dt_s
+        may_rise = not at_torque_limit
         if math.isnan(self.estimate) or not self.valid or curvature_per_slip2 >= 0.0:
             return self.estimate
         op = self._lam_op
@@ -180,7 +191,8 @@ class PeakSearch:
             target = max(model_slip, self.estimate)
         elif self.slope_per_slip <= 0.0:
             self._capped_s = 0.0
-        if may_rise and self.slope_per_slip > 0.0 and min(target, model_slip) > self.estimate:
+        if self._off_limit_s >= self._window_s and self.slope_per_slip > 0.0 \
+                and min(target, model_slip) > self.estimate:
             self.estimate = min(target, model_slip)
         else:
             self.estimate += (1.0 - math.exp(-dt_s / self._time_constant_s)) * (
