@@ -424,10 +424,10 @@ def test_a_heavy_aircraft_at_its_torque_limit_keeps_its_estimate_below_a_grippy_
 
 @pytest.mark.slow
 def test_a_release_of_the_settled_loop_starts_the_hold_early() -> None:
-    """Surface 152 of the bench (in no table: peak 0.067, friction 1.31, mu(1) at 0.42 of the
-    peak): the settled loop needs a deep-slip release at about 14.6 m/s, the hold starts
-    below that speed, and no wheel locks."""
-    res = _uniform_burckhardt(1.3724823364057255, 71.34455893852159, 0.8215472049255937, 152)
+    """Surface 46 of the surfaces drawn with seed 15 (in no table: peak 0.030, friction 1.11,
+    mu(1) at 0.49 of the peak): the settled loop needs a deep-slip release at about 14.8 m/s,
+    the hold starts below that speed, and no wheel locks."""
+    res = _uniform_burckhardt(1.127942597640978, 194.88849710722178, 0.5904904688663417, 46)
     assert np.max(res.trace["state.hold_from_mps"]) > HOLD_SPEED_MPS + 1.0
     assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
     assert res.metrics["braking_efficiency"] > 0.95, res.metrics
