@@ -410,14 +410,17 @@ def test_a_heavy_aircraft_at_its_torque_limit_keeps_its_estimate_below_a_grippy_
     EMA's stall force, and the command touches the current limit and leaves it from one
     sample to the next. A single sample off the limit let the search's estimate go at once to
     a newly selected candidate's model optimum (0.125 to 0.19), the reference followed, and
-    the wheel crossed the peak at 13 m/s and locked for 0.012 s. The estimate now stays within
-    0.02 of the true peak until the hold, and no wheel locks."""
+    the wheel crossed the peak at 13 m/s and locked for 0.012 s. From 2 s to the hold the
+    estimate now stays within 0.02 of the plant's peak, with the projection never active, and
+    no wheel locks."""
     law = (1.372105388447203, 37.157421417206734, 0.6448947893746441)
     res = _uniform_burckhardt(*law, 132, base_scenario="heavy")
+    truth = Burckhardt(*law).peak(0.0)[0]
     speed = np.asarray(res.trace["speed_mps"])
     braking = (speed > HOLD_SPEED_MPS) & (np.asarray(res.trace["t_s"]) > 2.0)
     estimate = np.asarray(res.trace["state.optimal_slip"])[braking]
-    assert estimate.max() < 0.118 + 0.02, estimate.max()
+    assert np.abs(estimate - truth).max() < 0.02, (estimate.min(), estimate.max(), truth)
+    assert not np.asarray(res.trace["state.projection_active"])[braking].any()
     assert res.metrics["wheel_lock_time_s"] == 0.0, res.metrics
     assert res.metrics["braking_efficiency"] > 0.95, res.metrics
 
