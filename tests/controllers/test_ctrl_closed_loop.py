@@ -102,8 +102,8 @@ def test_both_parameters_converge_to_truth_when_theta_is_constant_and_excited() 
     second half of the slip loop, and c3 inside 10 % from 4.5 s on, compared with dry
     asphalt's c1 and c3 though the candidate's c2 is the grid's. Measured, not asserted: on
     this landing the gradient law, under the same peak search (which moves the slip around the
-    peak and so excites c3), reaches c3 to 0.75 % (median), closer than the H-driven law's
-    3.3 %."""
+    peak and so excites c3), reaches c3 to 0.82 % (median), closer than the H-driven law's
+    2.9 %."""
     runs = _identification_runs()
     t, e1, e3 = _theta_errors(runs["adaptive-optimal"])
     half = t.size // 2
