@@ -81,3 +81,19 @@ def test_sim_log_is_read_back_complete(tmp_path: Path, capsys: pytest.CaptureFix
     braking = sum(w["mode"] == "BRAKING" for r in loops for w in r.data["wheels"])
     assert braking == m["controller_steps"]
     assert loops[-1].data["truth"]["speed_mps"] <= 0.5
+
+
+def test_the_service_command_imports_neither_the_emulator_nor_the_analysis() -> None:
+    """A service that systemd restarts after a crash brakes again once its imports are done
+    (within 1 s of a SIGKILL: ``tests/reliability/test_process_faults.py``), so ``uavbrake
+    service`` imports only what the aircraft runs: not the emulator, the simulator, the
+    analysis."""
+    code = ("import sys\n"
+            "from service.app.cli import build_parser\n"
+            "build_parser().parse_args(['service'])\n"
+            "from service.app.service_main import run_service\n"
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith(('plant_emulator.',"
+            " 'service.app.analysis', 'service.app.replay', 'service.app.harness',"
+            " 'service.app.runner')))))\n")
+    out = subprocess.check_output([sys.executable, "-c", code], text=True)
+    assert out.split() == [], out

@@ -476,21 +476,6 @@ def analyze(paths: Sequence[str | Path], out_dir: str | Path | None,
 
 # --- command line --------------------------------------------------------------------------------
 
-EPILOG_ANALYZE = """\
-examples:
-  uavbrake sim --scenario dry --controller pid --slip-reference fixed:0.1 --log dry.mcap
-  uavbrake analyze dry.mcap --out report/          summary.json, plots, report.html
-  uavbrake analyze pid.mcap adaptive.mcap --out cmp/   side by side, overlaid plots
-  uavbrake analyze /var/log/uavbrake/uavbrake-*.mcap --json
-  uavbrake analyze flight.tlog                      MAVLink telemetry (BRAKE_STATUS)
-  uavbrake analyze bus.log                          candump -L capture of the EMA bus
-
-Sim and emulator logs are judged on the plant's truth and the ideal stop of the logged plant;
-flight logs on the controller's reference speed and measured slip (no efficiency: the runway
-friction is unknown). A truncated log is analysed as far as it goes; the report says what was
-recovered. Open report.html in a browser: one file, images embedded."""
-
-
 def _progress_printer(enabled: bool) -> Progress | None:
     if not enabled:
         return None
@@ -505,7 +490,8 @@ def _progress_printer(enabled: bool) -> Progress | None:
     return show
 
 
-def _cmd_analyze(args: argparse.Namespace) -> int:
+def cmd_analyze(args: argparse.Namespace) -> int:
+    """``uavbrake analyze`` (its arguments: ``service/app/cli.py``)."""
     show = not args.quiet and sys.stderr.isatty()
     try:
         report = analyze(args.logs, args.out, _progress_printer(show), plots=not args.no_plots)
@@ -526,21 +512,3 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     print(f"{timing['records']} records, {timing['bytes'] / 1e6:.1f} MB in "
           f"{timing['read_s'] + timing['analyse_s']:.2f} s (+{timing['plot_s']:.2f} s plots)")
     return 0
-
-
-def add_analyze_subcommand(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Create the ``analyze`` subcommand on ``uavbrake``'s subparsers."""
-    p = subparsers.add_parser(
-        "analyze", help="post-flight analysis of MCAP logs (also .tlog, candump -L)",
-        description="The landing metrics of `uavbrake sim --json`, the log's health (lateness, "
-                    "deadline misses, lost records, rejects, mode and fault timeline) and plots, "
-                    "for one log or several side by side.",
-        epilog=EPILOG_ANALYZE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("logs", nargs="+", metavar="LOG",
-                   help="a .mcap log (or .tlog, or a candump -L .log); several to compare")
-    p.add_argument("--out", metavar="DIR",
-                   help="write summary.json, plots (PNG), report.md and report.html here")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--no-plots", action="store_true", help="with --out: tables only (faster)")
-    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
-    p.set_defaults(func=_cmd_analyze)

@@ -147,7 +147,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_service(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from service.app.runner import run_service
+    from service.app.service_main import run_service
     from service.config import load_service_config
     from service.runtime.journal import log_to_stderr
 
@@ -251,6 +251,47 @@ def _version() -> str:
         number = "unknown"
     info = build_info()
     return f"uavbrake {number} (core: {info['core']}, plant: {info['plant']})"
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from service.app.analysis import cmd_analyze
+
+    return cmd_analyze(args)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from service.app.replay import cmd_replay
+
+    return cmd_replay(args)
+
+
+EPILOG_ANALYZE = """\
+examples:
+  uavbrake sim --scenario dry --controller pid --slip-reference fixed:0.1 --log dry.mcap
+  uavbrake analyze dry.mcap --out report/          summary.json, plots, report.html
+  uavbrake analyze pid.mcap adaptive.mcap --out cmp/   side by side, overlaid plots
+  uavbrake analyze /var/log/uavbrake/uavbrake-*.mcap --json
+  uavbrake analyze flight.tlog                      MAVLink telemetry (BRAKE_STATUS)
+  uavbrake analyze bus.log                          candump -L capture of the EMA bus
+
+Sim and emulator logs are judged on the plant's truth and the ideal stop of the logged plant;
+flight logs on the controller's reference speed and measured slip (no efficiency: the runway
+friction is unknown). A truncated log is analysed as far as it goes; the report says what was
+recovered. Open report.html in a browser: one file, images embedded."""
+
+
+EPILOG_REPLAY = """\
+examples:
+  uavbrake replay dry.mcap --controller pid                  same gains: reproduces the log
+  uavbrake replay dry.mcap --controller pid --set ki_n_per_m=30000
+  uavbrake replay dry.mcap --controller open-loop --closed-loop --json
+  uavbrake replay flight.mcap --controller pid --closed-loop --scenario wet
+
+Open loop feeds the logged measurements of every BRAKING loop to a fresh controller per wheel
+(with the logged gains when it is the logged controller, then --set) and compares its current
+commands with the logged ones; the same controller and gains reproduce the log to within 1e-9 A.
+--closed-loop also re-simulates the landing from the run record's plant, runway and seed
+(--scenario for a flight log, which has none) and compares the outcomes."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -434,10 +475,43 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     camp.set_defaults(func=_cmd_campaign)
 
-    from service.app.analysis import add_analyze_subcommand
-    from service.app.replay import add_replay_subcommand
-    add_analyze_subcommand(sub)
-    add_replay_subcommand(sub)
+    analyze = sub.add_parser(
+        "analyze", help="post-flight analysis of MCAP logs (also .tlog, candump -L)",
+        description="The landing metrics of `uavbrake sim --json`, the log's health (lateness, "
+                    "deadline misses, lost records, rejects, mode and fault timeline) and plots, "
+                    "for one log or several side by side.",
+        epilog=EPILOG_ANALYZE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    analyze.add_argument("logs", nargs="+", metavar="LOG",
+                   help="a .mcap log (or .tlog, or a candump -L .log); several to compare")
+    analyze.add_argument("--out", metavar="DIR",
+                   help="write summary.json, plots (PNG), report.md and report.html here")
+    analyze.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    analyze.add_argument("--no-plots", action="store_true", help="with --out: tables only (faster)")
+    analyze.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    analyze.set_defaults(func=_cmd_analyze)
+
+    replay = sub.add_parser(
+        "replay", help="replay a logged landing through a controller (open or closed loop)",
+        description="Check a controller, or other gains, against a logged landing: feed the "
+                    "logged measurements through it and compare its commands with the logged "
+                    "ones; optionally re-simulate the landing with it.",
+        epilog=EPILOG_REPLAY, formatter_class=argparse.RawDescriptionHelpFormatter)
+    replay.add_argument("log", metavar="LOG.mcap", help="an MCAP log (sim, emulator or flight)")
+    replay.add_argument("--controller", choices=controllers.names(),
+                   help="registered controller (default: the logged one)")
+    replay.add_argument("--set", action="append", default=[], metavar="GAIN=VALUE",
+                   help="override one gain (on top of the logged gains when replaying the "
+                        "logged controller, else configs/controllers.toml); repeat")
+    replay.add_argument("--slip-reference", metavar="fixed:VALUE|auto",
+                   help="override the logged slip reference")
+    replay.add_argument("--closed-loop", action="store_true",
+                   help="also re-simulate the landing with the controller and compare outcomes")
+    replay.add_argument("--scenario", help="closed loop: take plant and runway from this scenario "
+                                      "(needed for flight logs, which log no plant)")
+    replay.add_argument("--json", action="store_true", help="print one JSON object")
+    replay.add_argument("--out", metavar="DIR",
+                        help="write replay.json and replay_current.png here")
+    replay.set_defaults(func=_cmd_replay)
     return parser
 
 

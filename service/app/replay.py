@@ -198,21 +198,8 @@ def _plot_open_loop(trace: LogTrace, result: dict[str, Any], out_dir: Path) -> P
     return path
 
 
-EPILOG_REPLAY = """\
-examples:
-  uavbrake replay dry.mcap --controller pid                  same gains: reproduces the log
-  uavbrake replay dry.mcap --controller pid --set ki_n_per_m=30000
-  uavbrake replay dry.mcap --controller open-loop --closed-loop --json
-  uavbrake replay flight.mcap --controller pid --closed-loop --scenario wet
-
-Open loop feeds the logged measurements of every BRAKING loop to a fresh controller per wheel
-(with the logged gains when it is the logged controller, then --set) and compares its current
-commands with the logged ones; the same controller and gains reproduce the log to within 1e-9 A.
---closed-loop also re-simulates the landing from the run record's plant, runway and seed
-(--scenario for a flight log, which has none) and compares the outcomes."""
-
-
-def _cmd_replay(args: argparse.Namespace) -> int:
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``uavbrake replay`` (its arguments: ``service/app/cli.py``)."""
 
     try:
         trace = load_trace(args.log)
@@ -259,28 +246,3 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             print(f"  {k:28s} logged {cl['logged'][k]!s:>22.22s}  replayed "
                   f"{cl['replayed'][k]!s:>22.22s}")
     return 0
-
-
-def add_replay_subcommand(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Create the ``replay`` subcommand on ``uavbrake``'s subparsers."""
-    p = subparsers.add_parser(
-        "replay", help="replay a logged landing through a controller (open or closed loop)",
-        description="Check a controller, or other gains, against a logged landing: feed the "
-                    "logged measurements through it and compare its commands with the logged "
-                    "ones; optionally re-simulate the landing with it.",
-        epilog=EPILOG_REPLAY, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", metavar="LOG.mcap", help="an MCAP log (sim, emulator or flight)")
-    p.add_argument("--controller", choices=controllers.names(),
-                   help="registered controller (default: the logged one)")
-    p.add_argument("--set", action="append", default=[], metavar="GAIN=VALUE",
-                   help="override one gain (on top of the logged gains when replaying the "
-                        "logged controller, else configs/controllers.toml); repeat")
-    p.add_argument("--slip-reference", metavar="fixed:VALUE|auto",
-                   help="override the logged slip reference")
-    p.add_argument("--closed-loop", action="store_true",
-                   help="also re-simulate the landing with the controller and compare outcomes")
-    p.add_argument("--scenario", help="closed loop: take plant and runway from this scenario "
-                                      "(needed for flight logs, which log no plant)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--out", metavar="DIR", help="write replay.json and replay_current.png here")
-    p.set_defaults(func=_cmd_replay)

@@ -1,11 +1,10 @@
-"""Wiring for ``uavbrake service``, ``uavbrake emulator`` and ``uavbrake demo``: open the links,
-start the threads, and write what a flight-test engineer reads afterwards."""
+"""Wiring for ``uavbrake emulator`` and ``uavbrake demo``: open the links, start the threads, and
+write what a flight-test engineer reads afterwards (``uavbrake service``: ``service_main.py``)."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import math
 import os
 import shutil
@@ -27,33 +26,7 @@ from service.app.harness import (
     run_landing,
 )
 from service.config import DEFAULT_CONFIG, ServiceConfig, load_service_config, override
-from service.daemon.service import Service, install_signal_handlers, make_links
-from service.runtime.realtime import realtime_setup
-from service.runtime.sdnotify import SdNotify
 from service.runtime.transports import MavlinkLink, open_can_bus
-
-log = logging.getLogger(__name__)
-
-
-def run_service(cfg: ServiceConfig, log_dir: Path) -> int:
-    """The daemon in the foreground, as systemd runs it; its status lines go to ``logging``.
-    Returns the exit status."""
-    realtime_setup(mlockall=cfg.loop.mlockall, gc_freeze=cfg.loop.gc_freeze)
-    links = make_links(cfg)
-    bus = open_can_bus(cfg.can.interface, cfg.can.channel)
-    service = Service(cfg, links, bus, log_dir, notifier=SdNotify(), kernel_timestamps=True)
-    install_signal_handlers(service)
-    service.start_io()
-    try:
-        counters = service.run()
-    finally:
-        bus.shutdown()
-        for link in links:
-            link.close()
-    log.info("uavbrake service: %d loops, %d deadline misses, %d overruns; log %s",
-             counters.loops, counters.deadline_misses, counters.overruns,
-             ", ".join(map(str, service.log_paths)))
-    return 0
 
 
 def emulator_node(scenario: Scenario, mavlink: str, can_interface: str, can_channel: str,
