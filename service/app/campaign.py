@@ -321,10 +321,14 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     # each printing a traceback.
     handler = signal.signal(signal.SIGINT, signal.SIG_IGN) \
         if threading.current_thread() is threading.main_thread() else None
+    # The workers' own logs are silenced below CRITICAL: a landing that fails raises its
+    # exception here (``_run_rows`` stops the campaign with it), a worker that dies raises
+    # KilledWorker, and at a Ctrl-C a worker whose heartbeat met the closing scheduler logged
+    # an ERROR with a traceback on the terminal (one CI run of the Ctrl-C test).
     try:
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.CRITICAL)
     finally:
         if handler is not None:
             signal.signal(signal.SIGINT, handler)
