@@ -19,9 +19,10 @@ from tests.service.support import REAL_TIME_LOCK_BOUND_S
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 RESUME_BOUND_S = 1.0
-"""Control must resume within this long after the kill [s] (issue 7). Marginal here: a
-restarted service spends ~0.8 s importing (0.35 s of it the generated dialect module); measured
-0.94-1.13 s from the kill to the first BRAKING loop on a loaded 2-core machine."""
+"""Control must resume within this long after the kill [s] (issue 7). Marginal on a slow host:
+a restarted service spends most of its resume importing (0.55-0.7 s with bytecode on a slow
+2-core VM); measured 0.61-0.95 s from the kill to the first BRAKING loop in eight runs there
+(docs/reliability.md, "Restart time is import time")."""
 LOG_AT_RISK_S = 0.25
 """The killed run's log must be readable up to at most this long before the kill [s]: its
 writer process outlives the service and writes every record that reached its pipe, so only
