@@ -231,7 +231,7 @@ class EmulatorNode:
               ) -> Generator[float, None, EmulatorResult]:
         """The landing as a generator: each resumption runs one tick and yields the time [s, on
         ``clock_s``] the next is due; it returns the result. ``run`` sleeps in between; a
-        lockstep run moves a virtual clock (``service.app.harness``). ``progress(t_s,
+        lockstep run moves a virtual clock (``service.harness.in_process``). ``progress(t_s,
         speed_mps)`` once per plant second; ``on_tick()`` after every tick."""
         s, p = self.settings, self.scenario.plant
         period = 1.0 / s.rate_hz

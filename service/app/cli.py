@@ -107,7 +107,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     sink = None
     if args.log:
         from protocols.mcap_log import LogWriter, LogWriterConfig
-        from service.app.sim_log import run_info, sim_loop_sink
+        from service.lockstep.sim_log import run_info, sim_loop_sink
 
         # Small chunks: the sim outruns the wall clock, so age alone would make one chunk.
         writer = LogWriter(args.log, LogWriterConfig(drop_when_full=False,
@@ -134,7 +134,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from service.app.bench import run_benchmarks
+    from service.bench.registry import run_benchmarks
 
     results = run_benchmarks(quick=args.quick, only=args.only,
                              progress=None if args.json else print,
@@ -166,8 +166,8 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
     from plant_emulator.faults import FaultInjector, load_faults
     from plant_emulator.node import EmulatorSettings
     from plant_emulator.scenario import load_scenario
-    from service.app.runner import emulator_node
     from service.daemon.signing import read_signing_key
+    from service.harness.runner import emulator_node
 
     scenario = load_scenario(args.scenario)
     faults = FaultInjector(load_faults(args.faults) if args.faults else (), args.seed)
@@ -203,7 +203,7 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from service.app.runner import run_demo
+    from service.harness.runner import run_demo
 
     demo = run_demo(args.scenario, args.controller, args.seed, Path(args.out), args.config,
                     progress=print, settings=args.set, mode=args.nodes)
@@ -215,7 +215,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from service.app.report import write_paper_report
+    from service.lockstep.paper_report import write_paper_report
 
     path = write_paper_report(Path(args.out), progress=print)
     print(f"report: {path}")
@@ -223,7 +223,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from service.app.campaign import run_campaign
+    from service.campaign.run import run_campaign
 
     result = run_campaign(args.spec, args.out, workers=args.workers, scheduler=args.scheduler,
                           resume=args.resume, progress=None if args.quiet else sys.stderr,
@@ -243,7 +243,7 @@ def _version() -> str:
     """``uavbrake 0.1.0 (core: compiled, plant: compiled)``: figures say which path made them."""
     from importlib.metadata import PackageNotFoundError, version
 
-    from service.app.bench import build_info
+    from service.bench.registry import build_info
 
     try:
         number = version("uavbrake")
@@ -253,14 +253,29 @@ def _version() -> str:
     return f"uavbrake {number} (core: {info['core']}, plant: {info['plant']})"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``, worked out only when asked: the build check imports the benchmarks'
+    registry and the plant's package, which ``uavbrake service`` never loads."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=argparse.SUPPRESS, nargs=0,
+                         help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        print(_version())
+        parser.exit()
+
+
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from service.app.analysis import cmd_analyze
+    from service.analysis.analyze import cmd_analyze
 
     return cmd_analyze(args)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from service.app.replay import cmd_replay
+    from service.analysis.replay import cmd_replay
 
     return cmd_replay(args)
 
@@ -303,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "benchmarks.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="Run `uavbrake COMMAND --help` for each command's options and examples.")
-    parser.add_argument("--version", action="version", version=_version(),
+    parser.add_argument("--version", action=_VersionAction,
                         help="the version, and whether the core and the plant are compiled")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

@@ -179,7 +179,7 @@ class Service:
     def poll_io(self) -> None:
         """What the I/O threads do, once and without waiting, on the calling thread: every
         MAVLink byte and CAN frame waiting now. For a lockstep run, which starts no I/O
-        threads (``service.app.harness``)."""
+        threads (``service.harness.in_process``)."""
         for link in self.links:
             while True:
                 before = link.bytes_in

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from service.app.analysis import analyze
+from service.analysis.analyze import analyze
 
 
 @pytest.fixture(scope="session")

@@ -14,9 +14,9 @@ import pytest
 from plant_emulator.scenario import available, load_scenario
 from plant_emulator.sim import plant_summary
 from protocols.mcap_log import read_log
-from service.app.analysis import METRIC_KEYS, analyze, comparison_rows, json_safe
-from service.app.log_import import load_trace
-from service.app.log_trace import plant_from_summary, trace_from_messages
+from service.analysis.analyze import METRIC_KEYS, analyze, comparison_rows, json_safe
+from service.analysis.log_import import load_trace
+from service.analysis.trace import plant_from_summary, trace_from_messages
 from tests.analysis.support import (
     GOLDEN_LOG,
     GOLDEN_SIM_JSON,

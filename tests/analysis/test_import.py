@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.app.analysis import analyze
-from service.app.log_import import load_trace
+from service.analysis.analyze import analyze
+from service.analysis.log_import import load_trace
 from tests.analysis.support import GOLDEN_LOG, golden_records, write_candump, write_tlog
 
 

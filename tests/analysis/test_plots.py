@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from service.app.analysis_plots import write_plots
-from service.app.log_import import load_trace
+from service.analysis.log_import import load_trace
+from service.analysis.plots import write_plots
 from tests.analysis.support import GOLDEN_LOG
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from protocols.errors import ConfigError
-from service.app.analysis import METRIC_KEYS
-from service.app.log_import import load_trace
-from service.app.replay import REPRODUCTION_TOLERANCE_A, replay_closed_loop, replay_open_loop
+from service.analysis.analyze import METRIC_KEYS
+from service.analysis.log_import import load_trace
+from service.analysis.replay import REPRODUCTION_TOLERANCE_A, replay_closed_loop, replay_open_loop
 from tests.analysis.support import GOLDEN_LOG, write_tlog
 
 

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from service.app.campaign import WALL_CLOCK_COLUMNS
+from service.campaign.run import WALL_CLOCK_COLUMNS
 
 BIN = Path(sys.executable).parent
 START_TIMEOUT_S = 60.0

@@ -16,8 +16,8 @@ from typing import Any
 
 import pytest
 
-from service.app.campaign import run_campaign
 from service.app.cli import main
+from service.campaign.run import run_campaign
 from tests.campaign.support import (
     BIN,
     WALL_CLOCK,
@@ -103,7 +103,7 @@ def test_a_finished_row_reaches_a_part_within_the_flush_interval(tmp_path: Path)
     """However long the next landing takes: the row is on disk, whole, within a second."""
     import time
 
-    from service.app.campaign import FLUSH_INTERVAL_S, ResultStore
+    from service.campaign.run import FLUSH_INTERVAL_S, ResultStore
 
     with ResultStore(tmp_path) as store:
         store.add({"index": 0, "case": "a", "x": 1.5})
@@ -118,7 +118,7 @@ def test_a_finished_row_reaches_a_part_within_the_flush_interval(tmp_path: Path)
 
 def test_a_worker_with_other_code_is_refused() -> None:
     from protocols.errors import ConfigError
-    from service.app.campaign import check_workers, source_fingerprint
+    from service.campaign.run import check_workers, source_fingerprint
 
     mine = source_fingerprint()
     assert len(mine) == 16 and mine == source_fingerprint()

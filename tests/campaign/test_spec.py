@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from plant_emulator.scenario import load_scenario
-from service.app.campaign import ProgressBar
-from service.app.campaign_spec import load_spec, scenario_of, scenario_toml
 from service.app.cli import main
+from service.campaign.run import ProgressBar
+from service.campaign.spec import load_spec, scenario_of, scenario_toml
 from tests.campaign.support import tiny_spec
 
 

@@ -1,8 +1,8 @@
 """Several landings on one service in lockstep on a virtual clock: the service's loop runs on
 between them, as a daemon outlives its landings, and each landing is a new emulator (a new
 aircraft touching down), on the same virtual bus and MAVLink port. The one-landing version is
-``service.app.harness.run_landing(virtual_time=True)``; the same in real time across processes
-is ``service.app.soak_bench``."""
+``service.harness.in_process.run_landing(virtual_time=True)``; the same in real time across
+processes is ``service.bench.soak``."""
 
 from __future__ import annotations
 
@@ -11,15 +11,15 @@ from pathlib import Path
 
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario
-from service.app.harness import (
+from service.config import ServiceConfig, override
+from service.daemon.counters import Counters
+from service.daemon.service import Service, make_links
+from service.harness.in_process import (
     VirtualClock,
     emulator_endpoint,
     free_udp_port,
     land_in_lockstep,
 )
-from service.config import ServiceConfig, override
-from service.daemon.counters import Counters
-from service.daemon.service import Service, make_links
 from service.runtime.transports import MavlinkLink, open_can_bus
 
 GAP_S = 2.0

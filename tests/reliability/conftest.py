@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import pytest
 
-from service.app.harness import free_udp_port
 from service.config import ServiceConfig, load_service_config, override
+from service.harness.in_process import free_udp_port
 
 RELIABILITY_RATE_HZ = 250.0
 """The in-process runs use 250 Hz: two 500 Hz Python loops (emulator and service) share one

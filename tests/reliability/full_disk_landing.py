@@ -12,8 +12,8 @@ from pathlib import Path
 
 from plant_emulator.scenario import load_scenario
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.app.harness import run_landing
 from service.config import load_service_config, override
+from service.harness.in_process import run_landing
 from tests.reliability.conftest import RELIABILITY_RATE_HZ
 
 

@@ -1,6 +1,6 @@
 """SIGKILL of the service mid-landing, restarted at once as systemd's ``Restart=always`` would
 do: the emulator and the service as separate ``uavbrake`` processes on udp_multicast CAN
-(``service.app.process_harness``). Run it inside a private network namespace (see
+(``service.harness.processes``). Run it inside a private network namespace (see
 test_process_faults.py); prints one JSON object.
 
     python -m tests.reliability.kill_restart_processes OUT_DIR KILL_AFTER_S
@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from service.app.process_harness import Buses, NotifySocket, ServiceProcess, emulator_argv
+from service.harness.processes import Buses, NotifySocket, ServiceProcess, emulator_argv
 
 CHANNEL = "239.74.163.7"
 RATE_HZ = 500.0

@@ -26,10 +26,10 @@ from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import simulate
 from protocols import mavlink_codec as mc
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.app.harness import LandingRun, run_landing
 from service.config import load_service_config, override
 from service.daemon.faults import MAVLINK_REJECTS
 from service.daemon.service import Service
+from service.harness.in_process import LandingRun, run_landing
 from tests.reliability.support import check_controllers
 
 F = mc.BrakeFault

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.app import namespaces
+from service.harness import namespaces
 from tests.service.support import REAL_TIME_LOCK_BOUND_S
 
 HERE = Path(__file__).resolve().parent

@@ -17,9 +17,9 @@ import pytest
 
 from plant_emulator.node import EmulatorNode
 from plant_emulator.scenario import load_scenario
-from service.app.harness import run_landing
 from service.config import load_service_config, override
 from service.daemon.service import Service
+from service.harness.in_process import run_landing
 from tests.reliability.support import ServiceStall
 
 STALL_S = 0.030

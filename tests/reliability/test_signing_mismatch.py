@@ -23,11 +23,11 @@ from plant_emulator.node import EmulatorNode
 from plant_emulator.scenario import load_scenario
 from protocols import mavlink_codec as mc
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.app.harness import emulator_endpoint, run_landing
 from service.config import ServiceConfig, load_service_config, override
 from service.core.modes import Mode
 from service.daemon.faults import SIGNING_MISMATCH_S
 from service.daemon.service import Service
+from service.harness.in_process import emulator_endpoint, run_landing
 
 MISMATCH = mc.BrakeFault.MAVLINK_SIGNING_MISMATCH
 RAISED = f"fault {MISMATCH.name} (autopilot link"

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from plant_emulator.scenario import load_scenario
-from service.app import soak_bench
-from service.app.harness import run_landing
+from service.bench import soak
 from service.config import ServiceConfig, load_service_config
+from service.harness.in_process import run_landing
 from tests.reliability.back_to_back import land_back_to_back
 from tests.service.support import REAL_TIME_LOCK_BOUND_S, rig_on_time
 
@@ -25,14 +25,14 @@ STOP_MARGIN = 0.05
 def test_short_soak_across_processes_lands_every_time_with_complete_logs() -> None:
     # A short directory: the unix_dgram bus's socket paths must fit in 107 bytes.
     with tempfile.TemporaryDirectory(prefix="uavbrake-soak-test-") as tmp:
-        result = soak_bench.soak(soak_bench.QUICK_LANDINGS, hog=False, work=Path(tmp))
+        result = soak.soak(soak.QUICK_LANDINGS, hog=False, work=Path(tmp))
     print(f"\nsoak: { {k: v for k, v in result.items() if k != 'per_landing'} }")
     for d in result["per_landing"]:
         print(f"  {d['scenario']} seed {d['seed']}: x{d['stop_ratio_to_lockstep']:.3f}, lock "
               f"{d['wheel_lock_time_s']:.3f} s, misses {d['deadline_misses']} of {d['loops']}, "
               f"late ticks {d['emulator_late_ticks']}, RSS {d['service_rss_mb']:.1f} MB")
     assert result["service_exit"] == 0
-    assert result["landings"] == soak_bench.QUICK_LANDINGS and result["all_stopped"]
+    assert result["landings"] == soak.QUICK_LANDINGS and result["all_stopped"]
     assert result["logs_complete"], result["log"]
     assert all(d["log_complete"] and d["loops"] > 0 for d in result["per_landing"])
     # The stop and the lock are judged on the landings whose emulator ran the plant in real

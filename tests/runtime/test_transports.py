@@ -8,7 +8,7 @@ import threading
 import time
 
 from protocols import mavlink_codec as mc
-from service.app.harness import free_udp_port
+from service.harness.in_process import free_udp_port
 from service.runtime.transports import MavlinkLink
 
 RACE_S = 2.0

@@ -7,8 +7,8 @@ from pathlib import Path
 import can
 import pytest
 
-from service.app.harness import free_udp_port
 from service.config import ServiceConfig, load_service_config, override
+from service.harness.in_process import free_udp_port
 from tests.service.support import RunningService
 
 CHANNELS = itertools.count()

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from service.app.runner import free_udp_port
+from service.harness.runner import free_udp_port
 
 
 def test_status_lines_on_the_journal_stream_carry_their_priority(tmp_path: Path) -> None:

@@ -13,13 +13,13 @@ import pytest
 from protocols import can_codec as cc
 from protocols.errors import ConfigError
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
-from service.app.harness import VirtualClock
 from service.config import ServiceConfig, load_service_config, override
 from service.daemon.counters import Counters
 from service.daemon.ema_bus import EmaBus
 from service.daemon.inputs import Inputs
 from service.daemon.service import Service, make_links
 from service.daemon.status_sync import TIMEOUT_PERIODS, StatusSync, Trigger
+from service.harness.in_process import VirtualClock
 from service.runtime.transports import open_can_bus
 
 NODES = (0, 1)

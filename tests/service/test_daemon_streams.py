@@ -15,13 +15,13 @@ from plant_emulator.sim import simulate
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ConfigError
-from service.app.harness import run_landing
 from service.config import SensorsConfig, load_service_config, override, staleness_limits
 from service.core.controllers.base import SlipReference
 from service.core.freshness import STALE_PERIODS, choose_wheel_speed, stale_after_s
 from service.daemon.inputs import Inputs
 from service.daemon.streams import MESSAGE_IDS, REFUSAL_HOLD_S, StreamMonitor
 from service.daemon.validation import InputCheck
+from service.harness.in_process import run_landing
 from tests.service.support import FakeLink
 from tests.service.test_daemon_validation import NOW_S, STATUS, fresh_inputs
 

@@ -16,9 +16,9 @@ from pymavlink import mavutil
 from protocols import mavlink_codec as mc
 from protocols.generated import uavbrake as dialect
 from protocols.mcap_log import TOPIC_EVENT, read_log
-from service.app.process_harness import Buses, emulator_argv, service_signing_key_file
-from service.app.runner import run_demo
 from service.config import ServiceConfig, override
+from service.harness.processes import Buses, emulator_argv, service_signing_key_file
+from service.harness.runner import run_demo
 from tests.service.support import (
     REAL_TIME_LOCK_BOUND_S,
     RunningService,

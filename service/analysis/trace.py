@@ -4,7 +4,7 @@
 loop clock. An intact file is decoded through its chunk index, chunks in parallel processes
 straight to arrays (``read_log`` would hold every record as a dict: about 3 KB each, 6 GB for an
 hour at 500 Hz); a truncated or damaged one goes through ``protocols.mcap_log.read_log``, which
-recovers every complete chunk and reports the loss. The importers in ``service.app.log_import``
+recovers every complete chunk and reports the loss. The importers in ``service.analysis.log_import``
 build the same ``LogTrace`` from a MAVLink ``.tlog`` or a ``candump -L`` capture.
 
 ``plant_from_summary`` rebuilds the ``PlantParams`` that ``plant_emulator.sim.plant_summary``

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from service.app.log_trace import LogTrace, Progress
+from service.analysis.trace import LogTrace, Progress
 from service.core.metrics import reference_position_m
 from service.core.modes import Mode
 

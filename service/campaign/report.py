@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from service.app.campaign_spec import CampaignSpec
+from service.campaign.spec import CampaignSpec
 
 WORST = 10
 """Worst landings listed per case."""

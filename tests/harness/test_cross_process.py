@@ -1,7 +1,7 @@
 """The product as deployed: emulator and service as separate processes on real buses.
 
 - udp_multicast CAN inside a private network namespace that has only loopback (needs root:
-  ``unshare -n``, ``service.app.namespaces``); nothing leaves the namespace.
+  ``unshare -n``, ``service.harness.namespaces``); nothing leaves the namespace.
 - socketcan on vcan0 where the kernel has it (the ``vcan`` marker; CI runs these inside a
   vcan VM, ``$UAVBRAKE_VCAN_VM`` in ``run``, the emulator at 100 Hz and the service at 50 Hz,
   as the VM is 10-30x slower).
@@ -20,8 +20,8 @@ import pytest
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import simulate
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
-from service.app import namespaces
 from service.config import load_service_config
+from service.harness import namespaces
 from tests.service.support import REAL_TIME_LOCK_BOUND_S, land_in_real_time
 
 HERE = Path(__file__).resolve().parent
@@ -37,7 +37,7 @@ def _landing(out: Path, interface: str, channel: str, rate_hz: int, timeout_s: f
              scenario: str = "dry", options: tuple[str, ...] = (),
              private_network: bool = False) -> dict:
     """``landing_processes`` (in a private network namespace if ``private_network``)."""
-    argv = [sys.executable, "-m", "tests.service.landing_processes", str(out), scenario,
+    argv = [sys.executable, "-m", "tests.harness.landing_processes", str(out), scenario,
             interface, channel, str(rate_hz), str(timeout_s - 60), *options]
     r = subprocess.run(namespaces.in_private_network(argv) if private_network else argv,
                        capture_output=True, text=True, timeout=timeout_s, check=False, cwd=ROOT)

@@ -1,21 +1,11 @@
-"""The analysis benchmark runs and reports its figures (never asserted on: tests do not time);
-analyze reports progress."""
+"""``analyze`` reports progress through every stage."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from service.app.analysis import analyze
-from service.app.analysis_bench import run
+from service.analysis.analyze import analyze
 from tests.analysis.support import GOLDEN_LOG
-
-
-def test_quick_benchmark_reports_throughput() -> None:
-    out = run(quick=True)
-    assert out["records"] == 5000
-    for path in ("chunk_index_1_process", "chunk_index_all_cpus", "read_log"):
-        assert out[path]["mb_per_s"] > 0 and out[path]["records_per_s"] > 0
-    assert out["hour_log_s"] > 0
 
 
 def test_progress_reaches_every_stage(tmp_path: Path) -> None:

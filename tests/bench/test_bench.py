@@ -22,6 +22,16 @@ def test_bench_quick_json_has_every_cheap_section(capsys: pytest.CaptureFixture[
     assert out["controller_step"]["adaptive-optimal auto"]["median_us"] > 0
 
 
+def test_the_analysis_bench_reports_its_throughput() -> None:
+    from service.bench.analysis import run
+
+    out = run(quick=True)
+    assert out["records"] == 5000
+    for path in ("chunk_index_1_process", "chunk_index_all_cpus", "read_log"):
+        assert out[path]["mb_per_s"] > 0 and out[path]["records_per_s"] > 0
+    assert out["hour_log_s"] > 0
+
+
 @pytest.mark.slow
 def test_bench_demo_reports_each_landing_against_lockstep(
         capsys: pytest.CaptureFixture[str]) -> None:
@@ -36,7 +46,7 @@ def test_bench_demo_reports_each_landing_against_lockstep(
 
 
 def test_the_floor_loop_counts_a_miss_when_its_work_ends_after_the_next_deadline() -> None:
-    from service.app.service_bench import floor_loop
+    from service.bench.service import floor_loop
 
     fits = floor_loop(rate_hz=200.0, compute_us=100.0, fifo=0, loops=50)
     assert fits["loops"] == 50 and 0.0 <= fits["deadline_misses_pct"] <= 100.0
@@ -49,7 +59,7 @@ def test_the_floor_loop_counts_a_miss_when_its_work_ends_after_the_next_deadline
 def test_the_floor_loop_gives_the_garbage_collector_back() -> None:
     """It pauses collection while it runs and gives it back: called in the test process, it
     left collection off for the rest of the session."""
-    from service.app.service_bench import floor_loop
+    from service.bench.service import floor_loop
 
     was_enabled = gc.isenabled()
     gc.enable()
@@ -62,7 +72,7 @@ def test_the_floor_loop_gives_the_garbage_collector_back() -> None:
 
 
 def test_the_cpu_hog_stops_by_itself() -> None:
-    from service.app.service_bench import CpuHog
+    from service.bench.service import CpuHog
 
     hog = CpuHog(limit_s=0.3)
     for proc in hog.procs:
@@ -70,7 +80,7 @@ def test_the_cpu_hog_stops_by_itself() -> None:
 
 
 def test_status_to_command_counts_each_status_once_at_its_first_loop() -> None:
-    from service.app.service_bench import status_to_command_us
+    from service.bench.service import status_to_command_us
 
     def loop(t_s: float, ages_s: tuple[float, float], command_us: float) -> dict:
         return {"t_s": t_s, "loop": {"command_us": command_us},
@@ -93,7 +103,7 @@ def test_the_surfaces_bench_lands_under_another_aircraft_on_request(
     differ, and the JSON names the base. An unknown scenario is a clear error, before any
     landing."""
     from protocols.errors import ConfigError
-    from service.app.surfaces_bench import run
+    from service.bench.surfaces import run
 
     assert main(["bench", "--quick", "--json", "--only", "surfaces",
                  "--surface-base", "light"]) == 0
@@ -114,7 +124,7 @@ def test_the_surfaces_bench_draws_other_runways_on_request(
     section reports each controller's summary on them, with every drawn surface inside the
     requirement's ranges."""
     from plant_emulator.surfaces import draw_surfaces
-    from service.app.surfaces_bench import CASES, QUICK_COUNT, SURFACE_SEED
+    from service.bench.surfaces import CASES, QUICK_COUNT, SURFACE_SEED
 
     assert main(["bench", "--quick", "--json", "--only", "surfaces", "--surface-seed", "3"]) == 0
     out = json.loads(capsys.readouterr().out)["surfaces"]

@@ -27,7 +27,7 @@ from protocols import mavlink_codec as mc
 from protocols.errors import ProtocolError
 from protocols.generated import uavbrake as dialect
 from protocols.mcap_log import read_log
-from service.app.log_trace import (
+from service.analysis.trace import (
     LoggedFrame,
     LogTrace,
     Progress,

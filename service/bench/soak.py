@@ -4,8 +4,8 @@ separate processes on the transports of ``uavbrake demo``.
 One ``uavbrake service`` process runs through the whole soak, as a deployed daemon does; each
 landing is a new ``uavbrake emulator`` process, as a new aircraft touching down (``pre_roll_s``
 in the air first, so the service sees the aircraft airborne between two landings and re-arms
-its pipeline). MAVLink on UDP loopback, CAN on ``unix_dgram`` (``process_harness``), so the
-soak needs neither root nor SocketCAN. The service runs the shipped config at the product's
+its pipeline). MAVLink on UDP loopback, CAN on ``unix_dgram`` (``service.harness.processes``),
+so the soak needs neither root nor SocketCAN. The service runs the shipped config at the product's
 500 Hz. As root, the service runs SCHED_FIFO ``SERVICE_FIFO_PRIORITY`` and each emulator
 ``EMULATOR_FIFO_PRIORITY``, as in ``uavbrake bench --only service``; with the hog (the full run
 and ``--quick``), one busy-loop process per core at normal priority (``CpuHog``) runs for the
@@ -48,16 +48,16 @@ import numpy as np
 
 from plant_emulator.scenario import load_scenario, with_controller_rate
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
-from service.app.analysis import deadline_misses
-from service.app.process_harness import (
+from service.analysis.analyze import deadline_misses
+from service.bench.service import EMULATOR_FIFO_PRIORITY, SERVICE_FIFO_PRIORITY, CpuHog
+from service.config import load_service_config
+from service.harness.processes import (
     Buses,
     NotifySocket,
     ServiceProcess,
     emulator_argv,
     run_emulator,
 )
-from service.app.service_bench import EMULATOR_FIFO_PRIORITY, SERVICE_FIFO_PRIORITY, CpuHog
-from service.config import load_service_config
 
 LANDINGS = 50
 """Landings in a full run."""

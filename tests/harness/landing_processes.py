@@ -1,9 +1,9 @@
 """One emulator-in-the-loop landing across processes: the emulator and the service as two
-``uavbrake`` processes on real buses (``service.app.process_harness``). Run it inside a private
+``uavbrake`` processes on real buses (``service.harness.processes``). Run it inside a private
 network namespace (udp_multicast) or the vcan VM (socketcan); it prints one JSON object: the
 emulator's result and the service's exit status and log.
 
-    python -m tests.service.landing_processes OUT_DIR SCENARIO CAN_INTERFACE CAN_CHANNEL \
+    python -m tests.harness.landing_processes OUT_DIR SCENARIO CAN_INTERFACE CAN_CHANNEL \
         RATE_HZ EMULATOR_TIMEOUT_S [--set SECTION.KEY=VALUE ...] [--command-timeout-s S]
 
 ``--set`` goes to the service (after this script's own settings, so it wins: ``--set
@@ -20,8 +20,8 @@ import os
 import sys
 from pathlib import Path
 
-from service.app.harness import LOOP_FIFO_PRIORITY
-from service.app.process_harness import (
+from service.harness.in_process import LOOP_FIFO_PRIORITY
+from service.harness.processes import (
     Buses,
     NotifySocket,
     ServiceProcess,

@@ -3,12 +3,12 @@
 Every (landing, ``[[compare]]`` entry) pair is one Dask task, ``run_landing``: it loads the
 drawn scenario from its TOML text and runs ``plant_emulator.sim.simulate``, the function behind
 ``uavbrake sim --json``, whose metrics become the row. This process (the client) draws each
-landing (``campaign_spec``), writes its scenario file to ``DIR/scenarios/``, keeps a bounded
+landing (``service.campaign.spec``), writes its scenario file to ``DIR/scenarios/``, keeps a bounded
 window of tasks on the cluster and writes finished rows as Parquet part files under
 ``DIR/results/`` (``ResultStore``): at least once a second, each file complete (written aside,
 then renamed), so a killed campaign loses only the landings in flight and at most a second of
 finished rows, and ``--resume`` runs what no part holds. At the end the parts are compacted into
-``DIR/results.parquet`` and the report is written (``campaign_report``).
+``DIR/results.parquet`` and the report is written (``service.campaign.report``).
 
 A worker that dies mid-task loses nothing: the scheduler runs its task again elsewhere, and the
 client takes one result per task, so no row is written twice.
@@ -39,7 +39,7 @@ from typing import Any, TextIO
 from plant_emulator.scenario import scenario_from_table
 from plant_emulator.sim import simulate
 from protocols.errors import ConfigError
-from service.app.campaign_spec import CampaignSpec, Comparison, Landing, load_spec, scenario_toml
+from service.campaign.spec import CampaignSpec, Comparison, Landing, load_spec, scenario_toml
 from service.config import ServiceConfig, load_service_config
 from service.core import controllers
 from service.core.controllers.base import SlipReference
@@ -512,7 +512,7 @@ def run_campaign(spec_path: str | Path, out_dir: str | Path, workers: int | None
         rows, duplicates = store.compact([c.case for c in spec.compare])
         report_path = None
         if report:
-            from service.app.campaign_report import write_report
+            from service.campaign.report import write_report
 
             report_path = write_report(spec, store.path, out)
     return CampaignResult(out, rows, finished, len(done), duplicates,

@@ -36,15 +36,15 @@ from typing import Any
 import numpy as np
 
 from protocols.mcap_log import TOPIC_EVENT, TOPIC_LOOP, read_log
-from service.app.analysis import deadline_misses
-from service.app.process_harness import (
+from service.analysis.analyze import deadline_misses
+from service.core.modes import Mode
+from service.harness.processes import (
     Buses,
     NotifySocket,
     ServiceProcess,
     emulator_argv,
     run_emulator,
 )
-from service.core.modes import Mode
 from service.runtime.realtime import collection_paused
 
 EMULATOR_TIMEOUT_S = 900.0
@@ -216,11 +216,11 @@ def run(quick: bool) -> dict[str, Any]:
                 if load == "hog":
                     time.sleep(0.5)  # the hogs are spinning before anything is measured
                 floor = subprocess.run(
-                    [sys.executable, "-m", "service.app.service_bench", "floor", str(rate),
+                    [sys.executable, "-m", "service.bench.service", "floor", str(rate),
                      str(FLOOR_COMPUTE_US), str(fifo), str(int(FLOOR_S[quick] * rate))],
                     capture_output=True, text=True, timeout=600, check=False)
                 r = subprocess.run(
-                    [sys.executable, "-m", "service.app.service_bench", "landing", tmp,
+                    [sys.executable, "-m", "service.bench.service", "landing", tmp,
                      scenario, str(rate), str(fifo)], capture_output=True, text=True,
                     timeout=1200, check=False)
             if r.returncode != 0:

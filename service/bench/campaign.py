@@ -24,14 +24,14 @@ from typing import Any
 
 from plant_emulator.oracle import ideal_stop
 from plant_emulator.scenario import load_scenario
-from service.app.campaign import (
+from service.campaign.run import (
     LandingTask,
     dask_client,
     run_campaign,
     run_landing,
     write_scenario,
 )
-from service.app.campaign_spec import Comparison, load_spec, scenario_toml
+from service.campaign.spec import Comparison, load_spec, scenario_toml
 
 DRY_SPEC = """name = "bench-dry"
 description = "the dry landing, sensor noise drawn per landing"
@@ -105,7 +105,7 @@ def _noop(k: int) -> int:
 def _campaign(spec_path: Path, workers: int, noop_tasks: int) -> dict[str, Any]:
     with dask_client(workers, None) as client, \
             tempfile.TemporaryDirectory(prefix="uavbrake-bench-") as out:
-        client.run(lambda: __import__("service.app.campaign"))  # imports done on each worker
+        client.run(lambda: __import__("service.campaign.run"))  # imports done on each worker
         result = run_campaign(spec_path, Path(out), progress=None, report=False,
                               client=client)
         import pyarrow.parquet as pq

@@ -9,7 +9,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from service.app.runner import run_demo
+from service.harness.runner import run_demo
 
 RUNS = 10
 """Landings in a full run."""

@@ -7,7 +7,7 @@ The emulator and the service, CAN on a python-can ``virtual`` bus, MAVLink over 
 service's events are kept with their time on the run's clock, so that detection times can be
 measured against the injector's onsets. The loops run either in real time (threads) or in
 lockstep on a virtual clock (``run_landing(virtual_time=True)``). The same landing across
-processes is ``service.app.process_harness``.
+processes is ``service.harness.processes``.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def emulator_signing_key(cfg: ServiceConfig) -> bytes | None:
     """The key the emulator signs with for a service built from ``cfg``: the service's own
     (``[mavlink] signing_key_file``), None when the service does not sign. The emulator plays
     the autopilot, which shares the service's key; every harness that starts an emulator in
-    this process takes it from here (``service.app.process_harness.emulator_argv`` hands the
+    this process takes it from here (``service.harness.processes.emulator_argv`` hands the
     file to ``uavbrake emulator``)."""
     path = cfg.mavlink.signing_key_file
     return read_signing_key(path) if path else None

@@ -1,7 +1,7 @@
 """The emulator and the service as two ``uavbrake`` processes on real buses: the harness of the
 cross-process tests (tests/service/landing_processes.py, tests/reliability/
 kill_restart_processes.py) and of ``uavbrake bench --only service`` and ``--only soak``. The
-same landing in one process is ``service.app.harness``.
+same landing in one process is ``service.harness.in_process``.
 
 ``Buses`` says where the two meet (MAVLink on a UDP loopback port, a CAN interface and
 channel). ``ServiceProcess`` starts ``uavbrake service`` with ``NOTIFY_SOCKET`` on a
@@ -10,7 +10,7 @@ stderr if it exits first or never says it) and stops it (``stop``: SIGTERM, reap
 resource usage). ``emulator_argv`` is the matching ``uavbrake emulator`` command (with the
 service's signing key file, ``service_signing_key_file``, when it signs) and ``run_emulator``
 runs it to its end. For udp_multicast, run all of it inside a private network
-namespace (``service.app.namespaces``); for socketcan, on vcan.
+namespace (``service.harness.namespaces``); for socketcan, on vcan.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from service.app.harness import free_udp_port
 from service.config import DEFAULT_CONFIG, load_service_config
+from service.harness.in_process import free_udp_port
 
 UAVBRAKE = (sys.executable, "-m", "service.app.cli")
 """The ``uavbrake`` command line of this interpreter."""

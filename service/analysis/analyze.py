@@ -10,7 +10,7 @@
 
 and the log's health: loop lateness, deadline misses, overruns, records dropped or lost, CAN and
 MAVLink rejects by cause (when the raw channels were logged), the mode and fault timeline. It
-writes ``summary.json``, PNG plots (``service.app.analysis_plots``), ``report.md`` (links the PNGs)
+writes ``summary.json``, PNG plots (``service.analysis.plots``), ``report.md`` (links the PNGs)
 and ``report.html`` (the same, images embedded: one self-contained file).
 """
 
@@ -35,8 +35,8 @@ from plant_emulator.surfaces import runway_optimal_slip
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ConfigError, ProtocolError
-from service.app.log_import import load_trace
-from service.app.log_trace import LogTrace, Progress, plant_from_summary
+from service.analysis.log_import import load_trace
+from service.analysis.trace import LogTrace, Progress, plant_from_summary
 from service.config import DEFAULT_CONFIG
 from service.core.metrics import (
     LOCK_SLIP,
@@ -454,7 +454,7 @@ def analyze(paths: Sequence[str | Path], out_dir: str | Path | None,
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         if plots:
-            from service.app.analysis_plots import write_plots
+            from service.analysis.plots import write_plots
             plot_list = write_plots(traces, out, progress)
         images = {f: "data:image/png;base64," + base64.b64encode((out / f).read_bytes()).decode()
                   for _, f, _ in plot_list}

@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from protocols.mcap_log import LogWriter, LogWriterConfig, read_log
-from service.app.analysis import log_health, log_metrics
-from service.app.log_import import load_trace
-from service.app.log_trace import trace_from_messages
+from service.analysis.analyze import log_health, log_metrics
+from service.analysis.log_import import load_trace
+from service.analysis.trace import trace_from_messages
 from service.core.modes import Mode
 
 RATE_HZ = 500.0
@@ -98,7 +98,7 @@ def run(quick: bool) -> dict[str, Any]:
         log_health(trace)
         out["metrics_health_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        from service.app.analysis_plots import write_plots
+        from service.analysis.plots import write_plots
         write_plots([trace], Path(tmp))
         out["plots_s"] = time.perf_counter() - t0
         # Last: its heap of record dicts would be copied into forked workers.

@@ -87,13 +87,14 @@ def test_the_service_command_imports_neither_the_emulator_nor_the_analysis() -> 
     """A service that systemd restarts after a crash brakes again once its imports are done
     (within 1 s of a SIGKILL: ``tests/reliability/test_process_faults.py``), so ``uavbrake
     service`` imports only what the aircraft runs: not the emulator, the simulator, the
-    analysis."""
+    analysis, the campaigns, the benchmarks, the harness or the lockstep reports."""
     code = ("import sys\n"
             "from service.app.cli import build_parser\n"
             "build_parser().parse_args(['service'])\n"
             "from service.app.service_main import run_service\n"
-            "print(' '.join(sorted(m for m in sys.modules if m.startswith(('plant_emulator.',"
-            " 'service.app.analysis', 'service.app.replay', 'service.app.harness',"
-            " 'service.app.runner')))))\n")
+            "top = ('plant_emulator', 'service.analysis', 'service.campaign', 'service.bench',"
+            " 'service.harness', 'service.lockstep')\n"
+            "print(' '.join(sorted(m for m in sys.modules"
+            " if any(m == t or m.startswith(t + '.') for t in top))))\n")
     out = subprocess.check_output([sys.executable, "-c", code], text=True)
     assert out.split() == [], out

@@ -18,14 +18,14 @@ from plant_emulator.faults import FaultInjector
 from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario, load_scenario, with_controller_rate
 from protocols.errors import ConfigError
-from service.app.harness import (
+from service.config import DEFAULT_CONFIG, ServiceConfig, load_service_config, override
+from service.harness.in_process import (
     LOOP_FIFO_PRIORITY,
     emulator_endpoint,
     emulator_signing_key,
     free_udp_port,
     run_landing,
 )
-from service.config import DEFAULT_CONFIG, ServiceConfig, load_service_config, override
 from service.runtime.transports import MavlinkLink, open_can_bus
 
 
@@ -72,7 +72,7 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
     service --set``); the emulator and the lockstep comparison run at the service's
     ``loop.rate_hz``. MAVLink runs on UDP loopback in both modes."""
     from plant_emulator.sim import simulate
-    from service.app.analysis import analyze
+    from service.analysis.analyze import analyze
 
     if mode not in DEMO_MODES:
         raise ConfigError(f"demo mode {mode!r}: expected one of {', '.join(DEMO_MODES)}")
@@ -133,9 +133,9 @@ def _land_across_processes(scenario: Scenario, cfg: ServiceConfig, config_path: 
     notification socket, stopped with SIGTERM after the landing), the emulator on this
     process's own loop thread; returns the emulator's result, the service's figures (from its
     log and exit status) and its log files."""
-    from service.app.analysis import log_health
-    from service.app.log_import import load_trace
-    from service.app.process_harness import Buses, NotifySocket, ServiceProcess
+    from service.analysis.analyze import log_health
+    from service.analysis.log_import import load_trace
+    from service.harness.processes import Buses, NotifySocket, ServiceProcess
 
     out_dir.mkdir(parents=True, exist_ok=True)
     # The bus directory holds Unix socket paths (at most 107 bytes): a short one under /tmp.

@@ -26,9 +26,9 @@ import numpy as np
 from plant_emulator.scenario import Scenario, load_scenario
 from plant_emulator.sim import nominal_model, simulate
 from protocols.errors import ConfigError, ProtocolError
-from service.app.analysis import METRIC_KEYS, json_safe, log_metrics
-from service.app.log_import import load_trace
-from service.app.log_trace import LogTrace, control_period_s, plant_from_summary
+from service.analysis.analyze import METRIC_KEYS, json_safe, log_metrics
+from service.analysis.log_import import load_trace
+from service.analysis.trace import LogTrace, control_period_s, plant_from_summary
 from service.core import controllers
 from service.core.controllers.base import NominalModel, SlipReference, WheelInput
 from service.core.modes import Mode
