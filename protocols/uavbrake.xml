@@ -51,6 +51,15 @@
         <description>Apply the demand once the protections allow.</description>
       </entry>
     </enum>
+    <enum name="COMP_METADATA_TYPE">
+      <description>Types of component metadata (as in MAVLink's development.xml, https://mavlink.io/en/messages/development.html#COMP_METADATA_TYPE; pymavlink 2.4.50's common.xml lacks it).</description>
+      <entry value="0" name="COMP_METADATA_TYPE_GENERAL">
+        <description>General information about the component; names the other metadata files. Served over MAVLink FTP.</description>
+      </entry>
+      <entry value="1" name="COMP_METADATA_TYPE_PARAMETER">
+        <description>Parameter metadata.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="42650" name="BRAKE_STATUS">
@@ -76,6 +85,12 @@
       <field type="uint32_t" name="time_boot_ms" units="ms">Sender's time since boot.</field>
       <field type="float" name="demand">Brake demand, 0 none .. 1 maximum.</field>
       <field type="uint8_t" name="arm" enum="UAVBRAKE_ARM">Arm or disarm the brake controller.</field>
+    </message>
+    <message id="397" name="COMPONENT_METADATA">
+      <description>The MAVLink FTP URI and CRC32 of the component's general metadata file; requested with MAV_CMD_REQUEST_MESSAGE (param1 397). The definition of MAVLink's development.xml (https://mavlink.io/en/messages/development.html#COMPONENT_METADATA), which pymavlink 2.4.50's common.xml lacks; the same fields give the same CRC_EXTRA (182).</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since system boot).</field>
+      <field type="uint32_t" name="file_crc">CRC32 of the general metadata file.</field>
+      <field type="char[100]" name="uri">MAVLink FTP URI for the general metadata file (COMP_METADATA_TYPE_GENERAL). The string needs to be zero terminated.</field>
     </message>
   </messages>
 </mavlink>

@@ -96,6 +96,11 @@ class MavlinkConfig:
     """Acceleration older than this is stale [s]; it is then taken as 0."""
     max_brake_command_age_s: float
     """No BRAKE_COMMAND for this long: the demand is taken as 0 and the brakes release [s]."""
+    param_file: str = ""
+    """File that keeps the parameters set over MAVLink across restarts (``service/daemon/
+    param_store.py``), an absolute path beside ``signing_timestamp_file``; empty: a set lasts
+    until the service stops, and a parameter that needs a restart cannot be set. Optional: a
+    file without it stores nothing."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -257,6 +262,15 @@ def load_service_config(path: str | Path | None = None,
         sensors=_section(SensorsConfig, data, "sensors", p) if "sensors" in data
         else SensorsConfig(),
     )
+    check_service_config(cfg)
+    return cfg
+
+
+def check_service_config(cfg: ServiceConfig) -> None:
+    """The checks across keys and tables that the types cannot make; ConfigError names the
+    file and the key. Also for a config changed by stored parameters
+    (``service.daemon.param_table``)."""
+    p = cfg.path
     if not 50.0 <= cfg.loop.rate_hz <= 2000.0:
         raise ConfigError(f"{p} [loop] rate_hz = {cfg.loop.rate_hz:g}: must lie in 50..2000")
     if cfg.loop.step_on not in STEP_ON:
@@ -284,7 +298,6 @@ def load_service_config(path: str | Path | None = None,
     if cfg.sensors.request_retry_s <= 0.0:
         raise ConfigError(f"{p} [sensors] request_retry_s must be > 0")
     cfg.slip_reference()  # parse now: a bad value is a config error at start
-    return cfg
 
 
 def staleness_limits(cfg: ServiceConfig) -> StalenessLimits:

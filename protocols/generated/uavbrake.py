@@ -412,6 +412,16 @@ enums["UAVBRAKE_ARM"][1] = EnumEntry("UAVBRAKE_ARM_ARM", """Apply the demand onc
 UAVBRAKE_ARM_ENUM_END = 2
 enums["UAVBRAKE_ARM"][2] = EnumEntry("UAVBRAKE_ARM_ENUM_END", """""")
 
+# COMP_METADATA_TYPE
+enums["COMP_METADATA_TYPE"] = Enum()
+enums["COMP_METADATA_TYPE"].bitmask = False
+COMP_METADATA_TYPE_GENERAL = 0
+enums["COMP_METADATA_TYPE"][0] = EnumEntry("COMP_METADATA_TYPE_GENERAL", """General information about the component; names the other metadata files. Served over MAVLink FTP.""")
+COMP_METADATA_TYPE_PARAMETER = 1
+enums["COMP_METADATA_TYPE"][1] = EnumEntry("COMP_METADATA_TYPE_PARAMETER", """Parameter metadata.""")
+COMP_METADATA_TYPE_ENUM_END = 2
+enums["COMP_METADATA_TYPE"][2] = EnumEntry("COMP_METADATA_TYPE_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6372,6 +6382,7 @@ MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_BRAKE_STATUS = 42650
 MAVLINK_MSG_ID_BRAKE_COMMAND = 42651
+MAVLINK_MSG_ID_COMPONENT_METADATA = 397
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6676,6 +6687,52 @@ class MAVLink_brake_command_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_brake_command_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_component_metadata_message(MAVLink_message):
+    """
+    The MAVLink FTP URI and CRC32 of the component's general metadata
+    file; requested with MAV_CMD_REQUEST_MESSAGE (param1 397). The
+    definition of MAVLink's development.xml (https://mavlink.io/en/mes
+    sages/development.html#COMPONENT_METADATA), which pymavlink
+    2.4.50's common.xml lacks; the same fields give the same CRC_EXTRA
+    (182).
+    """
+
+    id = MAVLINK_MSG_ID_COMPONENT_METADATA
+    msgname = "COMPONENT_METADATA"
+    fieldnames = ["time_boot_ms", "file_crc", "uri"]
+    ordered_fieldnames = ["time_boot_ms", "file_crc", "uri"]
+    fieldtypes = ["uint32_t", "uint32_t", "char"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms"}
+    native_format = bytearray(b"<IIc")
+    orders = [0, 1, 2]
+    lengths = [1, 1, 1]
+    array_lengths = [0, 0, 100]
+    crc_extra = 182
+    unpacker = struct.Struct("<II100s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_boot_ms: int, file_crc: int, uri: bytes):
+        MAVLink_message.__init__(self, MAVLink_component_metadata_message.id, MAVLink_component_metadata_message.msgname)
+        self._fieldnames = MAVLink_component_metadata_message.fieldnames
+        self._instance_field = MAVLink_component_metadata_message.instance_field
+        self._instance_offset = MAVLink_component_metadata_message.instance_offset
+        self.time_boot_ms = time_boot_ms
+        self.file_crc = file_crc
+        self._uri_raw = uri
+        self.uri = uri.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.file_crc, self._uri_raw), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_component_metadata_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16753,6 +16810,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_BRAKE_STATUS: MAVLink_brake_status_message,
     MAVLINK_MSG_ID_BRAKE_COMMAND: MAVLink_brake_command_message,
+    MAVLINK_MSG_ID_COMPONENT_METADATA: MAVLink_component_metadata_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17430,6 +17488,38 @@ class MAVLink(object):
 
         """
         self.send(self.brake_command_encode(target_system, target_component, time_boot_ms, demand, arm), force_mavlink1=force_mavlink1)
+
+    def component_metadata_encode(self, time_boot_ms: int, file_crc: int, uri: bytes) -> MAVLink_component_metadata_message:
+        """
+        The MAVLink FTP URI and CRC32 of the component's general metadata
+        file; requested with MAV_CMD_REQUEST_MESSAGE (param1 397). The
+        definition of MAVLink's development.xml (https://mavlink.io/en
+        /messages/development.html#COMPONENT_METADATA), which
+        pymavlink 2.4.50's common.xml lacks; the same fields give the
+        same CRC_EXTRA (182).
+
+        time_boot_ms              : Timestamp (time since system boot). [ms] (type:uint32_t)
+        file_crc                  : CRC32 of the general metadata file. (type:uint32_t)
+        uri                       : MAVLink FTP URI for the general metadata file (COMP_METADATA_TYPE_GENERAL). The string needs to be zero terminated. (type:char)
+
+        """
+        return MAVLink_component_metadata_message(time_boot_ms, file_crc, uri)
+
+    def component_metadata_send(self, time_boot_ms: int, file_crc: int, uri: bytes, force_mavlink1: bool = False) -> None:
+        """
+        The MAVLink FTP URI and CRC32 of the component's general metadata
+        file; requested with MAV_CMD_REQUEST_MESSAGE (param1 397). The
+        definition of MAVLink's development.xml (https://mavlink.io/en
+        /messages/development.html#COMPONENT_METADATA), which
+        pymavlink 2.4.50's common.xml lacks; the same fields give the
+        same CRC_EXTRA (182).
+
+        time_boot_ms              : Timestamp (time since system boot). [ms] (type:uint32_t)
+        file_crc                  : CRC32 of the general metadata file. (type:uint32_t)
+        uri                       : MAVLink FTP URI for the general metadata file (COMP_METADATA_TYPE_GENERAL). The string needs to be zero terminated. (type:char)
+
+        """
+        self.send(self.component_metadata_encode(time_boot_ms, file_crc, uri), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

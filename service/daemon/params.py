@@ -1,137 +1,178 @@
-"""The controller gains as MAVLink parameters: the table, and the parameter protocol
-(PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET) answered on the receive threads. An accepted
-set is queued; the control loop applies it between two loops (``ParamServer.updates``)."""
+"""The service as a MAVLink component that a ground station presents well, answered on the
+receive threads:
+
+- the parameter protocol (PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET) over the table of
+  ``service.daemon.param_table``; a previous name (``legacy_name``) still works, answered with
+  the new one;
+- MAVLink FTP (``FtpServer``) for ``@PARAM/param.pck`` and the component metadata files
+  (``ComponentFiles``);
+- MAV_CMD_REQUEST_MESSAGE for COMPONENT_METADATA.
+
+An accepted set is stored (``ParamStore``, when ``[mavlink] param_file`` names one) before it
+is answered. What the control thread must do or say comes out of ``updates()`` between two
+loops: new gains, and the notes (a set, a refusal and its bound, a previous name used, a store
+that failed), which it says as STATUSTEXT and logs.
+"""
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import queue
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from protocols.errors import ConfigError
 from protocols.generated import uavbrake as dialect
+from service.daemon.component_metadata import ComponentFiles
 from service.daemon.counters import Counters
+from service.daemon.ftp_server import FtpServer
+from service.daemon.param_store import ParamStore, ParamStoreError
+from service.daemon.param_table import ParamTable
 from service.runtime.transports import MavlinkLink
-
-PARAM_ID_CHARS = 16
-"""A MAVLink parameter id is at most this long [characters]."""
-
-
-class ParamTable:
-    """The controller gains as MAVLink parameters (<= 16 characters, upper case).
-
-    A set is accepted when finite and within a factor of 10 of the configured value, with the
-    same sign (zero stays zero): wide enough to tune, too narrow to type a decimal point wrong.
-    """
-
-    def __init__(self, gains: Any, construction_only: frozenset[str] = frozenset()) -> None:
-        self.gains = gains
-        """The current gains (the controller's frozen ``Gains`` dataclass)."""
-        self.configured = dataclasses.asdict(gains)
-        self.by_param: dict[str, str] = {}
-        """Gain name by parameter id."""
-        for name, value in self.configured.items():
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or \
-                    name in construction_only:
-                continue
-            pid = name.upper()[:PARAM_ID_CHARS]
-            if pid in self.by_param:
-                raise ConfigError(f"gains {self.by_param[pid]} and {name} share the MAVLink "
-                                  f"parameter name {pid}")
-            self.by_param[pid] = name
-        self.ids = sorted(self.by_param)
-        """Parameter ids in index order."""
-
-    def value(self, pid: str) -> float:
-        return float(getattr(self.gains, self.by_param[pid]))
-
-    def check(self, pid: str, value: float) -> bool:
-        """Whether ``value`` may be set: see the class docstring."""
-        if pid not in self.by_param or not math.isfinite(value):
-            return False
-        ref = float(self.configured[self.by_param[pid]])
-        if ref == 0.0:
-            return value == 0.0
-        ratio = value / ref
-        return 0.1 <= ratio <= 10.0
-
-    def set(self, pid: str, value: float) -> Any:
-        """Set a checked ``value``; returns the new gains."""
-        field = self.by_param[pid]
-        kind = type(self.configured[field])
-        self.gains = dataclasses.replace(self.gains, **{field: kind(value)})
-        return self.gains
 
 
 @dataclass(frozen=True, slots=True)
-class GainUpdate:
-    """An accepted PARAM_SET, for the control loop."""
+class ParamUpdate:
+    """For the control thread: a note to say and, for a live gain's set, the new gains."""
 
-    param_id: str
-    value: float
-    gains: Any
-    """The whole new gains."""
+    severity: int
+    """MAV_SEVERITY of the note."""
+    text: str
+    gains: Any = None
+    """The whole new gains (None: nothing to apply)."""
 
 
 def _param_id(raw: str | bytes) -> str:
-    return (raw if isinstance(raw, str) else raw.decode()).rstrip("\0")
+    return (raw if isinstance(raw, str) else raw.decode(errors="replace")).rstrip("\0")
 
 
 class ParamServer:
-    """Answers the parameter protocol for ``table`` as (``system_id``, ``component_id``). A
-    PARAM_SET is answered on every link with the value now in force (the new one, or the
-    unchanged one after a refusal, counted in ``counters.param_rejects``)."""
+    """Answers for ``table`` as (``system_id``, ``component_id``). A PARAM_SET is answered on
+    every link with the value now in force (the new one, or the unchanged one after a refusal,
+    counted in ``counters.param_rejects``). ``store``: where accepted sets are kept (None: not
+    kept, and a parameter that needs a restart cannot be set). ``time_boot_ms()``: for
+    COMPONENT_METADATA."""
 
     def __init__(self, table: ParamTable, system_id: int, component_id: int,
-                 links: Sequence[MavlinkLink], counters: Counters) -> None:
+                 links: Sequence[MavlinkLink], counters: Counters,
+                 store: ParamStore | None = None,
+                 time_boot_ms: Callable[[], int] = lambda: 0) -> None:
         self.table = table
         self.system_id = system_id
         self.component_id = component_id
         self.links = links
         self.counters = counters
-        self._updates: queue.SimpleQueue[GainUpdate] = queue.SimpleQueue()
+        self.store = store
+        self.time_boot_ms = time_boot_ms
+        self.files = ComponentFiles(table)
+        self.ftp = FtpServer(self.files.read, self.files.listing)
+        self._updates: queue.SimpleQueue[ParamUpdate] = queue.SimpleQueue()
+        self._set_lock = threading.Lock()
+        """Two links' receive threads may set at once: one set (check, store, apply) at a
+        time."""
 
-    def handle(self, link: MavlinkLink, msg: Any) -> None:
-        """A PARAM_* message received on ``link`` (a receive thread)."""
-        if getattr(msg, "target_system", 0) not in (0, self.system_id) or \
-                getattr(msg, "target_component", 0) not in (0, self.component_id):
-            return
+    def handle(self, link: MavlinkLink, msg: Any) -> bool:
+        """A message received on ``link`` (a receive thread): True if it was for this server
+        (a PARAM_* request, FILE_TRANSFER_PROTOCOL, or a request for COMPONENT_METADATA)."""
         kind = msg.get_type()
+        if kind == "COMMAND_LONG":
+            if msg.command != dialect.MAV_CMD_REQUEST_MESSAGE or \
+                    round(msg.param1) != dialect.MAVLINK_MSG_ID_COMPONENT_METADATA:
+                return False
+            if self._for_us(msg):
+                self._component_metadata(link, msg)
+            return True
+        if not kind.startswith("PARAM_") and kind != "FILE_TRANSFER_PROTOCOL":
+            return False
+        if kind == "FILE_TRANSFER_PROTOCOL":
+            if msg.target_system == self.system_id and \
+                    msg.target_component == self.component_id:
+                for payload in self.ftp.handle(bytes(msg.payload)):
+                    link.send(dialect.MAVLink_file_transfer_protocol_message(
+                        0, msg.get_srcSystem(), msg.get_srcComponent(), payload))
+            return True
+        if not self._for_us(msg):
+            return True
         ids = self.table.ids
         if kind == "PARAM_REQUEST_LIST":
-            for i, pid in enumerate(ids):
-                link.send(self._param_value(pid, i))
+            for i, name in enumerate(ids):
+                link.send(self._param_value(name, i))
         elif kind == "PARAM_REQUEST_READ":
-            pid = _param_id(msg.param_id)
             if 0 <= msg.param_index < len(ids):
-                pid = ids[msg.param_index]
-            if pid in ids:
-                link.send(self._param_value(pid, ids.index(pid)))
+                name: str | None = ids[msg.param_index]
+            else:
+                name = self._resolve(_param_id(msg.param_id))
+            if name is not None:
+                link.send(self._param_value(name, ids.index(name)))
         elif kind == "PARAM_SET":
             self._set(_param_id(msg.param_id), float(msg.param_value))
+        return True
+
+    def _for_us(self, msg: Any) -> bool:
+        return getattr(msg, "target_system", 0) in (0, self.system_id) and \
+            getattr(msg, "target_component", 0) in (0, self.component_id)
+
+    def _resolve(self, pid: str) -> str | None:
+        """The parameter ``pid`` names; a previous name is noted with its replacement."""
+        name = self.table.resolve(pid)
+        if name is not None and name != pid:
+            self._note(dialect.MAV_SEVERITY_NOTICE, f"param {pid} is now {name}")
+        return name
 
     def _set(self, pid: str, value: float) -> None:
-        ids = self.table.ids
-        if pid not in ids:
+        name = self._resolve(pid)
+        if name is None:
             return
-        if self.table.check(pid, value):
-            self._updates.put(GainUpdate(pid, value, self.table.set(pid, value)))
-        else:
-            self.counters.param_rejects += 1
-        reply = self._param_value(pid, ids.index(pid))
+        with self._set_lock:
+            why = self.table.refusal(name, value)
+            restart = self.table.params[name].definition.restart
+            if why is None and restart and self.store is None:
+                why = f"{name} = {value:g} refused: no param_file"
+            if why is None:
+                why = self._accept(name, value, restart)
+            if why is not None:
+                self.counters.param_rejects += 1
+                self._note(dialect.MAV_SEVERITY_WARNING, why)
+            reply = self._param_value(name, self.table.ids.index(name))
         for out in self.links:
             out.send(reply)
 
-    def _param_value(self, pid: str, index: int) -> Any:
+    def _accept(self, name: str, value: float, restart: bool) -> str | None:
+        """Store, then apply ``name = value``; the refusal if a restart parameter cannot be
+        stored (it would never take effect)."""
+        stored_error = None
+        if self.store is not None:
+            try:
+                self.store.save(self.table.controller, name, value,
+                                bool(self.table.params[name].definition.setting))
+            except ParamStoreError as e:
+                if restart:
+                    return f"{name} = {value:g} refused: not stored ({e})"
+                stored_error = str(e)
+        gains = self.table.set(name, value)
+        shown = self.table.value(name)
+        text = f"param {name} = {shown:g}" + (" at next start" if restart else "")
+        self._note(dialect.MAV_SEVERITY_NOTICE, text, gains)
+        if stored_error is not None:
+            self._note(dialect.MAV_SEVERITY_WARNING, f"param {name} not stored: {stored_error}")
+        return None
+
+    def _note(self, severity: int, text: str, gains: Any = None) -> None:
+        self._updates.put(ParamUpdate(severity, text, gains))
+
+    def _param_value(self, name: str, index: int) -> Any:
         return dialect.MAVLink_param_value_message(
-            pid.encode(), self.table.value(pid), dialect.MAV_PARAM_TYPE_REAL32,
+            name.encode(), self.table.value(name), dialect.MAV_PARAM_TYPE_REAL32,
             len(self.table.ids), index)
 
-    def updates(self) -> list[GainUpdate]:
-        """The sets accepted since the last call, oldest first (the control thread)."""
+    def _component_metadata(self, link: MavlinkLink, msg: Any) -> None:
+        link.send(dialect.MAVLink_command_ack_message(
+            msg.command, dialect.MAV_RESULT_ACCEPTED, 0, 0, msg.get_srcSystem(),
+            msg.get_srcComponent()))
+        link.send(self.files.component_metadata(self.time_boot_ms()))
+
+    def updates(self) -> list[ParamUpdate]:
+        """What was noted since the last call, oldest first (the control thread)."""
         out = []
         while True:
             try:

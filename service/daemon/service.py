@@ -8,7 +8,8 @@ Two parts, along the line a separate real-time process would follow:
   "ema_status"``, the control thread reads them itself: ``StatusSync``), checks the inputs
   (``InputCheck``), runs ``BrakePipeline.step`` and sends the commands;
 - the I/O around it: ``mavlink-rx`` (one thread per link) parses MAVLink into ``Inputs``
-  (``MavlinkInputs``) and answers the parameter protocol (``ParamServer``); on the control
+  (``MavlinkInputs``) and answers the parameter protocol, MAVLink FTP and the component
+  metadata request (``ParamServer``); on the control
   thread, after the commands are out, the fault and mode reports (``FaultReporter``,
   ``ModeReporter``; events, STATUSTEXT and ``logging`` through ``Events``), BRAKE_STATUS,
   HEARTBEAT, the signing reservation and the log (``RunLog``).
@@ -52,7 +53,9 @@ from service.daemon.faults import (
     mavlink_rejects,
 )
 from service.daemon.inputs import Inputs, MavlinkInputs
-from service.daemon.params import ParamServer, ParamTable
+from service.daemon.param_store import ParamStore
+from service.daemon.param_table import ParamTable
+from service.daemon.params import ParamServer
 from service.daemon.run_log import RunLog
 from service.daemon.signing import SigningTimestamps, signing_config
 from service.daemon.status_sync import StatusSync, Trigger
@@ -86,19 +89,26 @@ class Service:
                  log_dir: Path, clock_s: Callable[[], float] = time.monotonic,
                  notifier: SdNotify | None = None,
                  status: StatusListener | None = None, kernel_timestamps: bool = False) -> None:
-        self.cfg = cfg
         self.links = links
         self.bus = bus
         self.clock_s = clock_s
         self.notifier = notifier or SdNotify("")
+        cls = controllers.controller_class(cfg.controller.name)
+        self.params = ParamTable(cfg.controller.name, cls,
+                                 controllers.load_gains(cfg.controller.name, None,
+                                                        cfg.gains_path()), cfg)
+        """The parameters; with ``[mavlink] param_file``, the stored values are in force."""
+        store = ParamStore(Path(cfg.mavlink.param_file)) if cfg.mavlink.param_file else None
+        self._stored_line = ""
+        """For the start-up line: how many stored values were applied, and from where."""
+        stored_notes = self._apply_stored_params(store)
+        cfg = self.params.config
+        self.cfg = cfg
+        """The config in force: the file's, with the stored parameters applied."""
         n = cfg.model.braked_wheels
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.counters = Counters()
         self.inputs = Inputs(n)
-        cls = controllers.controller_class(cfg.controller.name)
-        self.params = ParamTable(controllers.load_gains(cfg.controller.name, None,
-                                                        cfg.gains_path()),
-                                 getattr(cls, "CONSTRUCTION_GAINS", frozenset()))
         ref = cfg.slip_reference()
         self.pipeline = BrakePipeline(cfg.model, cfg.pipeline,
                                       lambda: cls(cfg.model, ref, self.params.gains), n)
@@ -113,7 +123,8 @@ class Service:
         self.mavlink_inputs = MavlinkInputs(self.inputs, n, cfg.model.wheel_radius_m,
                                             cfg.mavlink.system_id, cfg.mavlink.component_id)
         self.param_server = ParamServer(self.params, cfg.mavlink.system_id,
-                                        cfg.mavlink.component_id, links, self.counters)
+                                        cfg.mavlink.component_id, links, self.counters, store,
+                                        lambda: round(self.run_time_s() * 1e3))
         # The log's writer process runs SCHED_FIFO 1 beside a real-time loop: above any
         # normal-priority load, below every real-time thread (it shares no interpreter lock).
         self.run_log = RunLog(log_dir, cfg.log, self._run_info,
@@ -133,6 +144,8 @@ class Service:
             self.counters.status_timeouts = 0
         self.signing = SigningTimestamps.start(cfg.mavlink.signing_timestamp_file, links,
                                                self.events)
+        for severity, text in stored_notes:
+            self.events.defer(severity, text, "param")
         self._stop = threading.Event()
         """Set by ``stop()``: the control loop ends (and releases the brakes)."""
         self._io_stop = threading.Event()
@@ -141,6 +154,20 @@ class Service:
         already seen it went missing from the log: in 2 of 3 SIGTERM stops under traffic.)"""
         self._threads: list[threading.Thread] = []
         self.started_s = clock_s()
+
+    def _apply_stored_params(self, store: ParamStore | None) -> list[tuple[int, str]]:
+        """Put the stored parameter values in force (``ParamTable.apply_stored``); returns
+        what to say once the log is open: each value skipped, and how many were applied."""
+        if store is None:
+            return []
+        values, warnings = store.load(self.params.controller)
+        applied, skipped = self.params.apply_stored(values)
+        self._stored_line = f"; {applied} stored param value{'s' * (applied != 1)} applied " \
+                            f"from {store.path}"
+        notes = [(dialect.MAV_SEVERITY_WARNING, w) for w in warnings + skipped]
+        notes.append((dialect.MAV_SEVERITY_INFO,
+                      f"{applied} stored param value{'s' * (applied != 1)} applied"))
+        return notes
 
     @property
     def log(self) -> LogProcess | None:
@@ -205,9 +232,7 @@ class Service:
         input. Raises ProtocolError (only) for an implausible one."""
         if link is self.links[0]:
             self.streams.heard(msg, now_s)
-        if msg.get_type().startswith("PARAM_"):
-            self.param_server.handle(link, msg)
-        else:
+        if not self.param_server.handle(link, msg):
             self.mavlink_inputs.take(msg, now_s)
 
     # --- the control loop ------------------------------------------------------------------
@@ -295,15 +320,16 @@ class Service:
         cfg = self.cfg
         self.events.say(dialect.MAV_SEVERITY_INFO,
                         f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up, "
-                        f"{'on the schedule' if self.status_sync is None else 'on EMA status'}")
+                        f"{'on the schedule' if self.status_sync is None else 'on EMA status'}"
+                        f"{self._stored_line}")
         self.events.say_deferred()
         self.notifier.notify("READY=1\nSTATUS=control loop running")
 
     def _apply_gain_updates(self) -> None:
         for update in self.param_server.updates():
-            self.control.set_gains(update.gains)
-            self.events.say(dialect.MAV_SEVERITY_NOTICE,
-                            f"param {update.param_id} = {update.value:g}", "param")
+            if update.gains is not None:
+                self.control.set_gains(update.gains)
+            self.events.say(update.severity, update.text, "param")
 
     def _report(self, step: ControlStep, now_s: float) -> int:
         """Mode changes and faults said; returns the fault bits to report (the inputs', the

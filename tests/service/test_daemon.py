@@ -64,7 +64,7 @@ def test_ground_station_lists_sets_and_reads_back_a_parameter(
             seen[m.param_id] = m.param_value
             assert m.param_count == len(ids)
     assert set(seen) == set(ids)
-    pid = ids[0]
+    pid = "BRK_K1"
     new = seen[pid] * 1.5
     gcs.mav.param_set_send(cfg.mavlink.system_id, cfg.mavlink.component_id, pid.encode(), new,
                            mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
@@ -74,11 +74,14 @@ def test_ground_station_lists_sets_and_reads_back_a_parameter(
                                     pid.encode(), -1)
     assert _recv(gcs, "PARAM_VALUE", condition=lambda m: m.param_id == pid
                  ).param_value == pytest.approx(new, rel=1e-6)
-    # Out of range: answered with the unchanged value.
+    # Out of range: answered with the unchanged value, and a STATUSTEXT says why.
     gcs.mav.param_set_send(cfg.mavlink.system_id, cfg.mavlink.component_id, pid.encode(),
                            new * 1000, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
     assert _recv(gcs, "PARAM_VALUE", condition=lambda m: m.param_id == pid
                  ).param_value == pytest.approx(new, rel=1e-6)
+    refusal = _recv(gcs, "STATUSTEXT", condition=lambda m: m.text.startswith(pid))
+    assert refusal.text == f"{pid} = {new * 1000:g} refused: max 1000"
+    assert refusal.severity == mavutil.mavlink.MAV_SEVERITY_WARNING
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline and not any(f"param {pid}" in ln
                                                   for ln in running_service.lines):
@@ -88,8 +91,8 @@ def test_ground_station_lists_sets_and_reads_back_a_parameter(
     msgs, _ = read_log(running_service.service.log_paths[0])
     events = [m.data["text"] for m in msgs[TOPIC_EVENT]]
     assert any(t.startswith(f"param {pid} = ") for t in events)
-    field = running_service.service.params.by_param[pid]
-    assert getattr(running_service.service.pipeline.controllers[0].gains, field) == \
+    assert any(t.startswith(f"{pid} = ") and "refused" in t for t in events)
+    assert running_service.service.pipeline.controllers[0].gains.k1_per_s == \
         pytest.approx(new, rel=1e-6)
     assert running_service.service.counters.param_rejects == 1
 
