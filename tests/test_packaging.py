@@ -81,7 +81,7 @@ def test_every_declared_dependency_is_pinned_in_the_lock_file_within_its_range()
     pins: dict[str, str] = {}
     for line in (ROOT / "requirements.lock").read_text().splitlines():
         if line and not line.startswith("#"):
-            name, _, version = line.partition("==")
+            name, _, version = line.split("#")[0].strip().partition("==")
             pins[canonicalize_name(name)] = version
     for requirement in declared:
         version = pins.get(canonicalize_name(requirement.name))

@@ -159,7 +159,59 @@ def _cmd_service(args: argparse.Namespace) -> int:
     if args.controller:
         settings.append(f'controller.name="{args.controller}"')
     cfg = load_service_config(args.config, settings)
+    if args.reset_params:
+        return _reset_params(cfg.mavlink.param_file)
     return run_service(cfg, Path(args.log_dir or cfg.log.directory))
+
+
+def _reset_params(param_file: str) -> int:
+    from pathlib import Path
+
+    from service.daemon.param_store import reset
+
+    if not param_file:
+        raise ConfigError("--reset-params: [mavlink] param_file is empty: no parameters are "
+                          "stored")
+    removed = reset(Path(param_file))
+    print(f"uavbrake service: {'removed' if removed else 'no'} stored parameters "
+          f"({param_file}); the next start uses the config and gains files")
+    return 0
+
+
+def _cmd_params(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from service.config import load_service_config
+    from service.core import controllers
+    from service.daemon.param_store import ParamStore
+    from service.daemon.param_table import ParamTable, markdown
+
+    if args.markdown:
+        print(markdown(), end="")
+        return 0
+    settings = list(args.set)
+    if args.controller:
+        settings.append(f'controller.name="{args.controller}"')
+    cfg = load_service_config(args.config, settings)
+    name = cfg.controller.name
+    table = ParamTable(name, controllers.controller_class(name),
+                       controllers.load_gains(name, None, cfg.gains_path()), cfg)
+    stored = ""
+    if cfg.mavlink.param_file:
+        values, warnings = ParamStore(Path(cfg.mavlink.param_file)).load(name)
+        applied, skipped = table.apply_stored(values)
+        for warning in warnings + skipped:
+            print(f"warning: {warning}", file=sys.stderr)
+        stored = f"; {applied} stored in {cfg.mavlink.param_file}"
+    print(f"{len(table.ids)} parameters of controller {name!r} and the service ({cfg.path}"
+          f"{stored}); * = differs from the configured value, R = takes effect at a restart")
+    for pname, param in table.params.items():
+        value = table.value(pname)
+        d = param.definition
+        print(f"{pname:<16} {value:>12.6g}{'*' if value != param.default else ' '} "
+              f"{'R' if d.restart else ' '} {d.unit or '-':<8} "
+              f"[{param.min:g} .. {param.max:g}]  {d.description}")
+    return 0
 
 
 def _cmd_emulator(args: argparse.Namespace) -> int:
@@ -390,7 +442,36 @@ def build_parser() -> argparse.ArgumentParser:
     svc.add_argument("--rate-hz", type=float, help="override [loop] rate_hz")
     svc.add_argument("--controller", choices=controllers.names(),
                      help="override [controller] name")
+    svc.add_argument("--reset-params", action="store_true",
+                     help="remove the parameters stored in [mavlink] param_file (those set "
+                          "over MAVLink) and exit: the next start uses the config and gains "
+                          "files alone")
     svc.set_defaults(func=_cmd_service)
+
+    par = sub.add_parser(
+        "params", help="list the MAVLink parameters and the values the service would use",
+        description="The parameters a ground station sees (configs/parameters.toml): for the "
+                    "config's controller and the service, each with the value the next start "
+                    "uses (the config and gains files, then what is stored in [mavlink] "
+                    "param_file), its unit, its range and its description.",
+        epilog="examples:\n"
+               "  uavbrake params --config /etc/uavbrake/service.toml   what the aircraft "
+               "would use\n"
+               "  uavbrake params --controller pid\n"
+               "  uavbrake params --markdown      the list in docs/service.md, every "
+               "controller's\n"
+               "A ground station sets them over MAVLink (PARAM_SET); `uavbrake service "
+               "--reset-params`\nremoves the stored ones.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    par.add_argument("--config", help="service TOML (default: $UAVBRAKE_CONFIG, then "
+                                      "configs/service.toml)")
+    par.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override one config value, as for `uavbrake service` (repeatable)")
+    par.add_argument("--controller", choices=controllers.names(),
+                     help="override [controller] name")
+    par.add_argument("--markdown", action="store_true",
+                     help="print the whole table as the Markdown of docs/service.md instead")
+    par.set_defaults(func=_cmd_params)
 
     emu = sub.add_parser(
         "emulator", help="run the plant emulator node on real buses",

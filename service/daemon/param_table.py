@@ -308,3 +308,30 @@ def _setting(d: ParamDef, cfg: ServiceConfig) -> tuple[str, str]:
         raise ConfigError(f"parameter table: {d.name}: setting {d.setting!r} is not a numeric "
                           f"key of the service config")
     return section, key
+
+
+def _range_text(d: ParamDef) -> str:
+    top = f"{d.max:g}" + (" or the configured value, if lower" if d.max_configured else "")
+    return f"{d.min:g} .. {top}"
+
+
+def markdown(defs: Iterable[ParamDef] | None = None) -> str:
+    """The parameter list of docs/service.md: one table per group, the groups in the order of
+    the definitions file, each by name."""
+    ordered = list(defs if defs is not None else load_definitions())
+    out = []
+    for group in dict.fromkeys(d.group for d in _file_order(ordered)):
+        out += [f"**{group}**", "", "| Name | Sets | Unit | Range | Restart | Description |",
+                "|---|---|---|---|---|---|"]
+        for d in sorted((d for d in ordered if d.group == group), key=lambda d: d.name):
+            sets = f"gain `{d.gain}`" if d.gain else f"`[{d.setting.replace('.', '] ', 1)}`"
+            out.append(f"| `{d.name}` | {sets} | {d.unit or '-'} | {_range_text(d)} | "
+                       f"{'yes' if d.restart else 'no'} | {d.description} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def _file_order(defs: list[ParamDef]) -> list[ParamDef]:
+    """``defs`` in the order of the definitions file (``load_definitions`` sorts by name)."""
+    order = {name: i for i, name in enumerate(read_toml(PARAMETERS_FILE, "parameter table"))}
+    return sorted(defs, key=lambda d: order.get(d.name, len(order)))
