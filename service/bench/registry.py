@@ -21,6 +21,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "model-error": ("service.bench.surfaces", "model_error"),
     "sensor-rates": ("service.bench.sensor_rates", "run"),
     "campaign": ("service.bench.campaign", "run"),
+    "ground-station": ("service.bench.ground_station", "run"),
 }
 
 

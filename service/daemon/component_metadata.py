@@ -39,7 +39,7 @@ def firmware_version() -> str:
         number = version("uavbrake")
     except PackageNotFoundError:
         return "0.0.0"
-    parts = (number.split("+")[0].split(".") + ["0", "0"])[:3]
+    parts = [*number.split("+")[0].split("."), "0", "0"][:3]
     return ".".join(p if p.isdigit() else "0" for p in parts)
 
 

@@ -96,7 +96,8 @@ class FtpServer:
         if session is None:
             return [_nak(req, FtpError.INVALID_SESSION)]
         size = min(req.size or ftp.MAX_DATA_BYTES, ftp.MAX_DATA_BYTES)
-        data, offset, out = session.data, req.offset, []
+        data, offset = session.data, req.offset
+        out: list[bytes] = []
         ended = False
         while offset < len(data):
             chunk = data[offset:offset + size]

@@ -98,12 +98,10 @@ class ParamServer:
             for i, name in enumerate(ids):
                 link.send(self._param_value(name, i))
         elif kind == "PARAM_REQUEST_READ":
-            if 0 <= msg.param_index < len(ids):
-                name: str | None = ids[msg.param_index]
-            else:
-                name = self._resolve(_param_id(msg.param_id))
-            if name is not None:
-                link.send(self._param_value(name, ids.index(name)))
+            found = ids[msg.param_index] if 0 <= msg.param_index < len(ids) \
+                else self._resolve(_param_id(msg.param_id))
+            if found is not None:
+                link.send(self._param_value(found, ids.index(found)))
         elif kind == "PARAM_SET":
             self._set(_param_id(msg.param_id), float(msg.param_value))
         return True

@@ -140,3 +140,15 @@ def test_the_surfaces_bench_draws_other_runways_on_request(
         assert summary["landings"] == QUICK_COUNT
         assert summary["efficiency_min"] <= summary["efficiency_p5"] \
             <= summary["efficiency_median"] <= 1.0
+
+
+@pytest.mark.slow
+def test_the_ground_station_bench_times_mavproxys_fetch_and_set(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("MAVProxy.mavproxy", reason="MAVProxy is not installed "
+                        "(requirements.lock)")
+    assert main(["bench", "--quick", "--json", "--only", "ground-station"]) == 0
+    out = json.loads(capsys.readouterr().out)["ground-station"]
+    assert out["parameters"] > 0 and out["runs"] == 5
+    for figure in ("fetch", "set"):
+        assert 0 < out[figure]["min_s"] <= out[figure]["median_s"] <= out[figure]["max_s"]

@@ -44,6 +44,16 @@ def test_dialect_ids_are_free_in_every_shipped_dialect() -> None:
     assert not ours & set(all_dialects.mavlink_map)
 
 
+def test_component_metadata_is_mavlinks_definition() -> None:
+    """COMPONENT_METADATA (397) is in MAVLink's development.xml, not in pymavlink 2.4.50's
+    dialects: ours must hash like the upstream one, whose CRC_EXTRA is 182 (the generated C
+    header, mavlink_msg_component_metadata.h), or no ground station would accept it."""
+    msg = dialect.MAVLink_component_metadata_message(1, 2, b"mftp://general.json")
+    assert (msg.id, msg.crc_extra) == (397, 182)
+    assert 397 not in all_dialects.mavlink_map
+    assert _trip(msg).uri == "mftp://general.json"
+
+
 @given(st.integers(0, 2**64 - 1),
        st.lists(st.floats(-1e9, 1e9), min_size=1, max_size=16))
 def test_wheel_distance_round_trip(time_usec: int, distances: list[float]) -> None:

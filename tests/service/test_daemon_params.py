@@ -107,7 +107,7 @@ def test_a_broken_table_names_the_parameter() -> None:
     live_k1 = ParamDef("BRK_EST_TC", "s", 0.002, 10.0, "x", "g", restart=False,
                        gain="filter_time_constant_s")
     defs = [live_k1 if d.name == "BRK_EST_TC" else d for d in load_definitions()]
-    with pytest.raises(ConfigError, match="BRK_EST_TC .* must have restart = true"):
+    with pytest.raises(ConfigError, match=r"BRK_EST_TC .* must have restart = true"):
         _table_with(defs)
 
 
