@@ -23,7 +23,8 @@ class Counters:
     mavlink_implausible: int = 0
     """MAVLink messages that parsed but failed the codec's range checks."""
     param_rejects: int = 0
-    """PARAM_SETs refused: not finite, or outside the range ``ParamTable.check`` allows."""
+    """PARAM_SETs refused (``ParamTable.refusal``: not finite, out of range, refused by the
+    config's checks; or a restart parameter that cannot be stored)."""
     can_error_frames: int = 0
     """SocketCAN error frames received (bus errors, controller state changes, bus-off)."""
     can_send_errors: int = 0

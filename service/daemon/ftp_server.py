@@ -18,6 +18,11 @@ from protocols import mavlink_ftp as ftp
 from protocols.errors import ProtocolError
 from protocols.mavlink_ftp import FtpError, FtpPayload, Opcode
 
+BURST_PACKETS = 16
+"""At most this many packets answer one BurstReadFile (about 4 kB): on a serial link the
+writes of one burst then fit the port's buffer, so the link's lock, which the control thread
+takes for its own sends, is never held for long. The client asks for the rest from the offset
+the burst ended at."""
 MAX_SESSIONS = 4
 """Open files at once; another OpenFileRO gets NAK NoSessionsAvailable. A client that
 vanishes without TerminateSession leaves its session open until a ResetSessions or another
@@ -89,9 +94,9 @@ class FtpServer:
         return _ack(req, session.data[req.offset:req.offset + size], offset=req.offset)
 
     def _burst(self, req: FtpPayload) -> list[bytes]:
-        """The file from the request's offset to its end, in chunks of the request's size:
-        the last chunk has burst_complete set, and a short last chunk is the end of the file;
-        where the last chunk is full (or nothing is left), a NAK EndOfFile ends the burst."""
+        """The file from the request's offset, in chunks of the request's size, at most
+        ``BURST_PACKETS`` of them: the last chunk has burst_complete set, and a short last chunk
+        is the end of the file; where nothing is left, a NAK EndOfFile ends the burst."""
         session = self._sessions.get(req.session)
         if session is None:
             return [_nak(req, FtpError.INVALID_SESSION)]
@@ -99,14 +104,16 @@ class FtpServer:
         data, offset = session.data, req.offset
         out: list[bytes] = []
         ended = False
-        while offset < len(data):
+        while offset < len(data) and len(out) < BURST_PACKETS:
             chunk = data[offset:offset + size]
             ended = len(chunk) < size
             out.append(_ack(req, chunk, offset=offset, seq_step=len(out) + 1, burst=ended))
             offset += len(chunk)
-        if not ended:
-            out.append(_nak(req, FtpError.EOF, offset=offset, seq_step=len(out) + 1,
-                            burst=True))
+        if not out:
+            return [_nak(req, FtpError.EOF, offset=offset, burst=True)]
+        if not ended:  # a full last chunk: the burst ends here, the client asks for more
+            out[-1] = _ack(req, data[offset - size:offset], offset=offset - size,
+                           seq_step=len(out), burst=True)
         return out
 
     def _list(self, req: FtpPayload) -> bytes:

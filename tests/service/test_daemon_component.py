@@ -19,7 +19,7 @@ from service.config import load_service_config
 from service.core import controllers
 from service.daemon.component_metadata import ComponentFiles
 from service.daemon.counters import Counters
-from service.daemon.ftp_server import MAX_SESSIONS, FtpServer
+from service.daemon.ftp_server import BURST_PACKETS, MAX_SESSIONS, FtpServer
 from service.daemon.param_table import ParamTable, markdown
 from service.daemon.params import ParamServer
 from tests.service.support import FakeLink
@@ -47,25 +47,35 @@ def _files(content: bytes) -> FtpServer:
                      lambda: [("f.bin", len(content))])
 
 
-@pytest.mark.parametrize("length", [0, 1, 238, 239, 240, 478, 1000])
+@pytest.mark.parametrize("length", [0, 1, 238, 239, 240, 478, 1000, 239 * BURST_PACKETS,
+                                    239 * BURST_PACKETS + 5, 25_000])
 def test_a_burst_read_returns_the_file_and_ends_as_mavlink_ftp_says(length: int) -> None:
-    content = bytes(range(256)) * 4
-    content = content[:length]
+    """As MAVProxy reads: burst after burst from where the last one ended, until a short
+    chunk or EndOfFile."""
+    content = (bytes(range(256)) * 100)[:length]
     server = _files(content)
     (ack,) = _replies(server, _request(Opcode.OPEN_FILE_RO, data=b"f.bin"))
     assert (ack.opcode, ack.req_opcode, ack.seq, ack.session) == (Opcode.ACK,
                                                                    Opcode.OPEN_FILE_RO, 8, 3)
     assert struct.unpack("<I", ack.data) == (length,)
-    burst = _replies(server, _request(Opcode.BURST_READ_FILE, seq=8, size=239))
-    assert [r.seq for r in burst] == list(range(9, 9 + len(burst)))
-    data = b"".join(r.data for r in burst if r.opcode == Opcode.ACK)
+    data, offset, seq, last = b"", 0, 8, None
+    while True:
+        burst = _replies(server, _request(Opcode.BURST_READ_FILE, seq=seq, offset=offset,
+                                          size=239))
+        assert 1 <= len(burst) <= BURST_PACKETS
+        assert [r.seq for r in burst] == list(range(seq + 1, seq + 1 + len(burst)))
+        acks = [r for r in burst if r.opcode == Opcode.ACK]
+        assert [r.offset for r in acks] == list(range(offset, offset + 239 * len(acks), 239))
+        assert burst[-1].burst_complete and all(not r.burst_complete for r in burst[:-1])
+        data += b"".join(r.data for r in burst if r.opcode == Opcode.ACK)
+        last = burst[-1]
+        if last.opcode == Opcode.NAK or len(last.data) < 239:
+            break
+        offset, seq = last.offset + len(last.data), last.seq
     assert data == content
-    assert [r.offset for r in burst if r.opcode == Opcode.ACK] == list(range(0, length, 239))
-    last = burst[-1]
-    assert last.burst_complete and all(not r.burst_complete for r in burst[:-1])
     if length % 239:  # a short last chunk is the end of the file
         assert last.opcode == Opcode.ACK and len(last.data) < 239
-    else:  # a full one is followed by EndOfFile
+    else:  # after a full one, the next burst is EndOfFile
         assert last.opcode == Opcode.NAK and last.data == bytes([FtpError.EOF])
     (term,) = _replies(server, _request(Opcode.TERMINATE_SESSION))
     assert term.opcode == Opcode.ACK

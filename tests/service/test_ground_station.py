@@ -1,14 +1,17 @@
 """A real ground station against `uavbrake service` (``service.harness.ground_station``):
-MAVProxy fetches the parameters (by MAVLink FTP), shows them, sets one and reads it back, sees a
+MAVProxy fetches the parameters (by MAVLink FTP), shows them, downloads the parameter metadata
+and finds it valid, sets one and reads it back, sees a
 refusal explained, finds the values again after a restart and after a SIGKILL, and saves and
 loads a `.parm` file, one with the names before the parameter table too."""
 
 from __future__ import annotations
 
+import json
 import re
 import signal
 from pathlib import Path
 
+import jsonschema
 import pytest
 
 pytest.importorskip("MAVProxy.mavproxy", reason="MAVProxy is not installed: it is pinned in "
@@ -17,6 +20,7 @@ from service.harness.ground_station import MavProxy, ServiceProcess, parameter_c
 from service.harness.in_process import free_udp_port
 
 pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_mavproxy_fetches_sets_and_keeps_parameters_across_restarts(tmp_path: Path) -> None:
@@ -34,6 +38,14 @@ def test_mavproxy_fetches_sets_and_keeps_parameters_across_restarts(tmp_path: Pa
         while len(names) < count:
             names.add(gcs.expect(r"^(BRK_\w+)\s+-?[0-9.e+-]+$").group(1))
             gcs.seen.clear()
+        # The metadata a ground station shows, over the wire: valid, and the same parameters.
+        served = tmp_path / "parameters.json"
+        gcs.command(f"ftp get parameters.json {served}")
+        gcs.expect(rf"Wrote \d+ bytes to {re.escape(str(served))}")
+        metadata = json.loads(served.read_text())
+        jsonschema.validate(metadata, json.loads(
+            (ROOT / "protocols" / "parameter_metadata_schema.json").read_text()))
+        assert {p["name"] for p in metadata["parameters"]} == names
         # 2. A set, read back.
         gcs.command("param set BRK_K1 45")
         gcs.expect(r"AP: param BRK_K1 = 45$")

@@ -228,7 +228,8 @@ class AdaptiveOptimalController:
         "search_step_fraction", "search_time_constant_s", "sweep_time_constant_s",
         "sweep_drop_fraction", "sweep_min_elasticity"})
     """Gains built into the estimator bank and the critic at construction: a live change
-    (a MAVLink PARAM_SET) would not reach them, so they are not offered as parameters."""
+    would not reach them, so their MAVLink parameters take effect at the next start
+    (``restart = true`` in configs/parameters.toml, which the parameter table checks)."""
 
     @staticmethod
     def _make_critic(model: NominalModel, gains: LoopGains,
