@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import re
 import signal
+import time
 from pathlib import Path
 
 import jsonschema
@@ -41,7 +42,10 @@ def test_mavproxy_fetches_sets_and_keeps_parameters_across_restarts(tmp_path: Pa
         # The metadata a ground station shows, over the wire: valid, and the same parameters.
         served = tmp_path / "parameters.json"
         gcs.command(f"ftp get parameters.json {served}")
-        gcs.expect(rf"Wrote \d+ bytes to {re.escape(str(served))}")
+        size = int(gcs.expect(rf"Wrote (\d+) bytes to {re.escape(str(served))}").group(1))
+        deadline = time.monotonic() + 10.0  # MAVProxy says so before it closes the file
+        while served.stat().st_size < size and time.monotonic() < deadline:
+            time.sleep(0.05)
         metadata = json.loads(served.read_text())
         jsonschema.validate(metadata, json.loads(
             (ROOT / "protocols" / "parameter_metadata_schema.json").read_text()))
