@@ -16,10 +16,11 @@ starting. ``uavbrake service --reset-params`` removes the file.
 from __future__ import annotations
 
 import json
-import os
 import threading
 from pathlib import Path
 from typing import Any
+
+from service.runtime.atomic_file import write_atomically
 
 FORMAT = "uavbrake-params"
 VERSION = 1
@@ -80,27 +81,17 @@ class ParamStore:
         return {**service, **mine}, warnings
 
     def save(self, controller: str, name: str, value: float, service_setting: bool) -> None:
-        """Store ``name = value`` and write the file atomically (a temporary file, fsync,
-        rename, fsync of the directory: a power cut leaves the old file or the new one).
+        """Store ``name = value`` and write the file atomically (``write_atomically``: a power
+        cut leaves the old file or the new one).
         ParamStoreError if it cannot be written; the value is then stored in memory only."""
         with self._lock:
             if service_setting:
                 self._data["service"][name] = value
             else:
                 self._data["controllers"].setdefault(controller, {})[name] = value
-            text = json.dumps(self._data, indent=1, sort_keys=True) + "\n"
-            tmp = self.path.with_name(self.path.name + ".tmp")
             try:
-                with tmp.open("w", encoding="utf-8") as f:
-                    f.write(text)
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, self.path)
-                fd = os.open(self.path.parent, os.O_RDONLY)
-                try:
-                    os.fsync(fd)
-                finally:
-                    os.close(fd)
+                write_atomically(self.path, json.dumps(self._data, indent=1, sort_keys=True)
+                                 + "\n")
             except OSError as e:
                 raise ParamStoreError(f"parameter file {self.path}: cannot write: "
                                       f"{e.strerror}") from None

@@ -28,9 +28,10 @@ moves ours up again, which its next message does.
 
 from __future__ import annotations
 
-import os
 import threading
 from pathlib import Path
+
+from service.runtime.atomic_file import write_atomically
 
 RESERVE_TICKS = 200_000
 """How far ahead of the next timestamp the file runs [10 us ticks]: 2 s. The service signs a
@@ -93,18 +94,8 @@ class SigningTimestampStore:
         if not 0 <= value <= MAX_TIMESTAMP:
             raise SigningStoreError(f"signing timestamp file {self.path}: {value} does not fit "
                                     f"the 48-bit timestamp")
-        tmp = self.path.with_name(self.path.name + ".tmp")
         try:
-            with tmp.open("w", encoding="ascii") as f:
-                f.write(f"{value}\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-            fd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
+            write_atomically(self.path, f"{value}\n")
         except OSError as e:
             raise SigningStoreError(f"signing timestamp file {self.path}: cannot write: "
                                     f"{e.strerror}") from None
