@@ -77,6 +77,8 @@ def test_waits_on_one_leg_are_filtered_out_and_the_drift_is_measured(seed: int) 
         assert error_s <= est.bound_at(t)
         if k >= 300:
             errors_s.append(error_s)
+    est = sync.estimate
+    assert est is not None
     assert max(errors_s) < 1.5e-3
     assert sorted(errors_s)[len(errors_s) // 2] < 0.5e-3
     assert est.drift == pytest.approx(ap.drift, abs=est.drift_bound)
