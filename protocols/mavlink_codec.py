@@ -214,6 +214,28 @@ class BrakeStatus:
     faults: BrakeFault
     wheels: tuple[WheelTelemetry, ...]
     """Up to 4."""
+    clock_offset_us: int = 0
+    """The autopilot's clock minus the sender's monotonic clock [us] (TIMESYNC; extension
+    field: 0 from a sender without it)."""
+    timesync_rtt_us: int = 0
+    """The round trip the offset comes from [us]; 0: not synchronised."""
+    sample_age_max_s: float = math.nan
+    """Largest measured age of the timestamped samples the loop read [s]; NaN: none (a
+    sender without the extension fields sends 0)."""
+
+
+@dataclass(frozen=True, slots=True)
+class TimeSync:
+    """TIMESYNC: a request (``tc1`` 0) or an answer (``tc1`` the answerer's clock)."""
+
+    tc1_ns: int
+    """The answerer's timestamp [ns]; 0 in a request."""
+    ts1_ns: int
+    """The requester's timestamp [ns], mirrored unchanged in the answer."""
+
+    @property
+    def is_request(self) -> bool:
+        return self.tc1_ns == 0
 
 
 def _finite(name: str, value: float) -> float:
@@ -308,7 +330,18 @@ def build_brake_status(status: BrakeStatus) -> MAVLinkMessage:
         _pad([w.current_a for w in wheels]), _pad([w.clamp_force_n for w in wheels]),
         _pad([w.peak_friction for w in wheels]), _pad([w.optimal_slip for w in wheels]),
         int(status.faults), int(status.mode), [int(m) for m in _pad([w.mode for w in wheels])],
-        [int(f) for f in _pad([w.ema_faults for w in wheels])], len(wheels))
+        [int(f) for f in _pad([w.ema_faults for w in wheels])], len(wheels),
+        status.clock_offset_us, status.timesync_rtt_us, status.sample_age_max_s)
+
+
+def build_timesync(tc1_ns: int, ts1_ns: int) -> MAVLinkMessage:
+    """TIMESYNC: a request (``tc1_ns`` 0, ``ts1_ns`` the requester's clock) or the answer to
+    one (``tc1_ns`` the answerer's clock, ``ts1_ns`` the request's); ProtocolError outside
+    int64."""
+    for name, value in (("tc1", tc1_ns), ("ts1", ts1_ns)):
+        if not -2 ** 63 <= value < 2 ** 63:
+            raise ProtocolError(f"TIMESYNC {name} {value} ns outside int64")
+    return _BUILD.timesync_encode(tc1_ns, ts1_ns)
 
 
 def build_set_message_interval(target_system: int, target_component: int, message_id: int,
@@ -447,7 +480,9 @@ def parse_brake_status(msg: dialect.MAVLink_brake_status_message) -> BrakeStatus
             ema_faults=msg.wheel_faults[i]) for i in range(msg.wheel_count))
         return BrakeStatus(time_usec=msg.time_usec, reference_speed_mps=msg.reference_speed,
                            mode=BrakeMode(msg.mode), faults=BrakeFault(msg.faults),
-                           wheels=wheels)
+                           wheels=wheels, clock_offset_us=msg.clock_offset,
+                           timesync_rtt_us=msg.timesync_rtt,
+                           sample_age_max_s=msg.sample_age_max)
     except ValueError as error:
         raise ProtocolError(f"BRAKE_STATUS: {error}") from error
 
@@ -469,6 +504,14 @@ def parse_command_long(msg: dialect.MAVLink_command_long_message
                                   int(interval), msg.confirmation)
 
 
+def parse_timesync(msg: dialect.MAVLink_timesync_message) -> TimeSync:
+    """TIMESYNC -> TimeSync; ProtocolError on a negative timestamp (both clocks count up from
+    an epoch or a boot)."""
+    if msg.tc1 < 0 or msg.ts1 < 0:
+        raise ProtocolError(f"TIMESYNC tc1 {msg.tc1} / ts1 {msg.ts1} ns negative")
+    return TimeSync(msg.tc1, msg.ts1)
+
+
 def parse_command_ack(msg: dialect.MAVLink_command_ack_message) -> CommandAck:
     """COMMAND_ACK -> CommandAck (the result as CommandResult when the dialect knows it)."""
     try:
@@ -480,7 +523,7 @@ def parse_command_ack(msg: dialect.MAVLink_command_ack_message) -> CommandAck:
 
 
 ParsedMessage = (WheelDistance | GroundSpeed | BodyAccel | LandedStateReport | BrakeCommand
-                 | BrakeStatus | MessageIntervalRequest | CommandAck)
+                 | BrakeStatus | MessageIntervalRequest | CommandAck | TimeSync)
 
 # Keyed by get_type(), the name the dialect gives each message class, so every parser gets the
 # class it is annotated for: the one relation a dict's value type cannot state, hence Any.
@@ -495,6 +538,7 @@ _PARSERS: dict[str, Callable[[Any], ParsedMessage | None]] = {
     "BRAKE_STATUS": parse_brake_status,
     "COMMAND_LONG": parse_command_long,
     "COMMAND_ACK": parse_command_ack,
+    "TIMESYNC": parse_timesync,
 }
 CONSUMED_MESSAGES = frozenset(_PARSERS)
 

@@ -77,6 +77,10 @@
       <field type="uint8_t[4]" name="wheel_mode" enum="UAVBRAKE_MODE">Mode per wheel.</field>
       <field type="uint8_t[4]" name="wheel_faults">EMA fault bits per wheel (EMA_HEARTBEAT FaultWord, low byte).</field>
       <field type="uint8_t" name="wheel_count">Number of valid wheel entries, 0..4.</field>
+      <extensions/>
+      <field type="int64_t" name="clock_offset" units="us">The autopilot's clock minus the brake controller's monotonic clock, measured by TIMESYNC; 0 while timesync_rtt is 0.</field>
+      <field type="uint32_t" name="timesync_rtt" units="us">Round trip of the TIMESYNC exchange the offset comes from; 0: no answer yet, and the sample ages are the configured worst case.</field>
+      <field type="float" name="sample_age_max" units="s">Largest age, since its measurement on the autopilot, of the timestamped samples (WHEEL_DISTANCE, GLOBAL_POSITION_INT, the IMU) the last loop read; NaN: none read yet.</field>
     </message>
     <message id="42651" name="BRAKE_COMMAND">
       <description>Brake demand from the autopilot or the pilot, streamed at 10 Hz or more; the brake controller releases when it stops arriving.</description>

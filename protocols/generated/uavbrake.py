@@ -6603,22 +6603,22 @@ class MAVLink_brake_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_BRAKE_STATUS
     msgname = "BRAKE_STATUS"
-    fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count"]
-    ordered_fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count"]
-    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max"]
+    ordered_fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "int64_t", "uint32_t", "float"]
     fielddisplays_by_name: Dict[str, str] = {"faults": "bitmask"}
     fieldenums_by_name: Dict[str, str] = {"faults": "UAVBRAKE_FAULT", "mode": "UAVBRAKE_MODE", "wheel_mode": "UAVBRAKE_MODE"}
-    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "reference_speed": "m/s", "current": "A", "clamp_force": "N"}
-    native_format = bytearray(b"<QfffffffIBBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
-    lengths = [1, 1, 4, 4, 4, 4, 4, 4, 1, 1, 4, 4, 1]
-    array_lengths = [0, 0, 4, 4, 4, 4, 4, 4, 0, 0, 4, 4, 0]
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "reference_speed": "m/s", "current": "A", "clamp_force": "N", "clock_offset": "us", "timesync_rtt": "us", "sample_age_max": "s"}
+    native_format = bytearray(b"<QfffffffIBBBBqIf")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
+    lengths = [1, 1, 4, 4, 4, 4, 4, 4, 1, 1, 4, 4, 1, 1, 1, 1]
+    array_lengths = [0, 0, 4, 4, 4, 4, 4, 4, 0, 0, 4, 4, 0, 0, 0, 0]
     crc_extra = 162
-    unpacker = struct.Struct("<Qf4f4f4f4f4f4fIB4B4BB")
+    unpacker = struct.Struct("<Qf4f4f4f4f4f4fIB4B4BBqIf")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int):
+    def __init__(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0):
         MAVLink_message.__init__(self, MAVLink_brake_status_message.id, MAVLink_brake_status_message.msgname)
         self._fieldnames = MAVLink_brake_status_message.fieldnames
         self._instance_field = MAVLink_brake_status_message.instance_field
@@ -6636,9 +6636,12 @@ class MAVLink_brake_status_message(MAVLink_message):
         self.wheel_mode = wheel_mode
         self.wheel_faults = wheel_faults
         self.wheel_count = wheel_count
+        self.clock_offset = clock_offset
+        self.timesync_rtt = timesync_rtt
+        self.sample_age_max = sample_age_max
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.reference_speed, self.slip[0], self.slip[1], self.slip[2], self.slip[3], self.slip_reference[0], self.slip_reference[1], self.slip_reference[2], self.slip_reference[3], self.current[0], self.current[1], self.current[2], self.current[3], self.clamp_force[0], self.clamp_force[1], self.clamp_force[2], self.clamp_force[3], self.peak_friction[0], self.peak_friction[1], self.peak_friction[2], self.peak_friction[3], self.optimal_slip[0], self.optimal_slip[1], self.optimal_slip[2], self.optimal_slip[3], self.faults, self.mode, self.wheel_mode[0], self.wheel_mode[1], self.wheel_mode[2], self.wheel_mode[3], self.wheel_faults[0], self.wheel_faults[1], self.wheel_faults[2], self.wheel_faults[3], self.wheel_count), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.reference_speed, self.slip[0], self.slip[1], self.slip[2], self.slip[3], self.slip_reference[0], self.slip_reference[1], self.slip_reference[2], self.slip_reference[3], self.current[0], self.current[1], self.current[2], self.current[3], self.clamp_force[0], self.clamp_force[1], self.clamp_force[2], self.clamp_force[3], self.peak_friction[0], self.peak_friction[1], self.peak_friction[2], self.peak_friction[3], self.optimal_slip[0], self.optimal_slip[1], self.optimal_slip[2], self.optimal_slip[3], self.faults, self.mode, self.wheel_mode[0], self.wheel_mode[1], self.wheel_mode[2], self.wheel_mode[3], self.wheel_faults[0], self.wheel_faults[1], self.wheel_faults[2], self.wheel_faults[3], self.wheel_count, self.clock_offset, self.timesync_rtt, self.sample_age_max), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17417,7 +17420,7 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def brake_status_encode(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int) -> MAVLink_brake_status_message:
+    def brake_status_encode(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0) -> MAVLink_brake_status_message:
         """
         Brake controller telemetry to the ground station, per braked wheel (up
         to 4; entries beyond wheel_count are 0).
@@ -17435,11 +17438,14 @@ class MAVLink(object):
         wheel_mode                : Mode per wheel. (type:uint8_t, values:UAVBRAKE_MODE)
         wheel_faults              : EMA fault bits per wheel (EMA_HEARTBEAT FaultWord, low byte). (type:uint8_t)
         wheel_count               : Number of valid wheel entries, 0..4. (type:uint8_t)
+        clock_offset              : The autopilot's clock minus the brake controller's monotonic clock, measured by TIMESYNC; 0 while timesync_rtt is 0. [us] (type:int64_t)
+        timesync_rtt              : Round trip of the TIMESYNC exchange the offset comes from; 0: no answer yet, and the sample ages are the configured worst case. [us] (type:uint32_t)
+        sample_age_max            : Largest age, since its measurement on the autopilot, of the timestamped samples (WHEEL_DISTANCE, GLOBAL_POSITION_INT, the IMU) the last loop read; NaN: none read yet. [s] (type:float)
 
         """
-        return MAVLink_brake_status_message(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count)
+        return MAVLink_brake_status_message(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max)
 
-    def brake_status_send(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, force_mavlink1: bool = False) -> None:
+    def brake_status_send(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, force_mavlink1: bool = False) -> None:
         """
         Brake controller telemetry to the ground station, per braked wheel (up
         to 4; entries beyond wheel_count are 0).
@@ -17457,9 +17463,12 @@ class MAVLink(object):
         wheel_mode                : Mode per wheel. (type:uint8_t, values:UAVBRAKE_MODE)
         wheel_faults              : EMA fault bits per wheel (EMA_HEARTBEAT FaultWord, low byte). (type:uint8_t)
         wheel_count               : Number of valid wheel entries, 0..4. (type:uint8_t)
+        clock_offset              : The autopilot's clock minus the brake controller's monotonic clock, measured by TIMESYNC; 0 while timesync_rtt is 0. [us] (type:int64_t)
+        timesync_rtt              : Round trip of the TIMESYNC exchange the offset comes from; 0: no answer yet, and the sample ages are the configured worst case. [us] (type:uint32_t)
+        sample_age_max            : Largest age, since its measurement on the autopilot, of the timestamped samples (WHEEL_DISTANCE, GLOBAL_POSITION_INT, the IMU) the last loop read; NaN: none read yet. [s] (type:float)
 
         """
-        self.send(self.brake_status_encode(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count), force_mavlink1=force_mavlink1)
+        self.send(self.brake_status_encode(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max), force_mavlink1=force_mavlink1)
 
     def brake_command_encode(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int) -> MAVLink_brake_command_message:
         """

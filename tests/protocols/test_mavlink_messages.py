@@ -115,9 +115,28 @@ wheel_telemetry = st.builds(mc.WheelTelemetry, f32s, f32s, f32s, f32s, f32s, f32
 
 @given(st.builds(mc.BrakeStatus, st.integers(0, 2**64 - 1), f32s, st.sampled_from(mc.BrakeMode),
                  st.integers(0, 511).map(mc.BrakeFault),
-                 st.lists(wheel_telemetry, max_size=4).map(tuple)))
+                 st.lists(wheel_telemetry, max_size=4).map(tuple),
+                 st.integers(-2**63, 2**63 - 1), st.integers(0, 2**32 - 1), f32s))
 def test_brake_status_round_trip(status: mc.BrakeStatus) -> None:
     assert mc.parse_message(_trip(mc.build_brake_status(status))) == status
+
+
+def test_brake_status_from_a_sender_without_the_clock_fields() -> None:
+    """The clock fields are MAVLink 2 extensions: a BRAKE_STATUS packed without them (an
+    older uavbrake) parses with 0s, and the message's CRC_EXTRA is the one before them."""
+    old = dialect.MAVLink_brake_status_message(5, 30.0, *[[0.0] * 4] * 6, 0, 2, [2] * 4,
+                                                [0] * 4, 1)
+    assert old.crc_extra == 162
+    got = mc.parse_message(_trip(old))
+    assert isinstance(got, mc.BrakeStatus)
+    assert (got.clock_offset_us, got.timesync_rtt_us, got.sample_age_max_s) == (0, 0, 0.0)
+
+
+@given(st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1))
+def test_timesync_round_trip(tc1: int, ts1: int) -> None:
+    got = mc.parse_message(_trip(mc.build_timesync(tc1, ts1)))
+    assert got == mc.TimeSync(tc1, ts1)
+    assert got.is_request == (tc1 == 0)
 
 
 @given(st.integers(0, 7), st.text(max_size=80))
@@ -144,6 +163,7 @@ def test_parsers_reject_implausible_values() -> None:
         dialect.MAVLink_wheel_distance_message(0, 0, [0.0] * 16),
         dialect.MAVLink_wheel_distance_message(0, 1, [math.nan] + [0.0] * 15),
         dialect.MAVLink_brake_status_message(0, 0, *[[0.0] * 4] * 6, 0, 9, [0] * 4, [0] * 4, 1),
+        dialect.MAVLink_timesync_message(-5, 10),
     ]
     for msg in bad:
         with pytest.raises(ProtocolError):
