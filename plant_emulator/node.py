@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import contextlib
 import math
+import random
 import time
+from collections import deque
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from typing import Any
@@ -134,6 +136,17 @@ class EmulatorNode:
         self.counters = [0] * self.plant.n_wheels
         self.heartbeat_seq = 0
         self.faults = faults if faults is not None else FaultInjector()
+        sp = scenario.plant.sensors
+        self._link_rng = random.Random(seed ^ 0x7153)
+        """The TIMESYNC legs' jitter: a generator of its own, so the sensors draw what they
+        drew before TIMESYNC existed."""
+        self._start_s = 0.0
+        """``clock_s`` when the landing started [s]: the autopilot clock's zero, less its
+        ``autopilot_clock_offset_s``."""
+        self._timesync_out: deque[tuple[float, Any]] = deque()
+        """(due [s, ``clock_s``], answer) of the TIMESYNC answers on their way back."""
+        self.timesync_answers = 0
+        self._clock_rate = 1.0 + sp.autopilot_clock_drift_ppm * 1e-6
 
     # --- bus I/O -------------------------------------------------------------------------
     def _drain_commands(self, now_s: float, earliest_s: float
@@ -235,7 +248,7 @@ class EmulatorNode:
         speed_mps)`` once per plant second; ``on_tick()`` after every tick."""
         s, p = self.settings, self.scenario.plant
         period = 1.0 / s.rate_hz
-        start = self.clock_s()
+        start = self._start_s = self.clock_s()
         tick = late = 0
         trace = _Trace()
         onset_index: int | None = None
@@ -252,7 +265,7 @@ class EmulatorNode:
             due_s = [start + (tick + k) * period for k in range(steps - 1)] + [now]
             self._step_ticks(self._drain_commands(now, due_s[0]), due_s, airborne)
             tick += steps - 1
-            self._answer_requests()
+            self._answer_requests(now)
             self._publish(tick, airborne)
             pl = self.plant
             trace.append(pl)
@@ -273,16 +286,41 @@ class EmulatorNode:
             yield start + tick * period
         return self._result(trace, onset_index, late, tick)
 
-    def _answer_requests(self) -> None:
-        """Every MAV_CMD_SET_MESSAGE_INTERVAL waiting on the link, answered as an autopilot
-        would: the stream at the lower of the scenario's rate and the one asked for (the
-        autopilot's default for interval 0), ACCEPTED; DENIED for a stream it refuses or
-        asked to stop (-1), UNSUPPORTED for a message it does not send."""
+    def autopilot_clock_s(self, t_s: float) -> float:
+        """The autopilot's clock [s] at ``t_s`` on ``clock_s``: ``autopilot_clock_offset_s``
+        at the start, running ``1 + autopilot_clock_drift_ppm`` times as fast."""
+        sp = self.scenario.plant.sensors
+        return sp.autopilot_clock_offset_s + self._clock_rate * (t_s - self._start_s)
+
+    def _answer_requests(self, now_s: float) -> None:
+        """Every request waiting on the link, answered as an autopilot would.
+
+        MAV_CMD_SET_MESSAGE_INTERVAL: the stream at the lower of the scenario's rate and the
+        one asked for (the autopilot's default for interval 0), ACCEPTED; DENIED for a stream
+        it refuses or asked to stop (-1), UNSUPPORTED for a message it does not send.
+
+        TIMESYNC (``tc1`` 0): stamped with the autopilot's clock once it has crossed the link
+        (``link_latency_s`` plus 0..``link_jitter_s``), and the answer sent when it has crossed
+        back; answers due go out first."""
+        sp = self.scenario.plant.sensors
+        while self._timesync_out and self._timesync_out[0][0] <= now_s:
+            self._send_mav(self._timesync_out.popleft()[1])
         with contextlib.suppress(OSError):
             for msg in self.mav.poll(0.0):
                 try:
                     parsed = mc.parse_message(msg)
                 except ProtocolError:
+                    continue
+                if isinstance(parsed, mc.TimeSync):
+                    if parsed.is_request:
+                        there_s = now_s + sp.link_latency_s + sp.link_jitter_s * \
+                            self._link_rng.random()
+                        back_s = there_s + sp.link_latency_s + sp.link_jitter_s * \
+                            self._link_rng.random()
+                        tc1 = max(1, round(self.autopilot_clock_s(there_s) * 1e9))
+                        self._timesync_out.append((back_s, mc.build_timesync(tc1,
+                                                                             parsed.ts1_ns)))
+                        self.timesync_answers += 1
                     continue
                 if not isinstance(parsed, mc.MessageIntervalRequest) or not (
                         parsed.target_system in (0, self.mav.endpoint.source_system)
@@ -313,12 +351,17 @@ class EmulatorNode:
         now_s = tick / s.rate_hz - s.pre_roll_s if airborne else pl.t_s
         frame = faults.sensor_frame(self.sensors.sample(pl, now_s), pl.t_s)
         # The sender clock counts ticks, in the air and on the ground alike, so every timestamp
-        # (wheel distance, IMU, ground-speed measurement time) is on one clock.
-        t_us = round(tick * 1e6 / s.rate_hz)
+        # (wheel distance, IMU, ground-speed measurement time) is on one clock: the autopilot's
+        # (``autopilot_clock_s``, on the tick's schedule).
+        tick_us = round(tick * 1e6 / s.rate_hz)
+        offset_us = self.scenario.plant.sensors.autopilot_clock_offset_s * 1e6
+        rate = self._clock_rate
 
         def sender_us(measured_s: float) -> int:
             """The sender clock [us] of a measurement taken at ``measured_s`` [s]."""
-            return round(t_us + (measured_s - now_s) * 1e6)
+            return round(offset_us + rate * (tick_us + (measured_s - now_s) * 1e6))
+
+        t_us = sender_us(now_s)
 
         for arb, data in faults.error_frames(pl.t_s):
             self._send_can(arb, data, error_frame=True)

@@ -137,6 +137,12 @@ class SensorParams:
         "accel_rate_hz"})
     SOURCES: ClassVar[tuple[str, ...]] = ("mavlink", "can")
     """The values of ``wheel_speed_source``."""
+    ANY_SIGN: ClassVar[frozenset[str]] = frozenset({"autopilot_clock_drift_ppm"})
+    """Numbers that may be negative (checked finite only)."""
+    MAVLINK_LATENCIES: ClassVar[tuple[str, ...]] = ("ground_speed_latency_s",
+                                                    "accel_latency_s")
+    """The latencies of the streams that always cross the MAVLink link (the wheel speed's too,
+    with ``wheel_speed_source = "mavlink"``)."""
 
     encoder_counts_per_rev: int
     """Wheel-speed encoder resolution [counts/rev]."""
@@ -179,6 +185,18 @@ class SensorParams:
     """EMA status latency, measurement to arrival [s]; its rate is the control rate."""
     ema_status_jitter_s: float = 0.0
     """EMA status delivery jitter [s]."""
+    link_latency_s: float = 0.0
+    """One-way latency of the autopilot's MAVLink link [s], the same both ways. Each MAVLink
+    stream's ``*_latency_s`` is the autopilot's processing delay plus this, so it is at least
+    this; MAVLink TIMESYNC crosses it twice (docs/simulator.md "Sensor paths")."""
+    link_jitter_s: float = 0.0
+    """Each TIMESYNC leg a further uniform 0..jitter later [s] (a stream's own
+    ``*_jitter_s`` is its jitter)."""
+    autopilot_clock_offset_s: float = 0.0
+    """The autopilot's clock when the emulator starts [s]: its time since boot."""
+    autopilot_clock_drift_ppm: float = 0.0
+    """How much faster the autopilot's clock runs than the companion computer's [ppm]; may
+    be negative."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -112,8 +112,14 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
     ``cls.POSITIVE`` names it and <= 1 if ``cls.FRACTIONS`` does (a negative mass or a NaN
     inertia raised a traceback, a negative GNSS rate hung the simulator)."""
     positive, fractions = getattr(cls, "POSITIVE", ()), getattr(cls, "FRACTIONS", ())
-    return build(cls, values, where, {name: bound_of(name, positive, fractions)
-                                      for name in (*positive, *fractions)})
+    bounds: dict[str, Bound | None] = {name: bound_of(name, positive, fractions)
+                                       for name in (*positive, *fractions)}
+    for name in getattr(cls, "ANY_SIGN", ()):
+        if name in values and not math.isfinite(
+                float(typed_value(float, values[name], f"{where}: {name} = ", None))):
+            raise ConfigError(f"{where}: {name} = {values[name]!r} must be finite")
+        bounds[name] = None
+    return build(cls, values, where, bounds)
 
 
 def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
@@ -245,6 +251,13 @@ def _sensors(values: dict[str, Any], where: str) -> SensorParams:
     if params.wheel_speed_source not in SensorParams.SOURCES:
         raise ConfigError(f"{where}: wheel_speed_source = {params.wheel_speed_source!r} must "
                           f"be one of {', '.join(repr(s) for s in SensorParams.SOURCES)}")
+    latencies = SensorParams.MAVLINK_LATENCIES + (
+        ("wheel_speed_latency_s",) if params.wheel_speed_source == "mavlink" else ())
+    short = [k for k in latencies if getattr(params, k) < params.link_latency_s]
+    if short:
+        raise ConfigError(f"{where}: {', '.join(short)} below link_latency_s = "
+                          f"{params.link_latency_s:g}: a MAVLink stream's latency is the "
+                          f"autopilot's processing delay plus the link's, so at least the link's")
     given = [k for k in WHEEL_SPEED_MAVLINK_KEYS if k in values]
     if params.wheel_speed_source == "can" and given:
         raise ConfigError(f"{where}: {', '.join(given)} with wheel_speed_source = \"can\": "

@@ -10,6 +10,7 @@ topic                   schema file                 content
 /uavbrake/can_raw       can_raw_schema.json         every CAN frame sent or received
 /uavbrake/mavlink_raw   mavlink_raw_schema.json     every MAVLink frame sent or received
 /uavbrake/run           run_schema.json             once at the start: what produced the log
+/uavbrake/clock         clock_schema.json           1 Hz: the autopilot's clock (TIMESYNC)
 ======================  ==========================  =====================================
 
 ``LogWriter``: the ``write_*`` methods only put a tuple on a bounded queue (never waiting;
@@ -50,12 +51,14 @@ TOPIC_EVENT = "/uavbrake/event"
 TOPIC_CAN_RAW = "/uavbrake/can_raw"
 TOPIC_MAVLINK_RAW = "/uavbrake/mavlink_raw"
 TOPIC_RUN = "/uavbrake/run"
+TOPIC_CLOCK = "/uavbrake/clock"
 SCHEMA_FILES = {
     TOPIC_RUN: ("uavbrake.Run", "run_schema.json"),
     TOPIC_LOOP: ("uavbrake.Loop", "log_schema.json"),
     TOPIC_EVENT: ("uavbrake.Event", "event_schema.json"),
     TOPIC_CAN_RAW: ("uavbrake.CanRaw", "can_raw_schema.json"),
     TOPIC_MAVLINK_RAW: ("uavbrake.MavlinkRaw", "mavlink_raw_schema.json"),
+    TOPIC_CLOCK: ("uavbrake.Clock", "clock_schema.json"),
 }
 """topic -> (schema name, file in protocols/)."""
 MCAP_MAGIC = b"\x89MCAP0\r\n"

@@ -149,6 +149,26 @@ class SensorsConfig:
     """A SET_MESSAGE_INTERVAL not acknowledged within this is sent again [s]."""
 
 
+@dataclass(frozen=True, slots=True)
+class TimeSyncConfig:
+    """``[timesync]``: MAVLink TIMESYNC with the autopilot, which puts each timestamped sample
+    on the service's clock (docs/integration.md "Sample ages"). Optional, as is every key: a
+    file without it synchronises at 5 Hz."""
+
+    rate_hz: float = 5.0
+    """TIMESYNC requests sent to the autopilot [Hz], once it is heard; 0: none (every age is
+    then ``unsynced_age_s``)."""
+    unsynced_age_s: float = 0.05
+    """The age taken for every timestamped sample while no TIMESYNC answer has come [s]:
+    the worst case this aircraft's link is known to hold."""
+    stamp_delay_s: float = 0.0
+    """Added to every measured age [s]: the processing delay of an autopilot that stamps a
+    sample when it sends it, not when it measures it, which TIMESYNC cannot see."""
+    answer_timeout_s: float = 5.0
+    """No answer this long after the first request (or after the last answer) is said, once,
+    in a STATUSTEXT [s]."""
+
+
 ACCEL_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU")
 """The values of ``[sensors] accel_message``."""
 
@@ -177,6 +197,8 @@ class ServiceConfig:
     path: Path
     sensors: SensorsConfig = SensorsConfig()
     """``[sensors]`` (optional table)."""
+    timesync: TimeSyncConfig = TimeSyncConfig()
+    """``[timesync]`` (optional table)."""
 
     def slip_reference(self) -> SlipReference:
         return SlipReference.parse(self.controller.slip_reference)
@@ -211,7 +233,8 @@ def override(cfg: ServiceConfig, **sections: dict[str, Any]) -> ServiceConfig:
     return dataclasses.replace(cfg, **changes)
 
 
-SECTIONS = ("loop", "controller", "mavlink", "can", "log", "pipeline", "model", "sensors")
+SECTIONS = ("loop", "controller", "mavlink", "can", "log", "pipeline", "model", "sensors",
+            "timesync")
 """The tables of the service TOML, in file order."""
 
 
@@ -261,6 +284,8 @@ def load_service_config(path: str | Path | None = None,
         path=p,
         sensors=_section(SensorsConfig, data, "sensors", p) if "sensors" in data
         else SensorsConfig(),
+        timesync=_section(TimeSyncConfig, data, "timesync", p) if "timesync" in data
+        else TimeSyncConfig(),
     )
     check_service_config(cfg)
     return cfg
@@ -297,6 +322,11 @@ def check_service_config(cfg: ServiceConfig) -> None:
                           f"be one of {', '.join(repr(m) for m in ACCEL_MESSAGES)}")
     if cfg.sensors.request_retry_s <= 0.0:
         raise ConfigError(f"{p} [sensors] request_retry_s must be > 0")
+    if not 0.0 <= cfg.timesync.rate_hz <= 50.0:
+        raise ConfigError(f"{p} [timesync] rate_hz = {cfg.timesync.rate_hz:g}: must lie in "
+                          f"0..50 (0: no TIMESYNC)")
+    if cfg.timesync.answer_timeout_s <= 0.0:
+        raise ConfigError(f"{p} [timesync] answer_timeout_s must be > 0")
     cfg.slip_reference()  # parse now: a bad value is a config error at start
 
 

@@ -18,7 +18,9 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
                 controller_states: Sequence[Mapping[str, float]], faults: int | None = None,
                 truth: Mapping[str, Any] | None = None,
                 command_us: float | None = None,
-                wheel_speed_sources: Sequence[str | None] | None = None) -> dict[str, Any]:
+                wheel_speed_sources: Sequence[str | None] | None = None,
+                sample_ages_s: tuple[float, float, float] | None = None,
+                clock_synced: bool | None = None) -> dict[str, Any]:
     """One loop record.
 
     ``t_s``: time since the run started [s]; ``index``: loop counter; ``start_ns``: loop start
@@ -35,13 +37,21 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
     ``mavlink``, None: none fresh and valid; omitted when None). ``faults``: the BRAKE_STATUS
     fault bits (the daemon's; omitted when None). ``truth``: the plant's truth (the
     simulator's; omitted when None). ``command_us``: loop start to the last EMA command sent
-    [us] (the daemon's; omitted when None)."""
+    [us] (the daemon's; omitted when None). ``sample_ages_s``: since their measurement, the
+    last WHEEL_DISTANCE, ground-speed and acceleration samples [s], and ``clock_synced``:
+    whether TIMESYNC placed them (the daemon's; omitted when None)."""
     aircraft: dict[str, Any] = {
         "speed_mps": math.nan if reference_speed_mps is None else reference_speed_mps,
         "speed_age_s": speed_age_s, "accel_mps2": accel_mps2, "accel_age_s": accel_age_s,
         "mode": mode}
     if faults is not None:
         aircraft["faults"] = faults
+    if sample_ages_s is not None:
+        wheel_distance_s, ground_speed_s, accel_s = sample_ages_s
+        aircraft["sample_ages_s"] = {"wheel_distance": wheel_distance_s,
+                                     "ground_speed": ground_speed_s, "accel": accel_s}
+    if clock_synced is not None:
+        aircraft["clock_synced"] = clock_synced
     loop: dict[str, Any] = {"index": index, "start_ns": start_ns, "compute_us": compute_us,
                             "lateness_us": lateness_us, "overruns": overruns}
     if command_us is not None:

@@ -16,6 +16,7 @@ from typing import Any, Generic, TypeVar
 
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
+from service.core.clock_sync import ClockEstimate
 
 T = TypeVar("T")
 
@@ -27,11 +28,19 @@ class Stamped(Generic[T]):
     """Local monotonic receive time [s]."""
     seq: int
     """Unique per sample, so the control loop can tell a new one."""
+    measured_s: float = math.nan
+    """Local monotonic time of the measurement [s]: the sender's stamp placed on our clock by
+    TIMESYNC (``Inputs.clock``); NaN without a stamp or before the first answer."""
 
 
 def age_s(sample: Stamped[Any] | None, now_s: float) -> float:
     """Time since ``sample`` was received [s]; inf for none."""
     return now_s - sample.rx_s if sample is not None else math.inf
+
+
+def measured_age_s(sample: Stamped[Any] | None, now_s: float) -> float:
+    """Time since ``sample`` was measured [s]; NaN for none or one not placed on our clock."""
+    return now_s - sample.measured_s if sample is not None else math.nan
 
 
 class Inputs:
@@ -60,15 +69,23 @@ class Inputs:
         self.wheel_distance_rx_s: deque[float] = deque()
         """Receive times [s] of the recent WHEEL_DISTANCE messages (the receive thread appends,
         the control loop trims): the MAVLink wheel speed's rate."""
+        self.clock: ClockEstimate | None = None
+        """The autopilot's clock against ours (``service.daemon.timesync``: the control thread
+        replaces it whole, the receive threads read it once per message); None before the
+        first TIMESYNC answer."""
         self.arm_refused = False
         """Written by the control thread (``SigningMismatchReporter``): True while the
         autopilot link's signing mismatch holds; no wheel arms and every one is in STANDBY."""
         self._seq = itertools.count(1)
 
-    def stamp(self, value: T, rx_s: float) -> Stamped[T]:
+    def stamp(self, value: T, rx_s: float, sender_s: float | None = None) -> Stamped[T]:
         """``value`` received at ``rx_s`` [s], with a new sequence number (``next`` on a count
-        is atomic, so two writer threads never share one)."""
-        return Stamped(value, rx_s, next(self._seq))
+        is atomic, so two writer threads never share one); ``sender_s``: the sender's stamp of
+        its measurement [s, its clock], placed on ours when the clock is known."""
+        clock = self.clock
+        measured = clock.to_local(sender_s, rx_s) if clock is not None and \
+            sender_s is not None else math.nan
+        return Stamped(value, rx_s, next(self._seq), measured)
 
 
 class MavlinkInputs:
@@ -96,16 +113,17 @@ class MavlinkInputs:
             if prev is not None and len(parsed.distances_m) >= self.n_wheels:
                 speeds = mc.wheel_speeds_mps(prev, parsed)
                 r = self.wheel_radius_m
-                inp.wheel_speed = inp.stamp(tuple(v / r for v in speeds[:self.n_wheels]), now_s)
+                inp.wheel_speed = inp.stamp(tuple(v / r for v in speeds[:self.n_wheels]), now_s,
+                                            parsed.time_usec * 1e-6)
         elif isinstance(parsed, mc.GroundSpeed):
             measured_s = (parsed.time_boot_ms * 1e-3 if parsed.time_boot_ms is not None
                           else None)
-            inp.ground_speed = inp.stamp((parsed.speed_mps, measured_s), now_s)
+            inp.ground_speed = inp.stamp((parsed.speed_mps, measured_s), now_s, measured_s)
         elif isinstance(parsed, mc.BodyAccel):
             if self._last_wheel_distance is None:
                 # No WHEEL_DISTANCE (wheel speed from CAN): the IMU's stream ties the clocks.
                 inp.sender_clock = (parsed.time_usec * 1e-6, now_s)
-            inp.accel = inp.stamp(parsed.accel_x_mps2, now_s)
+            inp.accel = inp.stamp(parsed.accel_x_mps2, now_s, parsed.time_usec * 1e-6)
         elif isinstance(parsed, mc.LandedStateReport):
             inp.landed = inp.stamp(parsed.on_ground, now_s)
         elif isinstance(parsed, mc.BrakeCommand) and parsed.is_for(self.system_id,

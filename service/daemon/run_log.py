@@ -62,6 +62,11 @@ class RunLog:
         if self.writer is not None:
             self.writer.write_loop(record)
 
+    def write_clock(self, record: dict[str, Any]) -> None:
+        """Enqueue a clock record (``TimeSyncClient.record``); none before ``open``."""
+        if self.writer is not None:
+            self.writer.write_clock(record)
+
     def write_event(self, t_s: float, severity: int, source: str, text: str) -> None:
         """Enqueue an event at ``t_s`` [s] (MAV_SEVERITY ``severity``); none before ``open``."""
         if self.writer is not None:

@@ -61,6 +61,7 @@ from service.daemon.signing import SigningTimestamps, signing_config
 from service.daemon.status_sync import StatusSync, Trigger
 from service.daemon.streams import StreamMonitor
 from service.daemon.telemetry import brake_status
+from service.daemon.timesync import TimeSyncClient
 from service.daemon.timing import Deadlines, Every, LoopHealth, Watchdog
 from service.daemon.validation import InputCheck
 from service.runtime.log_process import LogProcess
@@ -133,6 +134,8 @@ class Service:
         self.events = Events(links, self.run_log, self.run_time_s, status)
         self.streams = StreamMonitor(cfg.sensors, links[0], self.events.say)
         """The streams asked of the autopilot (SET_MESSAGE_INTERVAL) and the arming floor."""
+        self.timesync = TimeSyncClient(cfg.timesync, links[0], self.inputs, self.events.say)
+        """TIMESYNC with the autopilot: its clock on ours, so each sample has an age."""
         self.fault_report = FaultReporter(self.events.say, self.counters)
         self.mode_report = ModeReporter(n, self.events.say, self.counters)
         self.signing_report = SigningMismatchReporter(links, self.inputs, self.events.say,
@@ -232,6 +235,7 @@ class Service:
         input. Raises ProtocolError (only) for an implausible one."""
         if link is self.links[0]:
             self.streams.heard(msg, now_s)
+            self.timesync.heard(msg, now_s)
         if not self.param_server.handle(link, msg):
             self.mavlink_inputs.take(msg, now_s)
 
@@ -278,14 +282,16 @@ class Service:
                 command_us = (time.perf_counter() - work_start_s) * 1e6
                 faults = self._report(step, start_s)
                 self.streams.service(start_s, step.inputs)
+                self.timesync.service(start_s)
+                sample_ages_s = self.timesync.sample_ages(step.inputs.ages)
                 if status.due(start_s):
-                    self._send_brake_status(step, faults, start_s)
+                    self._send_brake_status(step, faults, start_s, sample_ages_s)
                 if second.due(start_s):
-                    self._once_a_second(health)
+                    self._once_a_second(health, start_s)
                 end_s = clock()
                 compute_us = (time.perf_counter() - work_start_s) * 1e6
                 self._log_loop(step, index, start_s, compute_us, command_us, lateness_s,
-                               faults)
+                               faults, sample_ages_s)
                 due_s = deadlines.advance() if trigger is None \
                     else trigger.time_s + self.period_s
                 missed = end_s > due_s
@@ -345,26 +351,31 @@ class Service:
     def _controller_states(self) -> list[dict[str, float]]:
         return [c.state() for c in self.pipeline.controllers]
 
-    def _send_brake_status(self, step: ControlStep, faults: int, now_s: float) -> None:
-        msg = brake_status(step, self._controller_states(), faults, now_s - self.started_s)
+    def _send_brake_status(self, step: ControlStep, faults: int, now_s: float,
+                           sample_ages_s: tuple[float, float, float]) -> None:
+        msg = brake_status(step, self._controller_states(), faults, now_s - self.started_s,
+                           self.timesync.status_fields(now_s, sample_ages_s))
         for link in self.links:
             link.send(msg)
 
-    def _once_a_second(self, health: LoopHealth) -> None:
-        """HEARTBEAT, log rotation, the signing reservation, and the loop's health."""
+    def _once_a_second(self, health: LoopHealth, now_s: float) -> None:
+        """HEARTBEAT, log rotation, the signing reservation, the loop's health, and the clock
+        record."""
         heartbeat = mc.build_heartbeat()
         for link in self.links:
             link.send(heartbeat)
         self.run_log.rotate_if_full()
         if self.signing is not None:
             self.signing.extend()
+        self.run_log.write_clock(self.timesync.record(now_s - self.started_s, now_s))
         change = health.second()
         if change is not None:
             self.events.say(dialect.MAV_SEVERITY_WARNING if health.overrunning
                             else dialect.MAV_SEVERITY_INFO, change, "loop")
 
     def _log_loop(self, step: ControlStep, index: int, start_s: float, compute_us: float,
-                  command_us: float, lateness_s: float, faults: int) -> None:
+                  command_us: float, lateness_s: float, faults: int,
+                  sample_ages_s: tuple[float, float, float]) -> None:
         checked, ages = step.inputs, step.inputs.ages
         self.run_log.write_loop(loop_record(
             t_s=start_s - self.started_s, index=index, start_ns=time.monotonic_ns(),
@@ -375,7 +386,8 @@ class Service:
             sensors=checked.sensors, wheel_speed_age_s=ages.wheel_speed_by_wheel_s,
             ema_age_s=ages.ema_s, outputs=step.outputs,
             controller_states=self._controller_states(), faults=faults,
-            wheel_speed_sources=checked.wheel_speed_sources))
+            wheel_speed_sources=checked.wheel_speed_sources, sample_ages_s=sample_ages_s,
+            clock_synced=self.inputs.clock is not None))
 
     def _collect_garbage_if_idle(self, index: int, step: ControlStep) -> None:
         """With ``gc_freeze``: a collection every ``IDLE_GC_PERIOD_S``, only while nothing is
@@ -409,6 +421,7 @@ class Service:
                                    dialect.MAV_SEVERITY_INFO)
         record("counters", counters_text(self.counters, self.validator.counts()))
         record("streams", self.streams.summary())
+        record("timesync", self.timesync.summary())
         for link in self.links:
             record(f"mavlink {link.connection}", " ".join(
                 f"{k}={v}" for k, v in dataclasses.asdict(link.endpoint.counters).items()))

@@ -13,9 +13,12 @@ from service.daemon.control import ControlStep
 
 
 def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, float]],
-                 faults: int, t_s: float) -> Any:
+                 faults: int, t_s: float, clock: tuple[int, int, float] = (0, 0, math.nan)
+                 ) -> Any:
     """The BRAKE_STATUS message of a loop at ``t_s`` [s since the start] with the reported
-    ``faults`` bits; ``controller_states``: each wheel's ``WheelController.state()``."""
+    ``faults`` bits; ``controller_states``: each wheel's ``WheelController.state()``;
+    ``clock``: (clock_offset [us], timesync_rtt [us], sample_age_max [s])
+    (``TimeSyncClient.status_fields``)."""
     wheels = []
     for out, ema, state in zip(step.outputs, step.inputs.ema, controller_states, strict=True):
         wheels.append(mc.WheelTelemetry(
@@ -29,5 +32,6 @@ def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, flo
     return mc.build_brake_status(mc.BrakeStatus(
         time_usec=round(t_s * 1e6), reference_speed_mps=v_ref if v_ref is not None
         else math.nan, mode=aircraft_mode(Mode(o.mode) for o in step.outputs).to_mav(),
-        faults=mc.BrakeFault(faults), wheels=tuple(wheels)))
+        faults=mc.BrakeFault(faults), wheels=tuple(wheels), clock_offset_us=clock[0],
+        timesync_rtt_us=clock[1], sample_age_max_s=clock[2]))
 

@@ -34,7 +34,7 @@ from service.core.freshness import (
 )
 from service.core.modes import Mode
 from service.core.pipeline import WheelOutput, WheelSensors
-from service.daemon.inputs import Inputs, Stamped, age_s
+from service.daemon.inputs import Inputs, Stamped, age_s, measured_age_s
 
 BRAKE_DEMAND_THRESHOLD = 0.05
 """A brake demand at or below this is no demand [-]."""
@@ -74,6 +74,10 @@ class InputAges:
     """Per wheel."""
     wheel_speed_by_wheel_s: tuple[float, ...] = ()
     """Per wheel, the wheel speed taken (or reported: ``WheelSpeedChoice``)."""
+    measured_s: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    """Since their measurement, by the autopilot's stamp placed on our clock (TIMESYNC), the
+    MAVLink wheel speed (its later WHEEL_DISTANCE), the ground speed and the acceleration [s];
+    NaN: none received, or none placed."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,7 +195,9 @@ class InputCheck:
             faults=faults, ema=tuple(e.value if e is not None else None for e in emas),
             ages=InputAges(age_s(ground, now_s), age_s(acc, now_s),
                            age_s(ws, now_s), tuple(age_s(e, now_s) for e in emas),
-                           tuple(c.age_s for c in choices)),
+                           tuple(c.age_s for c in choices),
+                           (measured_age_s(ws, now_s), measured_age_s(ground, now_s),
+                            measured_age_s(acc, now_s))),
             wheel_speed_sources=tuple(c.source for c in choices),
             mavlink_wheel_rate_hz=rate_hz, rate_refused=rate_refused)
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from protocols.mcap_log import (
+    TOPIC_CLOCK,
     TOPIC_EVENT,
     TOPIC_LOOP,
     TOPIC_RUN,
@@ -43,7 +44,7 @@ from protocols.mcap_log import (
 )
 
 FRAME = struct.Struct("<IBq")
-TOPICS = (TOPIC_RUN, TOPIC_LOOP, TOPIC_EVENT)
+TOPICS = (TOPIC_RUN, TOPIC_LOOP, TOPIC_EVENT, TOPIC_CLOCK)
 """The topics the daemon writes, by frame index."""
 PIPE_BYTES = 1 << 20
 """The pipe's capacity asked for [bytes] (Linux's default ``pipe-max-size``): about 0.8 s of
@@ -109,6 +110,10 @@ class LogProcess:
         """An event (event_schema.json); severity is MAV_SEVERITY 0..7."""
         return self._send(2, time.time_ns(),
                           {"t_s": t_s, "severity": severity, "source": source, "text": text})
+
+    def write_clock(self, record: dict[str, Any]) -> bool:
+        """The 1 Hz clock record (clock_schema.json)."""
+        return self._send(3, time.time_ns(), record)
 
     def _send(self, topic: int, log_time_ns: int, record: Any) -> bool:
         if self._closed or self._error is not None:
