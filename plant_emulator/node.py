@@ -5,7 +5,10 @@ rate, latency and jitter of the scenario's ``[sensors]``; landed state, the brak
 the EMAs on CAN (status every loop, with the wheel speed in it when the scenario's
 ``wheel_speed_source`` is ``can``; heartbeat at 10 Hz; motor-current commands in). As the
 autopilot it answers MAV_CMD_SET_MESSAGE_INTERVAL: a stream then runs at the lower of the
-scenario's rate and the one asked for (``EmulatorSettings.refuse_streams`` refuses some).
+scenario's rate and the one asked for (``EmulatorSettings.refuse_streams`` refuses some); and
+TIMESYNC, from its own clock (``autopilot_clock_s``: the scenario's offset and drift) across the
+scenario's link (``link_latency_s`` and ``link_jitter_s`` each way), the clock every stamp it
+sends is on.
 Like a real EMA it releases on its own when no valid command has arrived for
 ``command_timeout_s``, or when the last one is older than the validity it carries (EMA_COMMAND
 Validity), whichever comes first.
