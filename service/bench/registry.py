@@ -22,6 +22,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "sensor-rates": ("service.bench.sensor_rates", "run"),
     "campaign": ("service.bench.campaign", "run"),
     "ground-station": ("service.bench.ground_station", "run"),
+    "timesync": ("service.bench.timesync", "run"),
 }
 
 

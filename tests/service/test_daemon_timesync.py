@@ -8,26 +8,23 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import statistics
 from pathlib import Path
 from typing import Any
 
 import jsonschema
 import pytest
 
-from plant_emulator.node import EmulatorNode
 from plant_emulator.scenario import load_scenario
 from protocols import mavlink_codec as mc
 from protocols.errors import ConfigError, ProtocolError
 from protocols.generated import uavbrake as dialect
 from protocols.mcap_log import TOPIC_CLOCK, TOPIC_LOOP, load_schema, read_log
+from service.bench import timesync as timesync_bench
 from service.config import load_service_config
 from service.core.resources import config_file
 from service.daemon.inputs import Inputs, MavlinkInputs
-from service.daemon.service import Service
 from service.daemon.timesync import TimeSyncClient
 from service.daemon.validation import InputAges
-from service.harness.in_process import run_landing
 from tests.service.support import FakeLink
 from tests.service.test_daemon_streams import heard
 
@@ -152,61 +149,25 @@ def test_the_link_latency_is_part_of_each_mavlink_streams_latency(tmp_path: Path
         load_scenario(str(scenario))
 
 
-LINK_LATENCY_S = 0.005
-LINK_JITTER_S = 0.001
-
-
-def _timesync_scenario(tmp_path: Path) -> Path:
-    """``dry-mavlink-50hz`` (WHEEL_DISTANCE 20 ms old on arrival) behind a 5 ms link with
-    1 ms of jitter a leg, from an autopilot whose clock reads 1234.567 s at the start and runs
-    80 ppm fast."""
-    path = tmp_path / "timesync.toml"
-    path.write_text(
-        f'extends = "{config_file("sensor_paths")}/dry-mavlink-50hz.toml"\n'
-        'name = "timesync"\n[sensors]\n'
-        f"link_latency_s = {LINK_LATENCY_S}\nlink_jitter_s = {LINK_JITTER_S}\n"
-        "accel_latency_s = 0.005\nautopilot_clock_offset_s = 1234.567\n"
-        "autopilot_clock_drift_ppm = 80.0\n")
-    return path
-
-
 def test_a_landing_recovers_the_emulated_autopilots_clock(tmp_path: Path) -> None:
-    """Lockstep, against the emulator: the offset within 1 ms of the truth, each sample's
-    measured age on arrival the configured 20 ms within 1 ms (the stream has no jitter of
+    """Lockstep, against the emulator (``dry-mavlink-50hz-link``: the autopilot's clock
+    1234.567 s ahead and 80 ppm fast, a 5 ms link with 1 ms of jitter a leg): the offset within
+    1 ms of the truth and within its bound, each WHEEL_DISTANCE's measured age on arrival the
+    configured 20 ms within 1 ms plus the jitter (the link's 1 ms a leg; the stream has none of
     its own), and a clock record a second that the schema accepts."""
-    scenario = load_scenario(str(_timesync_scenario(tmp_path)))
-    cfg = load_service_config(settings=['sensors.wheel_speed_sources=["mavlink"]',
-                                        "sensors.min_wheel_speed_rate_hz=0"])
-    nodes: list[EmulatorNode] = []
-    services: list[Service] = []
-
-    def keep(node: EmulatorNode, service: Service) -> None:
-        if not nodes:
-            nodes.append(node)
-            services.append(service)
-
-    run = run_landing(scenario, cfg, tmp_path / "logs", virtual_time=True, on_tick=keep)
-    (node,), service = nodes, run.service
-    now = service.clock_s()
-    est = service.inputs.clock
-    assert est is not None and service.timesync.answers >= 40
-    truth_s = node.autopilot_clock_s(now) - now
-    assert abs(est.offset_at(now) - truth_s) < 1e-3
-    assert abs(est.offset_at(now) - truth_s) <= est.bound_at(now)
-    assert est.rtt_s >= 2 * LINK_LATENCY_S
-    msgs, loss = read_log(run.log_paths[-1])
+    got = timesync_bench.measure(tmp_path / "logs", virtual_time=True)
+    assert abs(got["offset_error_s"]) < 1e-3
+    assert abs(got["offset_error_s"]) <= got["bound_s"]
+    assert got["rtt_s"] >= 2 * 0.005 and got["answers"] >= 40
+    ages = got["age_error_s"]
+    assert ages["samples"] > 300
+    assert ages["min"] > -2e-3 and ages["max"] < 2e-3, ages
+    (log,) = (tmp_path / "logs").glob("*.mcap")
+    msgs, loss = read_log(log)
     assert loss.complete
-    on_arrival = [
-        m.data["aircraft"]["sample_ages_s"]["wheel_distance"] - m.data["wheels"][0][
-            "wheel_speed_age_s"] for m in msgs[TOPIC_LOOP]
-        if m.data["t_s"] > 1.0 and m.data["aircraft"]["clock_synced"]
-        and m.data["wheels"][0]["wheel_speed_age_s"] == 0.0]
-    latency_s = scenario.plant.sensors.wheel_speed_latency_s
-    assert len(on_arrival) > 300
-    assert all(abs(a - latency_s) < 1e-3 for a in on_arrival), (
-        min(on_arrival), statistics.median(on_arrival), max(on_arrival))
     clock = [m.data for m in msgs[TOPIC_CLOCK]]
     assert len(clock) >= 10 and clock[-1]["synced"]
     schema = load_schema(TOPIC_CLOCK)
     for record in clock:
         jsonschema.validate(record, schema)
+    assert any(m.data["aircraft"]["clock_synced"] for m in msgs[TOPIC_LOOP])
