@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,7 +102,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
              service_config: Path | ServiceConfig = DEFAULT_CONFIG,
              loop_sink: LoopSink | None = None,
              progress: Callable[[float, float], None] | None = None,
-             record_state: bool = True) -> SimResult:
+             record_state: bool = True, true_tyre_law: bool = False) -> SimResult:
     """Run one landing to the stop (or ``scenario.max_time_s``).
 
     ``record_state`` False: the trace has no ``state.KEY`` columns (no metric reads them; a
@@ -110,6 +111,9 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     ``progress(t_s, speed_mps)`` is called about once per simulated second.
     ``service_config``: the service configuration whose ``[pipeline]``, staleness limits,
     requested rates and arming floor the landing runs with (a file, or one already loaded).
+    ``true_tyre_law``: the wheel-speed observer (``[pipeline] observer_noise_radps``) predicts
+    with the plant's friction law and load instead of its bank of shapes: the shapes' share
+    of what the observer leaves.
     """
     params = scenario.plant
     ref = slip_reference or scenario.slip_reference
@@ -128,6 +132,9 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     pipeline = BrakePipeline(model, config, lambda: make(model, ref, loaded),
                              params.aircraft.braked_wheels)
     plant = Plant(params)
+    if true_tyre_law:
+        pipeline.tyre_laws = [_true_tyre_force(plant, w) for w in range(plant.n_wheels)]
+        pipeline.rearm()
     sensors = Sensors(params.sensors, plant, seed, requested_rates_hz(service.sensors),
                       scenario.controller_rate_hz)
     can_wheel = sensors.can_wheel_speed
@@ -168,6 +175,11 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     wall0 = time.perf_counter()
     next_progress = 1.0
     tick = 0
+    # The instant each wheel speed stands for, for the observer: a MAVLink one is the mean
+    # between its last two WHEEL_DISTANCE samples, the EMA board's the mean over its last
+    # control period before the status was measured.
+    sample_times_s: deque[float] = deque(maxlen=2)
+    ema_latency_s = params.sensors.ema_status_latency_s
     while True:
         frame = sensors.sample(plant)
         gs = frame.ground_speed
@@ -190,10 +202,17 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         if arming_refused_for_rate(choices, mavlink_rate_hz, limits):
             refused, allowed = True, False   # the service refuses to arm: STANDBY, released
         accel = accel_or_zero(frame.accel_mps2, frame.accel_age_s, limits)
+        for sample in frame.wheel_samples:
+            sample_times_s.append(sample.measured_at_s)
+        mavlink_age_s = plant.t_s - 0.5 * (sample_times_s[0] + sample_times_s[-1]) \
+            if sample_times_s else math.inf
+        ema_sample_age_s = frame.ema_age_s + ema_latency_s + 0.5 * dt_ctrl
         outputs = pipeline.step(
             [WheelSensors(c.speed_radps if c.source is not None else 0.0,
                           _finite(frame.motor_current_a[w]), _finite(frame.clamp_force_n[w]),
-                          _finite(frame.motor_speed_radps[w]))
+                          _finite(frame.motor_speed_radps[w]),
+                          ema_sample_age_s if c.source == "can" else mavlink_age_s,
+                          frame.ema_new if c.source == "can" else bool(frame.wheel_samples))
              for w, c in enumerate(choices)],
             accel, dt_ctrl, allowed, gs_speed, gs_age_s, usable)
         # A negative command is the EMA's RELEASE mode, as the daemon sends it on CAN.
@@ -309,6 +328,15 @@ def wheel_choices(frame: SensorFrame, can_wheel: bool, limits: StalenessLimits
                 for omega in frame.wheel_speed_radps]
     return [choose_wheel_speed(limits, nan, inf, omega, frame.wheel_speed_age_s)
             for omega in frame.wheel_speed_radps]
+
+
+def _true_tyre_force(plant: Plant, wheel: int) -> Callable[[float, float], float]:
+    """The tyre force [N] of slip [-] and ground speed [m/s] on ``wheel``'s surface now, with
+    its load now."""
+    def force_n(slip: float, speed_mps: float) -> float:
+        law = plant.friction_law(wheel)
+        return law.mu_and_slope(slip, speed_mps)[0] * plant.load_per_wheel_n
+    return force_n
 
 
 def _finite(value: float) -> float:

@@ -2,8 +2,10 @@
 ``configs/sensor_paths/dry-mavlink-50hz-link.toml`` (an autopilot clock 1234.567 s ahead and
 80 ppm fast, behind a 5 ms link with 1 ms of jitter a leg; WHEEL_DISTANCE 20 ms old on
 arrival), once in lockstep and then in real time (threads, one process), each time with the
-recovered offset against the emulator's clock (the truth) and each WHEEL_DISTANCE's measured
-age on arrival against the 20 ms configured (docs/integration.md "Sample ages")."""
+recovered offset against the emulator's clock (the truth) and each wheel-speed sample's
+measured age on arrival against the configured 20 ms plus half the 50 Hz period (the speed is
+the mean between two WHEEL_DISTANCE: it stands for the instant midway between them;
+docs/integration.md "Sample ages")."""
 
 from __future__ import annotations
 
@@ -52,7 +54,10 @@ def measure(log_dir: Path, virtual_time: bool) -> dict[str, Any]:
         raise RuntimeError("no TIMESYNC answer in the whole landing")
     msgs, _ = read_log(run.log_paths[-1])
     period_s = 1.0 / cfg.loop.rate_hz
-    latency_s = scenario.plant.sensors.wheel_speed_latency_s
+    # The wheel speed stands for the instant midway between its two WHEEL_DISTANCE: on
+    # arrival it is the latency plus half the stream's period old.
+    latency_s = (scenario.plant.sensors.wheel_speed_latency_s
+                 + 0.5 / cfg.sensors.wheel_speed_rate_hz)
     errors = [
         m.data["aircraft"]["sample_ages_s"]["wheel_distance"]
         - m.data["wheels"][0]["wheel_speed_age_s"] - latency_s for m in msgs[TOPIC_LOOP]

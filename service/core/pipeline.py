@@ -44,8 +44,10 @@ from service.core.controllers.base import (
     WheelInput,
     slip,
 )
+from service.core.controllers.estimator import log_spaced
 from service.core.modes import Mode
 from service.core.typed_toml import Bound, build, read_toml, table
+from service.core.wheel_observer import ObserverBank, ObserverGains, shape_laws
 
 HOLD_FORCE_AVERAGE_S = 0.2
 """Time constant of the clamp-force average that LOW_SPEED holds [s]."""
@@ -87,6 +89,28 @@ class PipelineConfig:
     radius_error_max: float = 0.1
     """A calibration sample counts only while ``|R_nom*omega/v_ref - 1|`` is below this (the
     wheel rolls free), and a calibrated ratio further than this from 1 is not used [-]."""
+    wheel_speed_observer: bool = False
+    """Each wheel's speed comes from the wheel-speed observer (``service.core.wheel_observer``)
+    when its samples are late (optional; false, a file without the key: the controller acts on
+    the last sample as it is). Its settings (docs/derivation.md section 7): ..."""
+    observer_noise_radps: float = 0.3
+    """... a sample's standard deviation [rad/s] ..."""
+    observer_scale_walk_per_sqrt_s: float = 1.0
+    """... the random walk of the scale by which each friction shape is off [1 / sqrt(s)] ..."""
+    observer_history_s: float = 0.2
+    """... how far back it meets a sample [s] ..."""
+    observer_c2_min: float = 2.5
+    """... the friction shapes it predicts with: a grid in Burckhardt's ``c2``, log-spaced
+    from this ..."""
+    observer_c2_max: float = 330.0
+    """... to this (the estimator's range, docs/derivation.md section 6) ..."""
+    observer_c2_count: int = 10
+    """... in this many shapes ..."""
+    observer_decline: float = 0.4
+    """... their decline past the peak, Burckhardt's ``c3 / c1`` [-] ..."""
+    observer_c4: float = 0.03
+    """... and each shape once without a fall with speed and once with this one, Burckhardt's
+    ``c4`` [s/m] (0: once, without)."""
 
     @classmethod
     def load(cls, path: Path) -> PipelineConfig:
@@ -171,16 +195,25 @@ class WheelSensors:
     motor_current_a: Final[float]
     clamp_force_n: Final[float]
     motor_speed_radps: Final[float]
+    wheel_speed_age_s: Final[float]
+    """Since the instant the wheel speed stands for [s] (a mean over a period: its middle);
+    only the observer reads it."""
+    wheel_speed_new: Final[bool]
+    """The wheel speed is a sample that arrived since the last loop; only the observer reads
+    it."""
 
     # Final fields and an explicit __init__, not frozen=True: mypyc compiles this __init__
     # (a frozen dataclass's is generated at run time, 0.4-1.1 us a call); compiled, the
     # fields are read-only at run time too, and mypy holds them read-only everywhere.
     def __init__(self, wheel_speed_radps: float, motor_current_a: float, clamp_force_n: float,
-                 motor_speed_radps: float) -> None:
+                 motor_speed_radps: float, wheel_speed_age_s: float = 0.0,
+                 wheel_speed_new: bool = True) -> None:
         self.wheel_speed_radps = wheel_speed_radps
         self.motor_current_a = motor_current_a
         self.clamp_force_n = clamp_force_n
         self.motor_speed_radps = motor_speed_radps
+        self.wheel_speed_age_s = wheel_speed_age_s
+        self.wheel_speed_new = wheel_speed_new
 
 
 @dataclass(init=False, unsafe_hash=True, slots=True)
@@ -208,6 +241,11 @@ class BrakePipeline:
         self.n_wheels = n_wheels
         self.lock_releases = [0] * n_wheels
         """Loops in which locked-wheel protection overrode the controller, per wheel."""
+        self.tyre_laws: list[Callable[[float, float], float]] | None = None
+        """Per wheel, the one tyre force [N] of slip [-] and ground speed [m/s] the observer
+        predicts with; None: the
+        bank of ``observer_c2`` shapes. The simulator sets the plant's true laws (then calls
+        ``rearm``) to measure the shapes' share."""
         self.rearm()
 
     def rearm(self) -> None:
@@ -233,6 +271,17 @@ class BrakePipeline:
         """Integral of v_ref over wheel w's free-rolling samples [m] ..."""
         self._free_roll_wheel_m = [0.0] * n_wheels
         """... and of R_nom*omega over the same samples [m]."""
+        cfg = self.config
+        gains = ObserverGains(cfg.observer_noise_radps, cfg.observer_scale_walk_per_sqrt_s,
+                              cfg.observer_history_s)
+        laws = shape_laws(self.model, log_spaced(cfg.observer_c2_min, cfg.observer_c2_max,
+                                                 cfg.observer_c2_count),
+                          cfg.observer_decline,
+                          (0.0, cfg.observer_c4) if cfg.observer_c4 > 0.0 else (0.0,))
+        self.observers = [ObserverBank(self.model, gains, laws if self.tyre_laws is None
+                                       else [self.tyre_laws[w]]) for w in range(n_wheels)] \
+            if cfg.wheel_speed_observer else []
+        """Per wheel, with ``wheel_speed_observer``."""
 
     def set_gains(self, gains: object) -> None:
         """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
@@ -264,6 +313,8 @@ class BrakePipeline:
             # The wheel speed as the nominal radius would turn at the calibrated one's surface
             # speed: the controller's slip (eq. 2) is then the true rolling radius's.
             wheel_radps = sensors.wheel_speed_radps * self.radius_ratio[w]
+            if self.observers:
+                wheel_radps = self._observe(w, wheel_radps, sensors, ref_mps, dt_s)
             lam = float("nan")
             if v_ref is not None and v_ref > 0.0:
                 lam = slip(v_ref, wheel_radps, model.wheel_radius_m)
@@ -303,6 +354,22 @@ class BrakePipeline:
             self.modes[w] = mode
             out.append(WheelOutput(mode, lam, cmd))
         return out
+
+    def _observe(self, w: int, wheel_radps: float, sensors: WheelSensors, v_ref_mps: float,
+                 dt_s: float) -> float:
+        """Wheel ``w``'s speed for this loop from its observer [rad/s]: its estimate now; or
+        the sample itself when it is new and no older than a loop and a half (the CAN wheel
+        speed at the control rate, on time), and then the observer stops, so that it changes
+        nothing and costs nothing on such a path and starts afresh from the next late one."""
+        observer = self.observers[w]
+        fresh_sample = sensors.wheel_speed_new and sensors.wheel_speed_age_s <= 1.5 * dt_s
+        if fresh_sample or math.isnan(v_ref_mps) or v_ref_mps <= 0.0:
+            observer.reset()
+            return wheel_radps
+        sample = wheel_radps if sensors.wheel_speed_new else math.nan
+        estimate = observer.step(dt_s, sensors.clamp_force_n, v_ref_mps, sample,
+                                 sensors.wheel_speed_age_s)
+        return wheel_radps if math.isnan(estimate) else estimate
 
     def _calibrate_radius(self, w: int, v_ref_mps: float, wheel_speed_radps: float,
                           dt_s: float) -> None:

@@ -113,8 +113,9 @@ class MavlinkInputs:
             if prev is not None and len(parsed.distances_m) >= self.n_wheels:
                 speeds = mc.wheel_speeds_mps(prev, parsed)
                 r = self.wheel_radius_m
+                # The mean speed between the two stands for the instant midway between them.
                 inp.wheel_speed = inp.stamp(tuple(v / r for v in speeds[:self.n_wheels]), now_s,
-                                            parsed.time_usec * 1e-6)
+                                            (prev.time_usec + parsed.time_usec) * 0.5e-6)
         elif isinstance(parsed, mc.GroundSpeed):
             measured_s = (parsed.time_boot_ms * 1e-3 if parsed.time_boot_ms is not None
                           else None)

@@ -76,7 +76,8 @@ class InputAges:
     """Per wheel, the wheel speed taken (or reported: ``WheelSpeedChoice``)."""
     measured_s: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     """Since their measurement, by the autopilot's stamp placed on our clock (TIMESYNC), the
-    MAVLink wheel speed (its later WHEEL_DISTANCE), the ground speed and the acceleration [s];
+    MAVLink wheel speed (midway between its two WHEEL_DISTANCE), the ground speed and the
+    acceleration [s];
     NaN: none received, or none placed."""
 
 
@@ -150,6 +151,12 @@ class InputCheck:
         self._gs_repeats = (math.nan, 0)
         """(last ground speed [m/s], how many samples in a row repeated it)."""
         self._gs_frozen_since_s = 0.0
+        self._wheel_seq = [-1] * self.n_wheels
+        """Per wheel, the sequence number of the wheel-speed sample the last loop took."""
+        self.unsynced_age_s = cfg.timesync.unsynced_age_s
+        """[s]"""
+        self.stamp_delay_s = cfg.timesync.stamp_delay_s
+        """[s]"""
 
     def check(self, inputs: Inputs, now_s: float) -> CheckedInputs:
         """This loop's checked inputs at ``now_s`` [s]. Reads each input of ``inputs`` once."""
@@ -160,7 +167,7 @@ class InputCheck:
         choices = self._wheel_speeds(ws, emas, now_s)
         if not all(c.fresh for c in choices):
             faults |= _WHEEL_SPEED_STALE
-        sensors, usable, wheel_faults = self._wheels(choices, emas, now_s)
+        sensors, usable, wheel_faults = self._wheels(choices, emas, ws, now_s)
         faults |= wheel_faults
         landed = inputs.landed
         on_ground = landed is not None and bool(landed.value)
@@ -216,8 +223,28 @@ class InputCheck:
                 ws.value[w] if ws is not None else math.nan, mav_age))
         return out
 
+    def _sample_age(self, choice: WheelSpeedChoice, ema: Stamped[cc.EmaStatus] | None,
+                     ws: Stamped[tuple[float, ...]] | None, w: int, now_s: float
+                     ) -> tuple[float, bool]:
+        """(age [s], new) of the wheel speed ``choice`` took, for the wheel-speed observer:
+        since the instant it stands for, and whether it arrived since the last loop. The
+        EMA board's is the mean over its last control period before the status; the MAVLink
+        one is placed by TIMESYNC (``Stamped.measured_s``: midway between its two
+        WHEEL_DISTANCE), or taken as ``[timesync] unsynced_age_s`` old before an answer."""
+        if choice.source == "can" and ema is not None:
+            new = ema.seq != self._wheel_seq[w]
+            self._wheel_seq[w] = ema.seq
+            return now_s - ema.rx_s + 0.5 * self.period_s, new
+        if choice.source == "mavlink" and ws is not None:
+            new = ws.seq != self._wheel_seq[w]
+            self._wheel_seq[w] = ws.seq
+            age = now_s - ws.measured_s + self.stamp_delay_s
+            return (age if math.isfinite(age) else self.unsynced_age_s), new
+        return 0.0, False
+
     def _wheels(self, choices: Sequence[WheelSpeedChoice],
-                emas: Sequence[Stamped[cc.EmaStatus] | None], now_s: float
+                emas: Sequence[Stamped[cc.EmaStatus] | None],
+                ws: Stamped[tuple[float, ...]] | None, now_s: float
                 ) -> tuple[tuple[WheelSensors, ...], tuple[bool, ...], int]:
         """Per wheel: the sensors, whether usable, and the fault bits of them all."""
         faults = 0
@@ -244,7 +271,11 @@ class InputCheck:
             if self._high_slip_loops[w] * self.period_s > STUCK_WHEEL_S:
                 faults |= _WHEEL_SPEED_STALE
                 plausible = False
-            sensors.append(WheelSensors(*(v if math.isfinite(v) else 0.0 for v in vals)))
+            sample_age_s, new = self._sample_age(choice, ema, ws, w, now_s)
+            omega_f, current_f, force_f, motor_f = (v if math.isfinite(v) else 0.0
+                                                    for v in vals)
+            sensors.append(WheelSensors(omega_f, current_f, force_f, motor_f, sample_age_s,
+                                        new))
             usable.append(bool(ema_ok and wheel_speed_ok and plausible and not ema_fault))
         return tuple(sensors), tuple(usable), faults
 

@@ -77,8 +77,8 @@ def test_answers_become_the_clock_estimate_and_the_sample_ages() -> None:
     for k, t in enumerate((52.0, 52.02)):
         stamp_us = round((t - 0.025 + 1234.5) * 1e6)
         mav.take(heard(mc.build_wheel_distance(stamp_us, [0.1 * k, 0.1 * k])), t)
-    assert inputs.wheel_speed is not None
-    assert 52.02 - inputs.wheel_speed.measured_s == pytest.approx(0.025, abs=1e-6)
+    assert inputs.wheel_speed is not None   # the mean speed stands for midway between the two
+    assert 52.02 - inputs.wheel_speed.measured_s == pytest.approx(0.025 + 0.01, abs=1e-6)
     ages = InputAges(math.inf, math.inf, 0.01, (0.0, 0.0), (0.01, 0.01),
                      (0.035, math.nan, math.nan))
     wheel_distance_s, ground_speed_s, accel_s = c.sample_ages(ages)
@@ -152,9 +152,10 @@ def test_the_link_latency_is_part_of_each_mavlink_streams_latency(tmp_path: Path
 def test_a_landing_recovers_the_emulated_autopilots_clock(tmp_path: Path) -> None:
     """Lockstep, against the emulator (``dry-mavlink-50hz-link``: the autopilot's clock
     1234.567 s ahead and 80 ppm fast, a 5 ms link with 1 ms of jitter a leg): the offset within
-    1 ms of the truth and within its bound, each WHEEL_DISTANCE's measured age on arrival the
-    configured 20 ms within 1 ms plus the jitter (the link's 1 ms a leg; the stream has none of
-    its own), and a clock record a second that the schema accepts."""
+    1 ms of the truth and within its bound, each wheel-speed sample's measured age on arrival
+    the configured 20 ms plus half the period (10 ms: the speed stands for the instant midway
+    between its two WHEEL_DISTANCE) within 1 ms plus the jitter (the link's 1 ms a leg; the
+    stream has none of its own), and a clock record a second that the schema accepts."""
     got = timesync_bench.measure(tmp_path / "logs", virtual_time=True)
     assert abs(got["offset_error_s"]) < 1e-3
     assert abs(got["offset_error_s"]) <= got["bound_s"]

@@ -55,7 +55,9 @@ def test_fresh_plausible_inputs_are_usable_and_report_no_fault() -> None:
     assert checked.faults == 0
     assert checked.usable == (True, True)
     assert checked.braking_allowed
-    assert checked.sensors == (WheelSensors(190.0, 5.0, 20_000.0, -3.0),) * 2
+    # The MAVLink wheel speed, never placed by TIMESYNC here: [timesync] unsynced_age_s old.
+    assert checked.sensors == (WheelSensors(190.0, 5.0, 20_000.0, -3.0,
+                                            CFG.timesync.unsynced_age_s, True),) * 2
     assert checked.accel_mps2 == -3.0
     assert checked.ground_speed_mps == 57.0
     assert checked.ground_speed_age_s == pytest.approx(0.1)  # measured, not received
