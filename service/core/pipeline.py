@@ -92,7 +92,7 @@ class PipelineConfig:
     wheel_speed_observer: bool = False
     """Each wheel's speed comes from the wheel-speed observer (``service.core.wheel_observer``)
     when its samples are late (optional; false, a file without the key: the controller acts on
-    the last sample as it is). Its settings (docs/derivation.md section 7): ..."""
+    the last sample as it is). Its settings (docs/derivation.md section 11): ..."""
     observer_noise_radps: float = 0.3
     """... a sample's standard deviation [rad/s] ..."""
     observer_scale_walk_per_sqrt_s: float = 1.0

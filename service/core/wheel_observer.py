@@ -2,7 +2,7 @@
 latency it predicts the wheel from its own dynamics, and each sample corrects the estimate at
 the instant it was measured. Pure: no clock, every time is a ``dt`` or an age passed in.
 
-The model is the wheel equation the estimator uses (``docs/derivation.md`` sections 2 and 7):
+The model is the wheel equation the estimator uses (``docs/derivation.md`` sections 2, 11):
 
     J_w omega' = s R F_t(lambda, v) - K_b P - B_w omega,   lambda = (v - R omega) / v
 
@@ -18,7 +18,7 @@ again with the inputs it stored (a delayed-measurement filter by re-propagation)
 ``ObserverBank`` runs one observer per shape of a grid of Burckhardt shapes and takes the
 estimate of the one whose samples surprised it least lately. The controller's own friction
 estimate is not the law: learned from the same late samples, it was off by 2-20x on `dry` at
-50 Hz and 20 ms, and an observer on it locked more than none (docs/derivation.md section 7).
+50 Hz and 20 ms, and an observer on it locked more than none (docs/derivation.md section 11).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ room."""
 
 @dataclass(frozen=True, slots=True)
 class ObserverGains:
-    """The observer's noise model (``docs/derivation.md`` section 7 derives each)."""
+    """The observer's noise model (``docs/derivation.md`` section 11 derives each)."""
 
     wheel_speed_noise_radps: float
     """Standard deviation of a sample [rad/s]."""
