@@ -63,6 +63,15 @@ def _speeds(ax: Axes, traces: list[LogTrace], many: bool) -> bool:
             ax.plot(t.t_s[s], lin[s], color=color, lw=0.8, ls=WHEEL_STYLES[w % 4],
                     label=_wheel_label(t, many, w, "R*omega "))
             drew = True
+            observed = t.wheels.get("observer_wheel_speed_radps")
+            if observed is None or not radius or not np.any(np.isfinite(observed[:, w])):
+                continue
+            ax.plot(t.t_s[s], radius * observed[s, w], color=f"C{c + 2}", lw=0.8,
+                    ls=WHEEL_STYLES[w % 4], label=_wheel_label(t, many, w, "observer R*omega "))
+            if t.truth is not None and "slip" in t.truth:
+                true_lin = t.truth["speed_mps"] * (1.0 - t.truth["slip"][:, w])
+                ax.plot(t.t_s[s], true_lin[s], color="k", lw=0.6, alpha=0.5,
+                        ls=WHEEL_STYLES[w % 4], label=_wheel_label(t, many, w, "true R*omega "))
     ax.set_ylabel("speed [m/s]")
     return drew
 
@@ -198,7 +207,9 @@ CRITIC_PREFIXES = ("critic_w",)
 
 PLOTS: tuple[tuple[str, str, Draw, str], ...] = (
     ("Aircraft and wheel speed", "speed.png", _speeds,
-     "Reference speed (the controller's estimate), true speed (sim), and each wheel's R*omega."),
+     "Reference speed (the controller's estimate), true speed (sim), and each wheel's R*omega: "
+     "the sample, the wheel-speed observer's estimate where it was in use, and (sim, with the "
+     "observer) the plant's."),
     ("Distance", "distance.png", _distance,
      "Distance from touchdown: true position (sim), and the reference speed integrated."),
     ("Slip per wheel", "slip.png", _slip,

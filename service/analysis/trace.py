@@ -59,7 +59,7 @@ Progress = Callable[[str, float], None]
 """``progress(stage, fraction_done)``: stage is a short phrase, fraction in 0..1."""
 
 WHEEL_FIELDS = ("wheel_speed_radps", "motor_current_a", "clamp_force_n", "motor_speed_radps",
-                "slip", "slip_reference", "current_cmd_a")
+                "slip", "slip_reference", "current_cmd_a", "observer_wheel_speed_radps")
 """Per-wheel numbers of a loop record, each an [n, wheels] array in ``LogTrace.wheels``."""
 TRUTH_WHEEL_FIELDS = ("slip", "mu", "load_n", "clamp_force_n")
 

@@ -66,6 +66,9 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
         "mode": o.mode, "controller": state}
         for s, ws_age, ema_s, o, state in zip(sensors, ages, ema_age_s, outputs,
                                               controller_states, strict=True)]
+    for wheel, o in zip(wheels, outputs, strict=True):
+        if not math.isnan(o.observed_radps):
+            wheel["observer_wheel_speed_radps"] = o.observed_radps
     if wheel_speed_sources is not None:
         for wheel, source in zip(wheels, wheel_speed_sources, strict=True):
             wheel["wheel_speed_source"] = source

@@ -220,14 +220,20 @@ class WheelSensors:
 class WheelOutput:
     mode: Final[str]
     slip: Final[float]
-    """Measured slip against the reference speed [-] (NaN without a reference speed)."""
+    """Measured slip against the reference speed [-] (NaN without a reference speed): the
+    observer's, while it is in use."""
     command: Final[WheelCommand]
+    observed_radps: Final[float]
+    """The wheel-speed observer's estimate the loop acted on [rad/s]; NaN: the sample itself
+    (no observer, or a fresh sample)."""
 
     # Final fields and a compiled __init__, as WheelSensors.
-    def __init__(self, mode: str, slip: float, command: WheelCommand) -> None:
+    def __init__(self, mode: str, slip: float, command: WheelCommand,
+                 observed_radps: float = math.nan) -> None:
         self.mode = mode
         self.slip = slip
         self.command = command
+        self.observed_radps = observed_radps
 
 
 class BrakePipeline:
@@ -313,8 +319,11 @@ class BrakePipeline:
             # The wheel speed as the nominal radius would turn at the calibrated one's surface
             # speed: the controller's slip (eq. 2) is then the true rolling radius's.
             wheel_radps = sensors.wheel_speed_radps * self.radius_ratio[w]
+            observed = math.nan
             if self.observers:
-                wheel_radps = self._observe(w, wheel_radps, sensors, ref_mps, dt_s)
+                observed = self._observe(w, wheel_radps, sensors, ref_mps, dt_s)
+                if not math.isnan(observed):
+                    wheel_radps = observed
             lam = float("nan")
             if v_ref is not None and v_ref > 0.0:
                 lam = slip(v_ref, wheel_radps, model.wheel_radius_m)
@@ -352,24 +361,24 @@ class BrakePipeline:
             else:
                 cmd = release
             self.modes[w] = mode
-            out.append(WheelOutput(mode, lam, cmd))
+            out.append(WheelOutput(mode, lam, cmd, observed))
         return out
 
     def _observe(self, w: int, wheel_radps: float, sensors: WheelSensors, v_ref_mps: float,
                  dt_s: float) -> float:
         """Wheel ``w``'s speed for this loop from its observer [rad/s]: its estimate now; or
-        the sample itself when it is new and no older than a loop and a half (the CAN wheel
-        speed at the control rate, on time), and then the observer stops, so that it changes
-        nothing and costs nothing on such a path and starts afresh from the next late one."""
+        NaN, meaning the sample itself, when it is new and no older than a loop and a half
+        (the CAN wheel speed at the control rate, on time), and then the observer stops, so
+        that it changes nothing and costs nothing on such a path and starts afresh from the
+        next late one."""
         observer = self.observers[w]
         fresh_sample = sensors.wheel_speed_new and sensors.wheel_speed_age_s <= 1.5 * dt_s
         if fresh_sample or math.isnan(v_ref_mps) or v_ref_mps <= 0.0:
             observer.reset()
-            return wheel_radps
+            return math.nan
         sample = wheel_radps if sensors.wheel_speed_new else math.nan
-        estimate = observer.step(dt_s, sensors.clamp_force_n, v_ref_mps, sample,
-                                 sensors.wheel_speed_age_s)
-        return wheel_radps if math.isnan(estimate) else estimate
+        return observer.step(dt_s, sensors.clamp_force_n, v_ref_mps, sample,
+                             sensors.wheel_speed_age_s)
 
     def _calibrate_radius(self, w: int, v_ref_mps: float, wheel_speed_radps: float,
                           dt_s: float) -> None:
