@@ -36,6 +36,7 @@ from service.core.freshness import (
     StalenessLimits,
     WheelSpeedChoice,
     accel_or_zero,
+    arming_refused_for_age,
     arming_refused_for_rate,
     choose_wheel_speed,
     fresh,
@@ -140,6 +141,10 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     can_wheel = sensors.can_wheel_speed
     wheel_rate = sensors.rate_hz("wheel_speed")
     mavlink_rate_hz = scenario.controller_rate_hz if wheel_rate is None else wheel_rate
+    # The worst age on arrival of the MAVLink wheel speed, as the daemon measures it: the
+    # latency, the jitter, and half a period (the speed stands for midway between two samples).
+    arrival_age_s = (params.sensors.wheel_speed_latency_s + params.sensors.wheel_speed_jitter_s
+                     + 0.5 / mavlink_rate_hz)
     # The record names each wheel's source unless the sensors are the model every stream on
     # time at the control rate (the golden log's, written before there were sources).
     name_sources = can_wheel or not (sensors.wheel.immediate and sensors.accel.immediate
@@ -199,7 +204,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
                 gs_speed, gs_age_s = gs.speed_mps, plant.t_s - gs.measured_at_s
         coasting = not fresh(plant.t_s - coast_from_s, limits.ground_speed_coast_s)
         usable = [c.source is not None and ema_ok and not coasting for c in choices]
-        if arming_refused_for_rate(choices, mavlink_rate_hz, limits):
+        if arming_refused_for_rate(choices, mavlink_rate_hz, limits) or \
+                arming_refused_for_age(choices, arrival_age_s, limits):
             refused, allowed = True, False   # the service refuses to arm: STANDBY, released
         accel = accel_or_zero(frame.accel_mps2, frame.accel_age_s, limits)
         for sample in frame.wheel_samples:

@@ -147,6 +147,10 @@ class SensorsConfig:
     the service refuses to arm (STANDBY, released, a STATUSTEXT says why); 0: no floor."""
     request_retry_s: float = 1.0
     """A SET_MESSAGE_INTERVAL not acknowledged within this is sent again [s]."""
+    max_wheel_speed_arrival_age_s: float = 0.0
+    """Arming floor on the MAVLink wheel speed's age [s]: while the samples braked on arrive
+    older than this (since the instant each stands for, measured by TIMESYNC; the worst over
+    the last 0.5 s) the service refuses to arm; 0: no bound."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -341,4 +345,5 @@ def staleness_limits(cfg: ServiceConfig) -> StalenessLimits:
         ground_speed_coast_s=m.ground_speed_coast_s,
         accel_s=stale_after_s(m.max_accel_age_s, s.accel_rate_hz),
         wheel_speed_sources=s.wheel_speed_sources,
-        min_wheel_speed_rate_hz=s.min_wheel_speed_rate_hz)
+        min_wheel_speed_rate_hz=s.min_wheel_speed_rate_hz,
+        max_wheel_speed_arrival_age_s=s.max_wheel_speed_arrival_age_s)

@@ -121,7 +121,7 @@ def _landing(name: str, source: str, observer: bool, rate_hz: float | None = Non
     sensors = dataclasses.replace(scenario.plant.sensors, **keys)
     scenario = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant,
                                                                        sensors=sensors))
-    settings = ["sensors.min_wheel_speed_rate_hz=0"]
+    settings = ["sensors.min_wheel_speed_rate_hz=0", "sensors.max_wheel_speed_arrival_age_s=0"]
     if rate_hz is not None:
         settings.append(f"sensors.wheel_speed_rate_hz={rate_hz}")
     cfg = load_service_config(settings=settings)
@@ -167,6 +167,7 @@ def test_the_log_holds_the_estimate_beside_the_sample_and_it_is_nearer_the_truth
     scenario = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant,
                                                                        sensors=sensors))
     cfg = override(load_service_config(settings=["sensors.min_wheel_speed_rate_hz=0",
+                                                 "sensors.max_wheel_speed_arrival_age_s=0",
                                                  "sensors.wheel_speed_rate_hz=50"]),
                    pipeline={"wheel_speed_observer": True})
     records: list[dict] = []

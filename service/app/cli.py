@@ -69,8 +69,9 @@ def _print_summary(m: dict[str, Any]) -> None:
         lines.append(f"  wheel speed over {path['wheel_speed_source']} at "
                      f"{path['wheel_speed_rate_hz']:g} Hz, "
                      f"{path['wheel_speed_latency_s'] * 1e3:g} ms"
-                     + ("; ARMING REFUSED: below [sensors] min_wheel_speed_rate_hz, brakes "
-                        "released" if path["arming_refused"] else ""))
+                     + ("; ARMING REFUSED: below [sensors] min_wheel_speed_rate_hz or older "
+                        "on arrival than max_wheel_speed_arrival_age_s, brakes released"
+                        if path["arming_refused"] else ""))
     if m["stopped"]:
         lines.append(f"  stopped in {m['stopping_distance_m']:.1f} m and "
                      f"{m['stopping_time_s']:.2f} s from the brake onset")

@@ -10,9 +10,10 @@ arrival jitter: at 100 and 50 Hz with ``LATENCY_S``, and 25 Hz with twice it; an
 (``simulate(true_tyre_law=True)``): the gap between the two is the share of the observer's
 friction shapes. For each landing the service asks
 for the path's rate (``[sensors] wheel_speed_rate_hz``, so its staleness bound follows it,
-as the integration guide says to set it) and its arming floor is off, so that the table shows
-what braking at that rate costs; ``refused`` says whether the shipped floor
-(``min_wheel_speed_rate_hz``) would have kept the brakes released. Per path: the worst
+as the integration guide says to set it) and its arming floors are off, so that the table
+shows what braking at that rate costs; ``refused`` says whether the shipped floors
+(``min_wheel_speed_rate_hz``, and ``max_wheel_speed_arrival_age_s`` on the latency, the
+jitter and half a period) would have kept the brakes released. Per path: the worst
 efficiency, the landings with a lock, and whether ``dry`` and ``wet`` keep ``GOAL_EFFICIENCY``
 without a lock. ``--quick`` lands ``dry`` and ``wet`` only. Landings spread over a process pool.
 """
@@ -117,7 +118,8 @@ def run(quick: bool, workers: int | None = None) -> dict[str, Any]:
     from plant_emulator.scenario import available
     from service.config import DEFAULT_CONFIG, load_service_config
 
-    floor_hz = load_service_config(DEFAULT_CONFIG).sensors.min_wheel_speed_rate_hz
+    shipped = load_service_config(DEFAULT_CONFIG).sensors
+    floor_hz, max_age_s = shipped.min_wheel_speed_rate_hz, shipped.max_wheel_speed_arrival_age_s
     names = list(QUICK_SCENARIOS if quick else available())
     # Every path is set here, on the scenario's own (every shipped one: MAVLink at the control
     # rate, on time); a scenario with a path of its own would be overridden, so none is taken.
@@ -127,6 +129,7 @@ def run(quick: bool, workers: int | None = None) -> dict[str, Any]:
         jobs: list[tuple[str, SensorPath, str]] = []
         for path in PATHS:
             settings: dict[str, float | bool] = {"min_wheel_speed_rate_hz": 0.0,
+                                                 "max_wheel_speed_arrival_age_s": 0.0,
                                                  "wheel_speed_observer": path.observer}
             if path.rate_hz is not None:
                 settings["wheel_speed_rate_hz"] = path.rate_hz
@@ -154,7 +157,9 @@ def run(quick: bool, workers: int | None = None) -> dict[str, Any]:
             "jitter_s": path.jitter_s, "observer": path.observer,
             "true_law": path.true_law,
             "worst_below_can": max(can[r["scenario"]] - r["efficiency"] for r in mine),
-            "refused": path.source == "mavlink" and rate < floor_hz,
+            "refused": path.source == "mavlink" and (
+                rate < floor_hz or 0.0 < max_age_s < path.latency_s + path.jitter_s
+                + 0.5 / rate),
             "efficiency_min": min(r["efficiency"] for r in mine),
             "locks": sum(1 for r in mine if r["lock_s"] > 0.0),
             "goal_met": all(r["efficiency"] >= GOAL_EFFICIENCY and r["lock_s"] == 0.0

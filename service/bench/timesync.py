@@ -24,8 +24,9 @@ from service.harness.in_process import run_landing
 
 SCENARIO = "dry-mavlink-50hz-link.toml"
 SETTINGS = ('sensors.wheel_speed_sources=["mavlink"]', "sensors.min_wheel_speed_rate_hz=0",
+            "sensors.max_wheel_speed_arrival_age_s=0",
             "sensors.wheel_speed_rate_hz=50")
-"""The service brakes on the 50 Hz MAVLink wheel speed (its arming floor off) and asks for
+"""The service brakes on the 50 Hz MAVLink wheel speed (its arming floors off) and asks for
 that rate."""
 SETTLED_S = 1.0
 """Arrival ages count from this long after the start [s]: the first answers are in by then."""

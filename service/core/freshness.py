@@ -52,6 +52,9 @@ class StalenessLimits:
     min_wheel_speed_rate_hz: float
     """A MAVLink wheel speed slower than this [Hz] is not safe to brake on: arming is
     refused (0: no floor)."""
+    max_wheel_speed_arrival_age_s: float = 0.0
+    """Nor is one older than this on arrival [s], since the instant it stands for (midway
+    between its two WHEEL_DISTANCE, placed by TIMESYNC) (0: no bound)."""
 
 
 def fresh(age_s: float, limit_s: float) -> bool:
@@ -111,6 +114,16 @@ def choose_wheel_speed(limits: StalenessLimits, can_radps: float, can_age_s: flo
         if (is_fresh and not fallback.fresh) or (not fallback.fresh and age < fallback.age_s):
             fallback = WheelSpeedChoice(None, value, age, is_fresh)
     return fallback
+
+
+def arming_refused_for_age(choices: Sequence[WheelSpeedChoice], arrival_age_s: float,
+                           limits: StalenessLimits) -> bool:
+    """Whether a loop whose wheels take ``choices`` must refuse to arm: some wheel brakes on
+    the MAVLink wheel speed and its samples arrive older than
+    ``max_wheel_speed_arrival_age_s`` (a NaN age, not yet measured, is not)."""
+    return limits.max_wheel_speed_arrival_age_s > 0.0 and \
+        arrival_age_s > limits.max_wheel_speed_arrival_age_s and \
+        any(c.source == "mavlink" for c in choices)
 
 
 def arming_refused_for_rate(choices: Sequence[WheelSpeedChoice], mavlink_rate_hz: float,

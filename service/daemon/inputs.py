@@ -73,6 +73,9 @@ class Inputs:
         """The autopilot's clock against ours (``service.daemon.timesync``: the control thread
         replaces it whole, the receive threads read it once per message); None before the
         first TIMESYNC answer."""
+        self.clock_silent = False
+        """Written by the control thread (``TimeSyncClient``): True while the autopilot has not
+        answered TIMESYNC for ``[timesync] answer_timeout_s``."""
         self.arm_refused = False
         """Written by the control thread (``SigningMismatchReporter``): True while the
         autopilot link's signing mismatch holds; no wheel arms and every one is in STANDBY."""

@@ -166,7 +166,8 @@ class StreamMonitor:
 
     def _arming(self, checked: CheckedInputs, now_s: float) -> None:
         floor = self.cfg.min_wheel_speed_rate_hz
-        if not checked.rate_refused:
+        refused = checked.rate_refused or checked.age_refused
+        if not refused:
             self._refused_since_s = None
         elif self._refused_since_s is None:
             self._refused_since_s = now_s
@@ -174,11 +175,19 @@ class StreamMonitor:
             now_s - self._refused_since_s >= REFUSAL_HOLD_S
         if held and not self._refusal_said:
             self._refusal_said = True
-            self.say(dialect.MAV_SEVERITY_ERROR,
-                     f"arming refused: wheel speed {checked.mavlink_wheel_rate_hz:.0f} Hz < "
-                     f"{floor:g} Hz floor (MAVLink WHEEL_DISTANCE; [sensors] "
-                     f"min_wheel_speed_rate_hz); brakes released, STANDBY", "streams")
-        elif not checked.rate_refused and self._refusal_said:
+            if checked.rate_refused:
+                self.say(dialect.MAV_SEVERITY_ERROR,
+                         f"arming refused: wheel speed {checked.mavlink_wheel_rate_hz:.0f} Hz < "
+                         f"{floor:g} Hz floor (MAVLink WHEEL_DISTANCE; [sensors] "
+                         f"min_wheel_speed_rate_hz); brakes released, STANDBY", "streams")
+            else:
+                self.say(dialect.MAV_SEVERITY_ERROR,
+                         f"arming refused: wheel speed "
+                         f"{checked.mavlink_wheel_arrival_age_s * 1e3:.1f} ms old on arrival > "
+                         f"{self.cfg.max_wheel_speed_arrival_age_s * 1e3:g} ms (MAVLink "
+                         f"WHEEL_DISTANCE at {checked.mavlink_wheel_rate_hz:.0f} Hz; [sensors] "
+                         f"max_wheel_speed_arrival_age_s); brakes released, STANDBY", "streams")
+        elif not refused and self._refusal_said:
             self._refusal_said = False
             self.say(dialect.MAV_SEVERITY_INFO,
                      f"arming allowed: wheel speed {checked.mavlink_wheel_rate_hz:.0f} Hz, "

@@ -96,6 +96,7 @@ class TimeSyncClient:
         since_s = self._last_answer_s if self._last_answer_s is not None else self.heard_s
         if not self._silence_said and now_s - since_s >= cfg.answer_timeout_s:
             self._silence_said = True
+            self.inputs.clock_silent = True
             self.say(dialect.MAV_SEVERITY_WARNING,
                      f"no TIMESYNC answer in {cfg.answer_timeout_s:g} s: sample ages "
                      f"taken as {cfg.unsynced_age_s * 1e3:g} ms ([timesync] unsynced_age_s)",
@@ -108,6 +109,7 @@ class TimeSyncClient:
         self.answers += 1
         if self._silence_said:
             self._silence_said = False
+            self.inputs.clock_silent = False
             self.say(dialect.MAV_SEVERITY_INFO,
                      f"TIMESYNC answered: round trip {(received_s - sent_s) * 1e3:.1f} ms",
                      "timesync")

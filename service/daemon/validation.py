@@ -28,6 +28,7 @@ from service.core.freshness import (
     MAX_WHEEL_SPEED_RADPS,
     WheelSpeedChoice,
     accel_or_zero,
+    arming_refused_for_age,
     arming_refused_for_rate,
     choose_wheel_speed,
     fresh,
@@ -111,6 +112,11 @@ class CheckedInputs:
     rate_refused: bool = False
     """Arming refused: a wheel would brake on a MAVLink wheel speed slower than
     ``min_wheel_speed_rate_hz``."""
+    mavlink_wheel_arrival_age_s: float = math.nan
+    """The MAVLink wheel speed's worst age on arrival over the last 0.5 s [s] (NaN: none
+    measured)."""
+    age_refused: bool = False
+    """Arming refused: ... or older on arrival than ``max_wheel_speed_arrival_age_s``."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +157,9 @@ class InputCheck:
         self._gs_repeats = (math.nan, 0)
         """(last ground speed [m/s], how many samples in a row repeated it)."""
         self._gs_frozen_since_s = 0.0
+        self._arrival_ages: deque[tuple[float, float]] = deque()
+        """(receipt [s], age on arrival [s]) of the recent MAVLink wheel-speed samples."""
+        self._arrival_seq = -1
         self._wheel_seq = [-1] * self.n_wheels
         """Per wheel, the sequence number of the wheel-speed sample the last loop took."""
         self.unsynced_age_s = cfg.timesync.unsynced_age_s
@@ -190,7 +199,9 @@ class InputCheck:
             usable = (False,) * self.n_wheels
         rate_hz = _rate_hz(inputs.wheel_distance_rx_s, now_s)
         rate_refused = arming_refused_for_rate(choices, rate_hz, limits)
-        if rate_refused:
+        arrival_age_s = self._arrival_age(ws, inputs.clock_silent, now_s)
+        age_refused = arming_refused_for_age(choices, arrival_age_s, limits)
+        if rate_refused or age_refused:
             allowed = False  # STANDBY, released: the service says why (StreamMonitor)
         if inputs.arm_refused:
             # The autopilot's key does not match: released, and STANDBY rather than a FAULT of
@@ -206,7 +217,26 @@ class InputCheck:
                            (measured_age_s(ws, now_s), measured_age_s(ground, now_s),
                             measured_age_s(acc, now_s))),
             wheel_speed_sources=tuple(c.source for c in choices),
-            mavlink_wheel_rate_hz=rate_hz, rate_refused=rate_refused)
+            mavlink_wheel_rate_hz=rate_hz, rate_refused=rate_refused,
+            mavlink_wheel_arrival_age_s=arrival_age_s, age_refused=age_refused)
+
+    def _arrival_age(self, ws: Stamped[tuple[float, ...]] | None, clock_silent: bool,
+                     now_s: float) -> float:
+        """The MAVLink wheel speed's worst age on arrival over the last ``WHEEL_RATE_WINDOW_S``
+        [s]: each new sample's receipt minus the instant it stands for, plus ``stamp_delay_s``;
+        ``unsynced_age_s`` for one TIMESYNC did not place once the autopilot is silent, none
+        (NaN) while an answer may still come."""
+        ages = self._arrival_ages
+        if ws is not None and ws.seq != self._arrival_seq:
+            self._arrival_seq = ws.seq
+            age = ws.rx_s - ws.measured_s + self.stamp_delay_s
+            if not math.isfinite(age) and clock_silent:
+                age = self.unsynced_age_s
+            if math.isfinite(age):
+                ages.append((ws.rx_s, age))
+        while ages and ages[0][0] < now_s - WHEEL_RATE_WINDOW_S:
+            ages.popleft()
+        return max(a for _, a in ages) if ages else math.nan
 
     def _wheel_speeds(self, ws: Stamped[tuple[float, ...]] | None,
                       emas: Sequence[Stamped[cc.EmaStatus] | None], now_s: float

@@ -18,12 +18,12 @@ from protocols.errors import ConfigError
 from service.config import SensorsConfig, load_service_config, override, staleness_limits
 from service.core.controllers.base import SlipReference
 from service.core.freshness import STALE_PERIODS, choose_wheel_speed, stale_after_s
-from service.daemon.inputs import Inputs
+from service.daemon.inputs import Inputs, Stamped
 from service.daemon.streams import MESSAGE_IDS, REFUSAL_HOLD_S, StreamMonitor
 from service.daemon.validation import InputCheck
 from service.harness.in_process import run_landing
 from tests.service.support import FakeLink
-from tests.service.test_daemon_validation import NOW_S, STATUS, fresh_inputs
+from tests.service.test_daemon_validation import NOW_S, STATUS, fresh_inputs, refresh
 
 CFG = load_service_config()
 AUTOPILOT = mc.MavlinkEndpoint(1, 1)       # what the service hears: system 1, the autopilot
@@ -183,9 +183,10 @@ def test_the_simulator_calls_a_15_hz_stream_stale_exactly_when_the_daemon_would(
     sc = with_sensors("light", wheel_speed_rate_hz=15.0)
     ref = SlipReference.parse("fixed:0.1")
     asked_500 = simulate(sc, "pid", ref, service_config=write_config(
-        tmp_path, min_wheel_speed_rate_hz=0.0)).trace["mode"]
+        tmp_path, min_wheel_speed_rate_hz=0.0, max_wheel_speed_arrival_age_s=0.0)).trace["mode"]
     asked_15 = simulate(sc, "pid", ref, service_config=write_config(
-        tmp_path, min_wheel_speed_rate_hz=0.0, wheel_speed_rate_hz=15.0)).trace["mode"]
+        tmp_path, min_wheel_speed_rate_hz=0.0, max_wheel_speed_arrival_age_s=0.0,
+        wheel_speed_rate_hz=15.0)).trace["mode"]
     # 50 ms fresh of every 67: about a quarter of the loops fault.
     assert 0.15 < (asked_500 == "FAULT").mean() < 0.35
     assert "FAULT" not in set(asked_15.ravel()) and "BRAKING" in set(asked_15.ravel())
@@ -204,6 +205,53 @@ def test_the_simulator_refuses_to_arm_below_the_floor(tmp_path: Path) -> None:
                    service_config=write_config(tmp_path, min_wheel_speed_rate_hz=75.0))
     assert not can.metrics["sensor_path"]["arming_refused"]
     assert can.metrics["wheel_lock_time_s"] == 0.0 and can.metrics["braking_efficiency"] > 0.9
+
+
+@pytest.mark.parametrize(("age_s", "refused"), [(0.025, True), (0.005, False)])
+def test_a_mavlink_wheel_speed_older_than_the_bound_on_arrival_refuses_to_arm(
+        age_s: float, refused: bool) -> None:
+    """125 Hz (above the rate floor), placed by TIMESYNC: 25 ms old on arrival refuses, 5 ms
+    does not; the STATUSTEXT gives the age and the bound."""
+    cfg = override(CFG, sensors={"max_wheel_speed_arrival_age_s": 0.007})
+    inp = fresh_inputs(cfg)
+    wheel_distance_at(inp, 125.0, NOW_S)
+    assert inp.wheel_speed is not None
+    inp.wheel_speed = Stamped(inp.wheel_speed.value, NOW_S, 10_000, NOW_S - age_s)
+    checked = InputCheck(cfg, 1.0 / cfg.loop.rate_hz).check(inp, NOW_S)
+    assert not checked.rate_refused
+    assert checked.mavlink_wheel_arrival_age_s == pytest.approx(age_s)
+    assert checked.age_refused is refused and checked.braking_allowed is not refused
+    m, _, said = monitor(max_wheel_speed_arrival_age_s=0.007)
+    m.service(NOW_S, checked)
+    m.service(NOW_S + 2 * REFUSAL_HOLD_S, checked)
+    assert [text for _, text in said] == ([
+        "arming refused: wheel speed 25.0 ms old on arrival > 7 ms (MAVLink WHEEL_DISTANCE at "
+        "125 Hz; [sensors] max_wheel_speed_arrival_age_s); brakes released, STANDBY"]
+        if refused else [])
+
+
+def test_no_age_refuses_before_timesync_answers_and_the_worst_case_does_once_it_is_silent(
+        ) -> None:
+    cfg = override(CFG, sensors={"max_wheel_speed_arrival_age_s": 0.007})
+    inp = fresh_inputs(cfg)
+    wheel_distance_at(inp, 125.0, NOW_S)
+    check = InputCheck(cfg, 1.0 / cfg.loop.rate_hz)
+    assert not check.check(inp, NOW_S).age_refused        # not placed, an answer may come
+    inp.clock_silent = True
+    refresh(inp, NOW_S + 0.01)
+    checked = check.check(inp, NOW_S + 0.01)
+    assert checked.age_refused
+    assert checked.mavlink_wheel_arrival_age_s == cfg.timesync.unsynced_age_s
+
+
+def test_the_simulator_refuses_a_late_path_at_the_shipped_bound() -> None:
+    """100 Hz with 20 ms of latency passes the rate floor, not the age bound (25 ms on
+    arrival); on time it arms (5 ms)."""
+    late = simulate(with_sensors("dry", wheel_speed_rate_hz=100.0, wheel_speed_latency_s=0.02))
+    assert late.metrics["sensor_path"]["arming_refused"]
+    on_time = simulate(with_sensors("dry", wheel_speed_rate_hz=100.0))
+    assert not on_time.metrics["sensor_path"]["arming_refused"]
+    assert on_time.metrics["wheel_lock_time_s"] == 0.0
 
 
 def test_config_errors_name_the_table_and_key(tmp_path: Path) -> None:
@@ -245,7 +293,8 @@ def test_the_emulator_grants_the_lower_of_its_rate_and_the_one_asked(
     sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, sensors=dataclasses.replace(
         sc.plant.sensors, wheel_speed_rate_hz=40.0)))
     cfg = override(load_service_config(), loop={"rate_hz": 125.0},
-                   sensors={"wheel_speed_rate_hz": asked_hz, "min_wheel_speed_rate_hz": 0.0})
+                   sensors={"wheel_speed_rate_hz": asked_hz, "min_wheel_speed_rate_hz": 0.0,
+                            "max_wheel_speed_arrival_age_s": 0.0})
     run = run_landing(sc, cfg, tmp_path, virtual_time=True)
     wheel = run.service.streams.streams[0]
     assert (wheel.name, wheel.result) == ("WHEEL_DISTANCE", mc.CommandResult.ACCEPTED)
