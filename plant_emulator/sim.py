@@ -141,10 +141,11 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     can_wheel = sensors.can_wheel_speed
     wheel_rate = sensors.rate_hz("wheel_speed")
     mavlink_rate_hz = scenario.controller_rate_hz if wheel_rate is None else wheel_rate
-    # The worst age on arrival of the MAVLink wheel speed, as the daemon measures it: the
-    # latency, the jitter, and half a period (the speed stands for midway between two samples).
-    arrival_age_s = (params.sensors.wheel_speed_latency_s + params.sensors.wheel_speed_jitter_s
-                     + 0.5 / mavlink_rate_hz)
+    # The median age on arrival of the MAVLink wheel speed, as the daemon measures it: the
+    # latency, half the jitter, and half a period (the speed stands for midway between two
+    # samples).
+    arrival_age_s = (params.sensors.wheel_speed_latency_s
+                     + 0.5 * params.sensors.wheel_speed_jitter_s + 0.5 / mavlink_rate_hz)
     # The record names each wheel's source unless the sensors are the model every stream on
     # time at the control rate (the golden log's, written before there were sources).
     name_sources = can_wheel or not (sensors.wheel.immediate and sensors.accel.immediate

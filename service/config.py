@@ -149,7 +149,7 @@ class SensorsConfig:
     """A SET_MESSAGE_INTERVAL not acknowledged within this is sent again [s]."""
     max_wheel_speed_arrival_age_s: float = 0.0
     """Arming floor on the MAVLink wheel speed's age [s]: while the samples braked on arrive
-    older than this (since the instant each stands for, measured by TIMESYNC; the worst over
+    older than this (since the instant each stands for, measured by TIMESYNC; the median over
     the last 0.5 s) the service refuses to arm; 0: no bound."""
 
 

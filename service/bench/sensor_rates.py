@@ -12,7 +12,7 @@ friction shapes. For each landing the service asks
 for the path's rate (``[sensors] wheel_speed_rate_hz``, so its staleness bound follows it,
 as the integration guide says to set it) and its arming floors are off, so that the table
 shows what braking at that rate costs; ``refused`` says whether the shipped floors
-(``min_wheel_speed_rate_hz``, and ``max_wheel_speed_arrival_age_s`` on the latency, the
+(``min_wheel_speed_rate_hz``, and ``max_wheel_speed_arrival_age_s`` on the latency, half the
 jitter and half a period) would have kept the brakes released. Per path: the worst
 efficiency, the landings with a lock, and whether ``dry`` and ``wet`` keep ``GOAL_EFFICIENCY``
 without a lock. ``--quick`` lands ``dry`` and ``wet`` only. Landings spread over a process pool.
@@ -158,7 +158,7 @@ def run(quick: bool, workers: int | None = None) -> dict[str, Any]:
             "true_law": path.true_law,
             "worst_below_can": max(can[r["scenario"]] - r["efficiency"] for r in mine),
             "refused": path.source == "mavlink" and (
-                rate < floor_hz or 0.0 < max_age_s < path.latency_s + path.jitter_s
+                rate < floor_hz or 0.0 < max_age_s < path.latency_s + 0.5 * path.jitter_s
                 + 0.5 / rate),
             "efficiency_min": min(r["efficiency"] for r in mine),
             "locks": sum(1 for r in mine if r["lock_s"] > 0.0),

@@ -113,7 +113,7 @@ class CheckedInputs:
     """Arming refused: a wheel would brake on a MAVLink wheel speed slower than
     ``min_wheel_speed_rate_hz``."""
     mavlink_wheel_arrival_age_s: float = math.nan
-    """The MAVLink wheel speed's worst age on arrival over the last 0.5 s [s] (NaN: none
+    """The MAVLink wheel speed's median age on arrival over the last 0.5 s [s] (NaN: none
     measured)."""
     age_refused: bool = False
     """Arming refused: ... or older on arrival than ``max_wheel_speed_arrival_age_s``."""
@@ -222,8 +222,9 @@ class InputCheck:
 
     def _arrival_age(self, ws: Stamped[tuple[float, ...]] | None, clock_silent: bool,
                      now_s: float) -> float:
-        """The MAVLink wheel speed's worst age on arrival over the last ``WHEEL_RATE_WINDOW_S``
-        [s]: each new sample's receipt minus the instant it stands for, plus ``stamp_delay_s``;
+        """The MAVLink wheel speed's median age on arrival over the last ``WHEEL_RATE_WINDOW_S``
+        [s] (a median: one late sample, a stall of this machine, does not refuse): each new
+        sample's receipt minus the instant it stands for, plus ``stamp_delay_s``;
         ``unsynced_age_s`` for one TIMESYNC did not place once the autopilot is silent, none
         (NaN) while an answer may still come."""
         ages = self._arrival_ages
@@ -236,7 +237,10 @@ class InputCheck:
                 ages.append((ws.rx_s, age))
         while ages and ages[0][0] < now_s - WHEEL_RATE_WINDOW_S:
             ages.popleft()
-        return max(a for _, a in ages) if ages else math.nan
+        if not ages:
+            return math.nan
+        ordered = sorted(a for _, a in ages)
+        return ordered[len(ordered) // 2]
 
     def _wheel_speeds(self, ws: Stamped[tuple[float, ...]] | None,
                       emas: Sequence[Stamped[cc.EmaStatus] | None], now_s: float

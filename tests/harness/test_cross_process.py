@@ -78,9 +78,12 @@ VM_OPTIONS = ("--set", "loop.rate_hz=50.0", "--set", "loop.sched_fifo_priority=0
               "--set", "mavlink.max_wheel_speed_age_s=0.5",
               "--set", "mavlink.max_ground_speed_age_s=3.0",
               "--set", "mavlink.ground_speed_coast_s=10.0",
-              "--set", "can.max_status_age_loops=25.0", "--command-timeout-s", "0.1")
+              "--set", "can.max_status_age_loops=25.0",
+              "--set", "sensors.max_wheel_speed_arrival_age_s=0.0", "--command-timeout-s", "0.1")
 """The service in the VM: a 50 Hz loop (the slowest it accepts) on SCHED_OTHER, and
-wall-clock staleness bounds 5-10x the product's (0.5 s for wheel speed and the EMA status);
+wall-clock staleness bounds 5-10x the product's (0.5 s for wheel speed and the EMA status),
+and no arming floor on the wheel speed's age (its 7 ms: every sample arrives older in the VM,
+which then never armed: 707 loops in FAULT, 380 in STANDBY);
 the emulated EMAs hold a command for 100 ms, five of the service's periods. At 100 Hz on
 SCHED_FIFO the loop's compute took 12.6 ms (median) against its 10 ms period, so the control
 thread (98.5 s of CPU) and the log writer (66 s) took the vCPUs from the receive threads (3 s
