@@ -20,6 +20,10 @@ STALE_PERIODS = 2.5
 (2 periods) and half a period of arrival jitter [-]."""
 WHEEL_SPEED_SOURCES = ("can", "mavlink")
 """The wheel-speed sources: ``can`` (EMA_STATUS_WHEEL) and ``mavlink`` (WHEEL_DISTANCE)."""
+RATE_TOLERANCE = 0.01
+"""A stream at the arming floor's rate is measured up to this share below it [-]: over the
+0.5 s window, 2 ms of arrival jitter at each end is 0.8 %; without the margin a 100 Hz stream
+measured at 99.9 Hz was refused at the 100 Hz floor."""
 MAX_WHEEL_SPEED_RADPS = 150.0 / 0.3
 """Faster than a 150 m/s roll is implausible for these wheels [rad/s] (checked with R)."""
 
@@ -129,8 +133,8 @@ def arming_refused_for_age(choices: Sequence[WheelSpeedChoice], arrival_age_s: f
 def arming_refused_for_rate(choices: Sequence[WheelSpeedChoice], mavlink_rate_hz: float,
                             limits: StalenessLimits) -> bool:
     """Whether a loop whose wheels take ``choices`` must refuse to arm: some wheel brakes on
-    the MAVLink wheel speed and that stream runs below ``min_wheel_speed_rate_hz`` (a NaN
-    rate, not yet measured, is not below it)."""
+    the MAVLink wheel speed and that stream runs below ``min_wheel_speed_rate_hz``, by more
+    than ``RATE_TOLERANCE`` (a NaN rate, not yet measured, is not below it)."""
     return limits.min_wheel_speed_rate_hz > 0.0 and \
-        mavlink_rate_hz < limits.min_wheel_speed_rate_hz and \
+        mavlink_rate_hz < limits.min_wheel_speed_rate_hz * (1.0 - RATE_TOLERANCE) and \
         any(c.source == "mavlink" for c in choices)

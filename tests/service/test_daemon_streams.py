@@ -207,6 +207,20 @@ def test_the_simulator_refuses_to_arm_below_the_floor(tmp_path: Path) -> None:
     assert can.metrics["wheel_lock_time_s"] == 0.0 and can.metrics["braking_efficiency"] > 0.9
 
 
+def test_a_stream_at_the_floor_rate_is_not_refused_for_its_measuring_error() -> None:
+    """100 Hz arrivals over 0.4 s with the last one 2 ms late measure 99.5 Hz: not below a
+    100 Hz floor; 98 Hz is."""
+    cfg = override(CFG, sensors={"min_wheel_speed_rate_hz": 100.0})
+    for rate_hz, late_s, refused in ((100.0, 0.002, False), (98.0, 0.0, True)):
+        inp = fresh_inputs(cfg)
+        inp.wheel_distance_rx_s.extend(NOW_S - late_s - k / rate_hz
+                                       for k in reversed(range(1, 41)))
+        inp.wheel_distance_rx_s.append(NOW_S)
+        checked = InputCheck(cfg, 1.0 / cfg.loop.rate_hz).check(inp, NOW_S)
+        assert checked.mavlink_wheel_rate_hz < 100.0
+        assert checked.rate_refused is refused
+
+
 @pytest.mark.parametrize(("age_s", "refused"), [(0.025, True), (0.005, False)])
 def test_a_mavlink_wheel_speed_older_than_the_bound_on_arrival_refuses_to_arm(
         age_s: float, refused: bool) -> None:
