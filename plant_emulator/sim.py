@@ -112,7 +112,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     ``progress(t_s, speed_mps)`` is called about once per simulated second.
     ``service_config``: the service configuration whose ``[pipeline]``, staleness limits,
     requested rates and arming floor the landing runs with (a file, or one already loaded).
-    ``true_tyre_law``: the wheel-speed observer (``[pipeline] observer_noise_radps``) predicts
+    ``true_tyre_law``: the wheel-speed observer (``[pipeline] wheel_speed_observer``) predicts
     with the plant's friction law and load instead of its bank of shapes: the shapes' share
     of what the observer leaves.
     """
@@ -130,12 +130,11 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     # file again for every wheel.
     make = controllers.controller_class(controller)
     loaded = controllers.load_gains(controller, gains)
-    pipeline = BrakePipeline(model, config, lambda: make(model, ref, loaded),
-                             params.aircraft.braked_wheels)
     plant = Plant(params)
-    if true_tyre_law:
-        pipeline.tyre_laws = [_true_tyre_force(plant, w) for w in range(plant.n_wheels)]
-        pipeline.rearm()
+    pipeline = BrakePipeline(model, config, lambda: make(model, ref, loaded),
+                             params.aircraft.braked_wheels,
+                             [_true_tyre_force(plant, w) for w in range(plant.n_wheels)]
+                             if true_tyre_law else None)
     sensors = Sensors(params.sensors, plant, seed, requested_rates_hz(service.sensors),
                       scenario.controller_rate_hz)
     can_wheel = sensors.can_wheel_speed

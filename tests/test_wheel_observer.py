@@ -187,3 +187,13 @@ def test_the_log_holds_the_estimate_beside_the_sample_and_it_is_nearer_the_truth
         observer_err.append(radius * wheel["observer_wheel_speed_radps"] - true_mps)
     assert len(observer_err) > 1000
     assert _rms(observer_err) < _rms(sample_err) / 2.0, (_rms(observer_err), _rms(sample_err))
+
+
+def test_bad_observer_settings_are_clear_config_errors() -> None:
+    from protocols.errors import ConfigError
+
+    for setting, match in (("pipeline.observer_c2_count=1", "observer_c2_count >= 2"),
+                           ("pipeline.observer_c2_max=1.0", "observer_c2_max > observer_c2_min"),
+                           ("pipeline.observer_noise_radps=0", "observer_noise_radps")):
+        with pytest.raises(ConfigError, match=match):
+            load_service_config(settings=[setting])

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from protocols.errors import ConfigError
 from service.core.controllers.base import (
     NominalModel,
     WheelCommand,
@@ -122,9 +123,19 @@ class PipelineConfig:
         """From a parsed ``[pipeline]`` table; ``path`` names it in errors. Every value is
         finite and >= 0, but ``release_current_a`` < 0 (a negative command is the EMA's
         RELEASE) and ``ground_speed_gain`` in (0, 1]."""
-        return build(cls, values, f"{path} [pipeline]",
-                     {"release_current_a": Bound.NEGATIVE,
-                      "ground_speed_gain": Bound.POSITIVE_FRACTION})
+        where = f"{path} [pipeline]"
+        cfg = build(cls, values, where,
+                    {"release_current_a": Bound.NEGATIVE,
+                     "ground_speed_gain": Bound.POSITIVE_FRACTION,
+                     "observer_noise_radps": Bound.POSITIVE,
+                     "observer_history_s": Bound.POSITIVE,
+                     "observer_c2_min": Bound.POSITIVE})
+        if cfg.observer_c2_count < 2 or cfg.observer_c2_max <= cfg.observer_c2_min:
+            raise ConfigError(f"{where}: the observer's shapes need observer_c2_count >= 2 and "
+                              f"observer_c2_max > observer_c2_min; got "
+                              f"{cfg.observer_c2_count}, {cfg.observer_c2_min:g}, "
+                              f"{cfg.observer_c2_max:g}")
+        return cfg
 
 
 class ReferenceSpeedEstimator:
@@ -240,18 +251,18 @@ class BrakePipeline:
     """Reference speed + per-wheel supervisor + per-wheel controller, one ``step`` per loop."""
 
     def __init__(self, model: NominalModel, config: PipelineConfig,
-                 make_controller: Callable[[], WheelController], n_wheels: int) -> None:
+                 make_controller: Callable[[], WheelController], n_wheels: int,
+                 tyre_laws: list[Callable[[float, float], float]] | None = None) -> None:
         self.model = model
         self.config = config
         self.make_controller = make_controller
         self.n_wheels = n_wheels
         self.lock_releases = [0] * n_wheels
         """Loops in which locked-wheel protection overrode the controller, per wheel."""
-        self.tyre_laws: list[Callable[[float, float], float]] | None = None
+        self.tyre_laws = tyre_laws
         """Per wheel, the one tyre force [N] of slip [-] and ground speed [m/s] the observer
-        predicts with; None: the
-        bank of ``observer_c2`` shapes. The simulator sets the plant's true laws (then calls
-        ``rearm``) to measure the shapes' share."""
+        predicts with; None: the bank of ``observer_c2_*`` shapes. The simulator gives the
+        plant's true laws to measure the shapes' share."""
         self.rearm()
 
     def rearm(self) -> None:

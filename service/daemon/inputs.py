@@ -43,6 +43,13 @@ def measured_age_s(sample: Stamped[Any] | None, now_s: float) -> float:
     return now_s - sample.measured_s if sample is not None else math.nan
 
 
+def age_in_use(measured_s: float, stamp_delay_s: float, unsynced_age_s: float) -> float:
+    """The age a loop takes of a received sample [s]: its measured age (``measured_age_s``)
+    plus ``[timesync] stamp_delay_s`` where TIMESYNC placed it, ``unsynced_age_s`` where it
+    could not."""
+    return measured_s + stamp_delay_s if math.isfinite(measured_s) else unsynced_age_s
+
+
 class Inputs:
     """Latest inputs. Each attribute is replaced whole by one writer thread; readers take it
     once per loop, so they always see a consistent (value, time) pair."""

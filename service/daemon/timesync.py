@@ -23,7 +23,7 @@ from protocols import mavlink_codec as mc
 from protocols.generated import uavbrake as dialect
 from service.config import TimeSyncConfig
 from service.core.clock_sync import ClockEstimate, ClockSync, SampleResult
-from service.daemon.inputs import Inputs
+from service.daemon.inputs import Inputs, age_in_use
 from service.daemon.streams import AUTOPILOT_COMPONENT_ID, Say
 from service.daemon.validation import InputAges
 from service.runtime.transports import MavlinkLink
@@ -125,8 +125,8 @@ class TimeSyncClient:
         ``unsynced_age_s`` where it could not, NaN where none was received."""
         cfg = self.cfg
         return tuple(  # type: ignore[return-value]
-            math.nan if math.isinf(received_s) else measured_s + cfg.stamp_delay_s
-            if math.isfinite(measured_s) else cfg.unsynced_age_s
+            math.nan if math.isinf(received_s) else
+            age_in_use(measured_s, cfg.stamp_delay_s, cfg.unsynced_age_s)
             for measured_s, received_s in zip(ages.measured_s, (
                 ages.wheel_speed_s, ages.ground_speed_s, ages.accel_s), strict=True))
 

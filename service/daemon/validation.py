@@ -15,6 +15,7 @@ checks remember between loops.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from collections import deque
@@ -35,7 +36,7 @@ from service.core.freshness import (
 )
 from service.core.modes import Mode
 from service.core.pipeline import WheelOutput, WheelSensors
-from service.daemon.inputs import Inputs, Stamped, age_s, measured_age_s
+from service.daemon.inputs import Inputs, Stamped, age_in_use, age_s, measured_age_s
 
 BRAKE_DEMAND_THRESHOLD = 0.05
 """A brake demand at or below this is no demand [-]."""
@@ -158,7 +159,9 @@ class InputCheck:
         """(last ground speed [m/s], how many samples in a row repeated it)."""
         self._gs_frozen_since_s = 0.0
         self._arrival_ages: deque[tuple[float, float]] = deque()
-        """(receipt [s], age on arrival [s]) of the recent MAVLink wheel-speed samples."""
+        """(receipt [s], age on arrival [s]) of the recent MAVLink wheel-speed samples ..."""
+        self._arrival_sorted: list[float] = []
+        """... and their ages, in order (the median without a sort each loop)."""
         self._arrival_seq = -1
         self._wheel_seq = [-1] * self.n_wheels
         """Per wheel, the sequence number of the wheel-speed sample the last loop took."""
@@ -227,7 +230,7 @@ class InputCheck:
         sample's receipt minus the instant it stands for, plus ``stamp_delay_s``;
         ``unsynced_age_s`` for one TIMESYNC did not place once the autopilot is silent, none
         (NaN) while an answer may still come."""
-        ages = self._arrival_ages
+        ages, ordered = self._arrival_ages, self._arrival_sorted
         if ws is not None and ws.seq != self._arrival_seq:
             self._arrival_seq = ws.seq
             age = ws.rx_s - ws.measured_s + self.stamp_delay_s
@@ -235,12 +238,10 @@ class InputCheck:
                 age = self.unsynced_age_s
             if math.isfinite(age):
                 ages.append((ws.rx_s, age))
+                bisect.insort(ordered, age)
         while ages and ages[0][0] < now_s - WHEEL_RATE_WINDOW_S:
-            ages.popleft()
-        if not ages:
-            return math.nan
-        ordered = sorted(a for _, a in ages)
-        return ordered[len(ordered) // 2]
+            del ordered[bisect.bisect_left(ordered, ages.popleft()[1])]
+        return ordered[len(ordered) // 2] if ordered else math.nan
 
     def _wheel_speeds(self, ws: Stamped[tuple[float, ...]] | None,
                       emas: Sequence[Stamped[cc.EmaStatus] | None], now_s: float
@@ -272,8 +273,8 @@ class InputCheck:
         if choice.source == "mavlink" and ws is not None:
             new = ws.seq != self._wheel_seq[w]
             self._wheel_seq[w] = ws.seq
-            age = now_s - ws.measured_s + self.stamp_delay_s
-            return (age if math.isfinite(age) else self.unsynced_age_s), new
+            return age_in_use(now_s - ws.measured_s, self.stamp_delay_s,
+                              self.unsynced_age_s), new
         return 0.0, False
 
     def _wheels(self, choices: Sequence[WheelSpeedChoice],
