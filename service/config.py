@@ -51,6 +51,13 @@ class LoopConfig:
     a fresh EMA status from every braked wheel (or a timeout of 1.5 periods), read by the
     control thread itself (``service/daemon/status_sync.py``). Optional: a file without it
     runs on the schedule."""
+    inject_stall_s: float = 0.0
+    """A test of the re-entry after a stall (``uavbrake bench --only demo --stall-ms``): the
+    control thread sleeps once for this long [s], ``inject_stall_after_s`` after its first
+    loop with a wheel in BRAKING, as a host that does not schedule the service would; on a
+    real clock only. 0 (optional, the default): never."""
+    inject_stall_after_s: float = 0.0
+    """When the injected stall begins [s after the first BRAKING loop]."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -85,6 +85,7 @@ class _CountingController:
         self.gains = None
         self.steps = 0
         self.restarts = 0
+        self.resumes: list[tuple[float, float]] = []
 
     def step(self, inp: WheelInput, dt_s: float) -> WheelCommand:
         self.steps += 1
@@ -95,6 +96,9 @@ class _CountingController:
 
     def restart(self) -> None:
         self.restarts += 1
+
+    def resume(self, slip: float, gap_s: float) -> None:
+        self.resumes.append((slip, gap_s))
 
 
 def test_a_release_longer_than_the_threshold_restarts_the_controller() -> None:
@@ -120,6 +124,29 @@ def test_a_release_longer_than_the_threshold_restarts_the_controller() -> None:
     assert run(0.2, False) == Mode.FAULT
     assert run(0.1, True) == Mode.BRAKING and counting.restarts == 1
     assert counting.steps > 0
+
+
+def test_a_gap_in_the_loop_advances_the_reference_and_resumes_a_braking_controller() -> None:
+    """After a loop ``gap_s`` late the reference speed has integrated the deceleration over
+    the gap too (over one period it was 0.4 m/s fast after a 50 ms stall at 6 m/s), and the
+    braking wheel's controller is told, once, with the slip measured then."""
+    cfg = PipelineConfig.load(DEFAULT_CONFIG)
+    model = nominal_model(load_scenario("dry").plant)
+    counting = _CountingController()
+    pipe = BrakePipeline(model, cfg, lambda: counting, 1)
+    dt, decel = 0.002, 8.0
+    rolling = [WheelSensors(40.0 / model.wheel_radius_m * 0.9, 0.0, 0.0, 0.0)]
+    (out,) = pipe.step(rolling, -decel, dt, True, 40.0, 0.0)
+    for _ in range(200):
+        (out,) = pipe.step(rolling, -decel, dt, True)
+    assert out.mode == Mode.BRAKING and counting.resumes == []
+    before = pipe.reference.speed_mps
+    assert before is not None
+    (out,) = pipe.step(rolling, -decel, dt, True, gap_s=0.05)
+    assert pipe.reference.speed_mps == pytest.approx(before - decel * (dt + 0.05))
+    assert counting.resumes == [(pytest.approx(out.slip), 0.05)]
+    pipe.step(rolling, -decel, dt, True)
+    assert len(counting.resumes) == 1
 
 
 def test_rearm_starts_a_new_landing_as_built() -> None:

@@ -139,7 +139,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     results = run_benchmarks(quick=args.quick, only=args.only,
                              progress=None if args.json else print,
-                             surface_seed=args.surface_seed, surface_base=args.surface_base)
+                             surface_seed=args.surface_seed, surface_base=args.surface_base,
+                             stall_ms=args.stall_ms)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -412,6 +413,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="land the surfaces bench's runways under this scenario's aircraft, "
                             "speed and brake instead of dry's (e.g. light, heavy, or a path to "
                             "a scenario file of your own)")
+    bench.add_argument("--stall-ms", type=float, metavar="N",
+                       help="in the demo bench, pause the service's control thread once per "
+                            "run for N ms at a random instant of its braking (drawn, and "
+                            "reported with the run), to check its re-entry after a stall "
+                            "(docs/reliability.md)")
     bench.set_defaults(func=_cmd_bench)
 
     rep = sub.add_parser(

@@ -23,6 +23,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "campaign": ("service.bench.campaign", "run"),
     "ground-station": ("service.bench.ground_station", "run"),
     "timesync": ("service.bench.timesync", "run"),
+    "stall": ("service.bench.stall", "run"),
 }
 
 
@@ -39,10 +40,12 @@ def build_info() -> dict[str, str]:
 def run_benchmarks(quick: bool, only: list[str] | None = None,
                    progress: Callable[[str], None] | None = None,
                    surface_seed: int | None = None,
-                   surface_base: str | None = None) -> dict[str, object]:
+                   surface_base: str | None = None,
+                   stall_ms: float | None = None) -> dict[str, object]:
     """Each section in ``only`` (default all); ``surface_seed`` draws the ``surfaces``
     section's runways with another seed than its default, and ``surface_base`` lands them
-    under another scenario than ``dry``."""
+    under another scenario than ``dry``; ``stall_ms`` stalls the service once in each
+    ``demo`` run."""
     names = only or list(SECTIONS)
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
@@ -62,6 +65,8 @@ def run_benchmarks(quick: bool, only: list[str] | None = None,
                 options["seed"] = surface_seed
             if surface_base is not None:
                 options["base_scenario"] = surface_base
+        if name == "demo" and stall_ms is not None:
+            options["stall_ms"] = stall_ms
         results[name] = getattr(importlib.import_module(module), func)(quick, **options)
         if progress:
             progress(f"  {results[name]}")

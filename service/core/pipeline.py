@@ -308,10 +308,16 @@ class BrakePipeline:
     def step(self, wheels: Sequence[WheelSensors], accel_mps2: float, dt_s: float,
              brake_allowed: bool, ground_speed_mps: float | None = None,
              ground_speed_age_s: float = 0.0,
-             wheel_ok: Sequence[bool] | None = None) -> list[WheelOutput]:
-        """One loop. ``wheel_ok[w]`` False: wheel w's inputs failed validation (FAULT)."""
+             wheel_ok: Sequence[bool] | None = None, gap_s: float = 0.0) -> list[WheelOutput]:
+        """One loop. ``wheel_ok[w]`` False: wheel w's inputs failed validation (FAULT).
+        ``gap_s`` [s]: how much longer than ``dt_s`` it has been since the last loop (0: on
+        time); a braking wheel's controller then re-enters (``WheelController.resume``)."""
         cfg, model = self.config, self.model
-        v_ref = self.reference.step(accel_mps2, dt_s, ground_speed_mps, ground_speed_age_s)
+        # The reference speed integrates the acceleration over the time that passed, a gap's
+        # included: over one period after a 50 ms stall it was 0.4 m/s fast at 6 m/s, a slip
+        # of 0.07 that the wheel did not have.
+        v_ref = self.reference.step(accel_mps2, dt_s + gap_s, ground_speed_mps,
+                                    ground_speed_age_s)
         release = WheelCommand(cfg.release_current_a, float("nan"))
         out: list[WheelOutput] = []
         # Only STANDBY and FAULT are reachable without a reference speed; NaN keeps the
@@ -332,7 +338,7 @@ class BrakePipeline:
             wheel_radps = sensors.wheel_speed_radps * self.radius_ratio[w]
             observed = math.nan
             if self.observers:
-                observed = self._observe(w, wheel_radps, sensors, ref_mps, dt_s)
+                observed = self._observe(w, wheel_radps, sensors, ref_mps, dt_s, gap_s)
                 if not math.isnan(observed):
                     wheel_radps = observed
             lam = float("nan")
@@ -357,6 +363,8 @@ class BrakePipeline:
                 self.lock_releases[w] += 1
                 cmd = release
             elif mode == Mode.BRAKING:
+                if gap_s > 0.0 and self._stepped[w] and self.modes[w] == Mode.BRAKING:
+                    self.controllers[w].resume(lam, gap_s)
                 self._stepped[w] = True
                 cmd = self.controllers[w].step(WheelInput(
                     aircraft_speed_mps=ref_mps, aircraft_accel_mps2=accel_mps2,
@@ -376,7 +384,7 @@ class BrakePipeline:
         return out
 
     def _observe(self, w: int, wheel_radps: float, sensors: WheelSensors, v_ref_mps: float,
-                 dt_s: float) -> float:
+                 dt_s: float, gap_s: float) -> float:
         """Wheel ``w``'s speed for this loop from its observer [rad/s]: its estimate now; or
         NaN, meaning the sample itself, when it is new and no older than a loop and a half
         (the CAN wheel speed at the control rate, on time), and then the observer stops, so
@@ -388,7 +396,7 @@ class BrakePipeline:
             observer.reset()
             return math.nan
         sample = wheel_radps if sensors.wheel_speed_new else math.nan
-        return observer.step(dt_s, sensors.clamp_force_n, v_ref_mps, sample,
+        return observer.step(dt_s + gap_s, sensors.clamp_force_n, v_ref_mps, sample,
                              sensors.wheel_speed_age_s)
 
     def _calibrate_radius(self, w: int, v_ref_mps: float, wheel_speed_radps: float,

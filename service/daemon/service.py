@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import gc
+import math
 import signal
 import threading
 import time
@@ -264,6 +265,8 @@ class Service:
         second = Every(1.0, deadlines.due_s)
         watchdog = Watchdog(self.notifier, deadlines.due_s)
         health = LoopHealth(self.period_s)
+        injected = InjectedStall(self.cfg.loop.inject_stall_s, self.cfg.loop.inject_stall_after_s,
+                                 self.events)
         index = 0
         trigger: Trigger | None = None
         try:
@@ -302,6 +305,7 @@ class Service:
                 watchdog.loop_done(end_s, missed)
                 index += 1
                 self._collect_garbage_if_idle(index, step)
+                injected.after_loop(step, end_s)
                 trigger = yield due_s
         finally:
             self._end()
@@ -450,3 +454,30 @@ def install_signal_handlers(service: Service) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+class InjectedStall:
+    """``[loop] inject_stall_s``: once, ``after_s`` after the first loop with a wheel in
+    BRAKING, the control thread sleeps for ``stall_s``, after the loop's commands went out (the
+    EMAs hold them for their timeout, then release), and says so first."""
+
+    def __init__(self, stall_s: float, after_s: float, events: Events) -> None:
+        self.stall_s = stall_s
+        self.after_s = after_s
+        self.events = events
+        self._braking_since_s = math.nan
+        self._done = stall_s <= 0.0
+
+    def after_loop(self, step: ControlStep, now_s: float) -> None:
+        if self._done:
+            return
+        if math.isnan(self._braking_since_s):
+            if any(o.mode == Mode.BRAKING for o in step.outputs):
+                self._braking_since_s = now_s
+            return
+        if now_s - self._braking_since_s >= self.after_s:
+            self._done = True
+            self.events.say(dialect.MAV_SEVERITY_WARNING,
+                            f"injected stall: the control thread pauses {self.stall_s * 1e3:.0f}"
+                            f" ms, {now_s - self._braking_since_s:.3f} s after braking began")
+            time.sleep(self.stall_s)

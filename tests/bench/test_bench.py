@@ -35,14 +35,33 @@ def test_the_analysis_bench_reports_its_throughput() -> None:
 @pytest.mark.slow
 def test_bench_demo_reports_each_landing_against_lockstep(
         capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "--quick", "--json", "--only", "demo"]) == 0
+    """With an injected stall of the service's control thread (30 ms, 15 periods), which its
+    counters see as skipped deadlines, at the instant the run reports."""
+    assert main(["bench", "--quick", "--json", "--only", "demo", "--stall-ms", "30"]) == 0
     out = json.loads(capsys.readouterr().out)["demo"]
-    assert out["mode"] == "processes" and len(out["runs"]) == 2
+    assert out["mode"] == "processes" and len(out["runs"]) == 2 and out["stall_ms"] == 30.0
     for run in out["runs"]:
+        assert run["stall_ms"] == 30.0 and run["stall_after_braking_began_s"] > 0.0
+        assert run["skipped_ticks"] >= 10
         assert run["stop_ratio_to_lockstep"] == pytest.approx(
             run["stopping_distance_m"] / run["lockstep_stopping_distance_m"])
         assert run["loops"] > 1000 and 0.0 <= run["deadline_misses_pct"] <= 100.0
     assert isinstance(out["all_within_3pct_of_lockstep"], bool)
+
+
+def test_the_stall_bench_lands_each_stall_with_and_without_the_re_entry() -> None:
+    from service.bench.stall import run
+
+    out = run(quick=True, scenarios=("dry",), landings=1)
+    dry = out["scenarios"]["dry"]
+    assert dry["stop_without_stall_m"] > 0.0 and len(dry["braking_s"]) == 2
+    for key in ("reentry", "no_reentry"):
+        (landing,) = dry[key]["landings"]
+        assert 10.0 <= landing["stall_ms"] <= 60.0
+        assert dry["braking_s"][0] <= landing["at_s"] <= dry["braking_s"][1]
+        assert dry[key]["mean_stop_ratio"] == pytest.approx(
+            landing["stop_m"] / dry["stop_without_stall_m"])
+    assert dry["reentry"]["landings"][0]["at_s"] == dry["no_reentry"]["landings"][0]["at_s"]
 
 
 def test_the_floor_loop_counts_a_miss_when_its_work_ends_after_the_next_deadline() -> None:

@@ -81,3 +81,39 @@ def test_grid_projection_bounds_each_candidate_s_optimum_and_reports_when_it_act
     for j in range(bank.size):
         assert 0.02 - 1e-9 <= bank.optimal_slip(j) <= 0.5 + 1e-9
         assert bank.on_bound[j]
+
+
+@pytest.mark.parametrize("skip", [True, False])
+def test_a_gap_skipped_leaves_the_filtered_regression_where_the_friction_puts_it(
+        skip: bool) -> None:
+    """The landing above, with 50 ms in which no sample is taken (a stall of the service) and
+    the wheel spins up by 20 rad/s (the EMA released). Skipped (``skip_gap``), the next
+    interval starts at its own sample, and y moves by less than 5 %; not skipped, the spin-up
+    enters y whole, 20 rad/s over kappa (1000 rad/s^2, 12 % of the friction's), as a friction
+    the tyre never gave, and G, Q, H and the runway-change detector take it in."""
+    c1, c2, c3 = SURFACES["dry-asphalt"]
+    gains = EstimatorGains(filter_time_constant_s=0.02, forgetting_per_s=1.0,
+                           sigma_h_per_s=5000.0, sigma_ft_nps=5000.0, peak_slip_min=0.02,
+                           peak_slip_max=0.5, gamma_gradient=0.0)
+    bank = SurfaceBank((c2,), gains, wheel_radius_m=RADIUS_M, wheel_inertia_kgm2=INERTIA_KGM2,
+                       initial_theta1_n=12000.0, initial_peak_slip=0.1, use_h=True)
+    scale = RADIUS_M / INERTIA_KGM2
+
+    def friction_radps2(lam: float) -> float:
+        return scale * LOAD_N * (c1 * (1.0 - math.exp(-c2 * lam)) - c3 * lam)
+
+    omega, t_s = 200.0, 0.0
+    for _ in range(500):
+        lam = _slip(t_s)
+        bank.update(lam, omega, _known_accel_radps2(t_s), DT_S)
+        omega += DT_S * (friction_radps2(lam) + _known_accel_radps2(t_s))
+        t_s += DT_S
+    y_before = bank.y
+    if skip:
+        bank.skip_gap()
+    lam = _slip(t_s)
+    bank.update(lam, omega + 20.0, _known_accel_radps2(t_s), DT_S)
+    if skip:
+        assert abs(bank.y / y_before - 1.0) < 0.05
+    else:
+        assert bank.y - y_before > 0.9 * 20.0 / gains.filter_time_constant_s

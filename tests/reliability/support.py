@@ -1,10 +1,9 @@
 """Reliability test support: a controller wrapper that proves nothing unvalidated reaches the
-slip controllers, and a stalled service for lockstep landings."""
+slip controllers."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Generator
 from typing import Any
 
 from service.core.controllers.base import WheelCommand, WheelInput
@@ -59,37 +58,3 @@ def check_controllers(service: Service) -> list[CheckedController]:
     wrapped = [CheckedController(c, stall) for c in service.pipeline.controllers]
     service.pipeline.controllers = wrapped  # type: ignore[assignment]
     return wrapped
-
-
-class ServiceStall:
-    """Freezes a service for ``stall_s`` of virtual time from ``start()``, as a host that does not
-    schedule its process would: no loop runs, so no command is sent and no input is read (a
-    lockstep run polls the service's I/O only before its loops). ``install`` wraps
-    ``service.loop``, whose yielded due times inside the stall move to its end; the first loop
-    after it starts late and skips the missed deadlines, as in real time."""
-
-    def __init__(self, stall_s: float) -> None:
-        self.stall_s = stall_s
-        self.window_s: tuple[float, float] | None = None
-        """(start, end) [s, on the service's clock] once started."""
-
-    def start(self, now_s: float) -> None:
-        if self.window_s is None:
-            self.window_s = (now_s, now_s + self.stall_s)
-
-    def install(self, service: Service) -> None:
-        original = service.loop
-
-        def loop(max_loops: int | None = None) -> Generator[float, None, Any]:
-            control = original(max_loops)
-            try:
-                due_s = next(control)
-                while True:
-                    if self.window_s is not None and self.window_s[0] <= due_s < self.window_s[1]:
-                        due_s = self.window_s[1]
-                    yield due_s
-                    due_s = next(control)
-            except StopIteration as done:
-                return done.value
-
-        service.loop = loop  # type: ignore[method-assign]

@@ -5,8 +5,9 @@ truth (its motor currents and slip), not the service's view.
 Without a command validity the EMAs hold the last command for their own 20 ms timeout; with
 ``[can] command_validity_s`` = 8 ms they release 8 ms after the last command. A 30 ms stall
 locks no wheel either way: a 20 ms hold at the friction peak does not lock (about 40 ms does).
-Longer stalls (60 ms and more) lock a wheel after the resume, with and without a validity
-(docs/reliability.md, "A stalled service").
+After a stall the loop re-enters from what is measured (``WheelController.resume``): stalls
+that locked a wheel when it went on from the state it held lock none (docs/reliability.md,
+"A stalled service").
 """
 
 from __future__ import annotations
@@ -15,12 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from plant_emulator.node import EmulatorNode
+from plant_emulator.node import EmulatorNode, EmulatorResult
 from plant_emulator.scenario import load_scenario
-from service.config import load_service_config, override
+from service.config import ServiceConfig, load_service_config, override
 from service.daemon.service import Service
 from service.harness.in_process import run_landing
-from tests.reliability.support import ServiceStall
+from service.harness.stall import ServiceStall, without_reentry
 
 STALL_S = 0.030
 STALL_AT_S = 2.0
@@ -63,3 +64,39 @@ def test_a_stalled_service_leaves_the_emas_holding_for_the_validity_or_the_timeo
     assert run.emulator.stopped
     assert run.emulator.wheel_lock_time_s == 0.0
     assert max(max_slip) < cfg.pipeline.lock_protection_slip
+
+
+LOCKED_WITHOUT_REENTRY = [("dry", 0.056, 5.78), ("wet", 0.055, 8.14)]
+"""(scenario, stall [s], plant time [s]): stalls that locked a wheel when the loop went on
+from the state it held (28 and 32 ms, seed 1), both near the end of braking where the hold's
+force came back at full current, with the reference speed 0.4 m/s fast."""
+
+
+@pytest.mark.parametrize(("scenario", "stall_s", "at_s"), LOCKED_WITHOUT_REENTRY)
+def test_after_a_stall_the_loop_re_enters_from_what_is_measured_without_a_lock(
+        scenario: str, stall_s: float, at_s: float, tmp_path: Path) -> None:
+    """With the shipped re-entry (``reentry_ramp_s``) the same stall locks no wheel and the
+    stop is within 1 % of the landing without one; with it off the wheel locks, so the
+    stall is one that needs it."""
+
+    def land(cfg: ServiceConfig, stall: ServiceStall | None, name: str) -> EmulatorResult:
+        def on_tick(node: EmulatorNode, service: Service) -> None:
+            if stall is not None and node.plant.t_s >= at_s:
+                stall.start(service.clock_s())
+
+        (tmp_path / name).mkdir()
+        return run_landing(load_scenario(scenario), cfg, tmp_path / name, seed=1,
+                           on_tick=on_tick, virtual_time=True,
+                           wrap_service=stall.install if stall else None).emulator
+
+    free = land(PRODUCT, None, "free")
+    shipped = land(PRODUCT, ServiceStall(stall_s), "shipped")
+    held = land(without_reentry(PRODUCT, tmp_path), ServiceStall(stall_s), "held")
+    print(f"\n{scenario} {stall_s * 1e3:.0f} ms at {at_s} s: without a stall "
+          f"{free.stopping_distance_m:.2f} m; re-entry {shipped.stopping_distance_m:.2f} m, "
+          f"lock {shipped.wheel_lock_time_s:.3f} s; none {held.stopping_distance_m:.2f} m, "
+          f"lock {held.wheel_lock_time_s:.3f} s")
+    assert free.wheel_lock_time_s == 0.0 and shipped.stopped
+    assert shipped.wheel_lock_time_s == 0.0
+    assert shipped.stopping_distance_m < 1.01 * free.stopping_distance_m
+    assert held.wheel_lock_time_s > 0.0

@@ -18,7 +18,7 @@ Per step, with the states of eq. (4), x1 = slip, x2 = clamp force P_A [N], x3 = 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 from protocols.errors import ConfigError
@@ -174,6 +174,10 @@ class LoopGains:
     """Anti-windup bound on |integral part of mu1| [1/s^2]."""
     rise2_integral_limit_radps2: float
     """Anti-windup bound on |integral part of mu2| [rad/s^2]."""
+    reentry_ramp_s: float = field(default=0.0, kw_only=True)
+    """After a gap in the loop (a stall of the service), the time over which the clamp force
+    returns to what the loop held before it [s] (``resume``); 0: no re-entry, the loop goes
+    on from the state it held (optional: a file without the key)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -347,6 +351,9 @@ class AdaptiveOptimalController:
         self._psi_d_prev = (0.0, 0.0)
         self._tracking_started = False
         self._restarted = False
+        self._reentry = False
+        """A gap's re-entry is under way (``resume``, ``_reenter``)."""
+        self._reentry_target_n = math.nan
 
     # ------------------------------------------------------------------ reference
     def _update_reference(self, dt_s: float, speed_mps: float,
@@ -514,6 +521,10 @@ class AdaptiveOptimalController:
                                 2.0 * math.pi * g.dither_hz * self._t_s)
             if self._sweep is not None:
                 self._sweep.update(x1, bank.y, g.filter_time_constant_s, dt_s)
+        if self._reentry:
+            reentry = self._reenter(x1, x2, x3, v, dt_s)
+            if reentry is not None:
+                return reentry
         if v < max(g.hold_speed_mps, self._hold_from_mps):
             return self._hold(x1, x2, x3, dt_s)
         # Clamp force the slip loop needs, averaged: the hold (``_hold``) starts from it.
@@ -735,10 +746,59 @@ class AdaptiveOptimalController:
         zeroing only the integrals still locked (114 ms after 60 ms service stalls)."""
         self._started = False
         self._restarted = True
+        self._reentry = False
         self._i1 = self._i2 = 0.0
         self._holding = False
         self._deep = False
         self._lost_at_mps = 0.0
+
+    def resume(self, slip: float, gap_s: float) -> None:
+        """Re-entry after a gap in the loop (docs/reliability.md, "A stalled service"). The
+        estimator skips the gap's interval (``SurfaceBank.skip_gap``: the runway did not change
+        in it, and its filters would read the wheel's spin-up during the EMA's release as
+        friction). The clamp force then returns to what the loop needed before the gap
+        (``_reenter``), and the slip loop takes over from there as after a release."""
+        if self._g.reentry_ramp_s <= 0.0:
+            return
+        self._bank.skip_gap()
+        self._reentry = True
+        self._reentry_target_n = math.nan
+
+    def _reenter(self, slip: float, force_n: float, motor_speed_radps: float,
+                 speed_mps: float, dt_s: float) -> WheelCommand | None:
+        """One loop of the re-entry after a gap, or None once it is over. The goal is the
+        force the loop held before the gap (the hold's, in the hold), times
+        ``hold_force_fraction``, as the hold takes it; the force target ramps to it from the
+        force measured now over ``reentry_ramp_s``, through the hold's force law. It ends
+        when the measured force reaches the goal or the slip reaches the reference (the
+        runway gives less now), and the slip loop restarts from there (``restart``, the
+        reference from the measured slip). A slip beyond the deep-slip margin releases."""
+        g, m = self._g, self._m
+        holding = speed_mps < max(g.hold_speed_mps, self._hold_from_mps)
+        goal_n = self._hold_force_n if holding and self._holding \
+            else g.hold_force_fraction * self._force_avg_n
+        if math.isnan(self._reentry_target_n):
+            self._reentry_target_n = min(force_n, goal_n)
+        if force_n >= goal_n or slip >= self._lam_out or goal_n <= 0.0:
+            self._reentry = False
+            if not holding:
+                self.restart()
+                if self._auto:
+                    self._lam_d = min(self._lam_d, max(g.slip_min, slip))
+                    self._lam_d_dot = 0.0
+            return None
+        limit = m.current_limit_a
+        if slip - self._lam_out > self._deep_slip_margin(self._lam_out):
+            self._u = u = -limit
+            return WheelCommand(current_a=u, slip_reference=self._lam_out)
+        ramp_s = max(g.reentry_ramp_s, dt_s)
+        self._reentry_target_n = min(goal_n, self._reentry_target_n + goal_n * dt_s / ramp_s)
+        target_n = self._reentry_target_n
+        u = (self._k4_model * target_n / self._k3_model
+             + g.hold_force_gain_apn * (target_n - force_n)
+             - g.hold_damping_asprad * motor_speed_radps)
+        self._u = u = min(limit, max(-limit, u))
+        return WheelCommand(current_a=u, slip_reference=self._lam_out)
 
     # ------------------------------------------------------------------ logging
     def state(self) -> dict[str, float]:

@@ -70,5 +70,8 @@ class BangBangController:
         return {"force_setpoint_n": self._setpoint_n, "force_ramp_n": self._ramp_n,
                 "direction": self._direction}
 
+    def resume(self, slip: float, gap_s: float) -> None:
+        self.restart()
+
     def restart(self) -> None:
         self._ramp_n = self._setpoint_n = 0.0  # ramp up again from the pads open

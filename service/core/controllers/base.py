@@ -145,6 +145,13 @@ class WheelController(Protocol):
         ``restart_after_release_s`` out of BRAKING, never before the first step."""
         ...
 
+    def resume(self, slip: float, gap_s: float) -> None:
+        """The loop ran again after ``gap_s`` [s] without a step, beyond its period (the
+        service stalled) while the wheel stayed in BRAKING; ``slip`` [-] is the one measured
+        now. Re-enter from what is measured, not from the state held before the gap. The
+        pipeline calls it before the step that follows the gap."""
+        ...
+
 
 def slip(speed_mps: float, wheel_speed_radps: float, radius_m: float) -> float:
     """Wheel slip lambda = (v - R*omega)/v, eq. (2). The caller keeps v above the cut-off."""

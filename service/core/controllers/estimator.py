@@ -66,6 +66,7 @@ class SurfaceBank:
         "_psi_scale",
         "_ratio_max",
         "_ratio_min",
+        "_resync",
         "_ryy",
         "_started",
         "_use_h",
@@ -103,6 +104,8 @@ class SurfaceBank:
         self._last_dt = -1.0
         self._a = self._b = self._decay = 0.0
         self._started = False
+        self._resync = False
+        """The next update starts its interval afresh (``skip_gap``)."""
         self._omega_prev = 0.0
         self._f_prev = 0.0
         self._z = 0.0
@@ -142,6 +145,15 @@ class SurfaceBank:
             lst[:] = [0.0] * n
         self._ryy = 0.0
 
+    def skip_gap(self) -> None:
+        """The loop did not run for a while (a stall): the next ``update`` starts its sample
+        interval at its own sample, as the first one does, and keeps every estimate. Its
+        filters take each interval's increment of omega and the trapezoid of F and Psi over
+        it, with ``dt_s`` the loop's period: across a gap the increment is the gap's (the
+        wheel spun up while the EMA released) while F and Psi are weighted for one period,
+        and y = z - F_f took a spike that no friction has."""
+        self._resync = True
+
     def update(self, slip: float, omega_radps: float, known_accel_radps2: float,
                dt_s: float) -> None:
         """One sample of eqs. (7)-(12) and (22)-(23) for every candidate.
@@ -157,7 +169,9 @@ class SurfaceBank:
             self._last_dt = dt_s
         a, b, decay = self._a, self._b, self._decay
         first = not self._started
-        if first:
+        resync = first or self._resync
+        self._resync = False
+        if resync:
             self._omega_prev = omega_radps
             self._f_prev = known_accel_radps2
             self._started = True
@@ -185,7 +199,7 @@ class SurfaceBank:
         for j, c2 in enumerate(self._c2):
             p1 = s * (1.0 - math.exp(-c2 * slip))          # Psi, eq. (6)
             p2 = -s * slip
-            if first:
+            if resync:
                 self.psi1[j], self.psi2[j] = p1, p2
             f1 = a * self.psi_f1[j] + b * 0.5 * (p1 + self.psi1[j])   # Psi_f, eq. (7)
             f2 = a * self.psi_f2[j] + b * 0.5 * (p2 + self.psi2[j])

@@ -32,5 +32,8 @@ class OpenLoopController:
     def state(self) -> dict[str, float]:
         return {}
 
+    def resume(self, slip: float, gap_s: float) -> None:
+        self.restart()
+
     def restart(self) -> None:
         pass  # no state

@@ -70,5 +70,8 @@ class PidController:
     def state(self) -> dict[str, float]:
         return {"integral_n": self.integral_n, "force_demand_n": self.force_demand_n}
 
+    def resume(self, slip: float, gap_s: float) -> None:
+        self.restart()
+
     def restart(self) -> None:
         self.integral_n = self.force_demand_n = 0.0  # the force it held is gone
