@@ -3,10 +3,13 @@
 A scenario sets every plant parameter (the dataclasses in ``params.py`` have no defaults), the
 runway as patches along distance, the controller rate and the default slip reference.
 
-``[[runway]]`` entries: ``start_m``, ``surface`` (a row of ``friction.SURFACES``, or any name if
-``coefficients`` are given), optional ``coefficients = [c1, c2, c3]``, optional ``c4`` [s/m]
-(speed dependence), optional ``wheels = [0, 1]`` (default: every braked wheel; this is how a
-mu-split is written). An extending file's ``runway`` replaces the base's; tables merge.
+``[[runway]]`` entries: ``start_m``, ``surface`` (a row of the law's surface table, or any name if
+the law's parameters are given), optional ``model`` (``burckhardt``, the default;
+``magic-formula``; ``table``: docs/plant.md section 1), the law's parameters (``coefficients =
+[c1, c2, c3]`` or ``[B, C, D, E]``; a table's ``slip`` and ``mu`` lists or its ``file``, relative
+to the scenario file), optional ``c4`` [s/m] (speed dependence), optional ``wheels = [0, 1]``
+(default: every braked wheel; this is how a mu-split is written). An extending file's
+``runway`` replaces the base's; tables merge.
 
 ``headwind_mps`` (optional, top level): steady wind along the runway [m/s], negative a tailwind
 (``PlantParams.headwind_mps``; default 0, still air).
@@ -25,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from plant_emulator.friction import SURFACES, make_law
+from plant_emulator.friction import MAGIC_FORMULA_SURFACES, SURFACES, make_law
 from plant_emulator.params import (
     AircraftParams,
     DisturbanceParams,
@@ -95,6 +98,10 @@ def _read(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if path in seen:
         raise ConfigError(f"scenario {path}: 'extends' loops back on itself")
     data = read_toml(path, "scenario")
+    for patch in data.get("runway", []):
+        # A table's file is relative to the scenario file that names it.
+        if isinstance(patch, dict) and isinstance(patch.get("file"), str):
+            patch["file"] = str(path.parent / patch["file"])
     base_name = data.pop("extends", None)
     if base_name is None:
         return data
@@ -134,15 +141,13 @@ def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
             surface = str(e.pop("surface"))
         except KeyError as missing:
             raise ConfigError(f"{here}: missing {missing}") from None
-        coefficients = e.pop("coefficients", None)
-        if coefficients is None:
-            if surface not in SURFACES:
-                raise ConfigError(f"{here}: unknown surface {surface!r}; known: "
-                                  f"{', '.join(SURFACES)} (or give coefficients)")
-            coefficients = SURFACES[surface]
         c4 = float(e.pop("c4", 0.0))
         wheels = e.pop("wheels", list(range(n_wheels)))
         model = str(e.pop("model", "burckhardt"))
+        try:
+            coefficients = _law_coefficients(model, surface, e)
+        except ConfigError as err:
+            raise ConfigError(f"{here}: {err}") from None
         if e:
             raise ConfigError(f"{here}: unknown key(s) {sorted(e)}")
         if any(not isinstance(w, int) or not 0 <= w < n_wheels for w in wheels):
@@ -159,6 +164,67 @@ def _runway(entries: list[dict[str, Any]], n_wheels: int, where: str) -> Runway:
         if not patches or min(p.start_m for p in patches) > 0.0:
             raise ConfigError(f"{where}: wheel {w} has no runway patch starting at 0 m")
     return Runway(tuple(tuple(sorted(p, key=lambda q: q.start_m)) for p in per_wheel))
+
+
+def _law_coefficients(model: str, surface: str, entry: dict[str, Any]) -> tuple[float, ...]:
+    """The law's coefficients from a runway patch (its keys are popped from ``entry``), the
+    speed term ``c4`` not yet appended: Burckhardt's and the Magic Formula's ``coefficients``
+    or the named ``surface`` of the law's table; a table's ``slip`` and ``mu``, or its
+    ``file`` (CSV, one ``slip,mu`` pair a line, a header line allowed)."""
+    coefficients = entry.pop("coefficients", None)
+    if model == "table":
+        if coefficients is not None:
+            raise ConfigError("a table takes slip = [...] and mu = [...], or file = "
+                              "\"curve.csv\", not coefficients")
+        file = entry.pop("file", None)
+        if file is not None:
+            if "slip" in entry or "mu" in entry:
+                raise ConfigError("a table takes file, or slip and mu, not both")
+            slip, mu = read_friction_csv(Path(file))
+        else:
+            try:
+                slip, mu = entry.pop("slip"), entry.pop("mu")
+            except KeyError as missing:
+                raise ConfigError(f"a table needs slip = [...] and mu = [...], or file; "
+                                  f"missing {missing}") from None
+        try:
+            return (*map(float, slip), *map(float, mu))
+        except (TypeError, ValueError):
+            raise ConfigError("a table's slip and mu are lists of numbers") from None
+    if coefficients is None:
+        table = MAGIC_FORMULA_SURFACES if model == "magic-formula" else SURFACES
+        if surface not in table:
+            raise ConfigError(f"unknown surface {surface!r} for the {model} law; known: "
+                              f"{', '.join(table)} (or give coefficients)")
+        coefficients = table[surface]
+    return tuple(map(float, coefficients))
+
+
+def read_friction_csv(path: Path) -> tuple[list[float], list[float]]:
+    """A measured friction curve from ``path``: ``slip,mu`` a line; a first line that is not
+    numbers is a header."""
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as e:
+        raise ConfigError(f"friction table {path}: {e.strerror or e}") from None
+    slip: list[float] = []
+    mu: list[float] = []
+    for n, line in enumerate(lines, 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        try:
+            if len(cells) != 2:
+                raise ValueError
+            s, m = float(cells[0]), float(cells[1])
+        except ValueError:
+            if not slip and n == 1:
+                continue   # a header
+            raise ConfigError(f"friction table {path} line {n}: expected slip,mu; got "
+                              f"{line!r}") from None
+        slip.append(s)
+        mu.append(m)
+    return slip, mu
 
 
 def scenario_path(name_or_path: str | Path) -> Path:

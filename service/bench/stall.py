@@ -4,9 +4,12 @@ The in-the-loop harness on a virtual clock (the service and the emulator, the sa
 bytes as in real time, ``run_landing(virtual_time=True)``), with ``ServiceStall``: at an instant
 drawn uniformly over the braking of the same landing without a stall, the service runs no loop
 for a time drawn uniformly from ``STALL_MS``; the EMAs hold its last command for their 20 ms
-timeout, then release. Each landing twice: with the shipped re-entry (``reentry_ramp_s``) and
-with it off (``reentry_ramp_s = 0``, the loop going on from the state it held), against the
-same landing without a stall. The plant's truth judges: its lock time and stopping distance.
+timeout, then release. Each landing in each of ``VARIANTS``: the shipped re-entry
+(``reentry_ramp_s``); it off (``reentry_ramp_s = 0``, the loop going on from the state it
+held); the re-entry with an EMA command validity (``[can] command_validity_s``), so that the
+EMAs release ``VALIDITY_S`` into the stall instead of holding its last command for 20 ms. Each
+against the same landing without a stall. The plant's truth judges: its lock time and stopping
+distance.
 """
 
 from __future__ import annotations
@@ -27,18 +30,23 @@ DRAW_SEED = 2026
 """Seed of the stalls' lengths and instants (reported)."""
 LANDING_SEED = 0
 """The landings' own seed (sensor noise)."""
+VALIDITY_S = 0.008
+VARIANTS = {"reentry": (True, 0.0), "no_reentry": (False, 0.0),
+            "reentry_validity_8ms": (True, VALIDITY_S)}
+"""Key: (re-entry on, EMA command validity [s])."""
 
 
-def _land(job: tuple[str, float, float, bool]) -> dict[str, Any]:
-    """One landing: ``job`` = (scenario, stall [s] (0: none), its plant time [s], re-entry)."""
+def _land(job: tuple[str, float, float, str]) -> dict[str, Any]:
+    """One landing: ``job`` = (scenario, stall [s] (0: none), its plant time [s], variant)."""
     from plant_emulator.scenario import load_scenario
-    from service.config import load_service_config
+    from service.config import load_service_config, override
     from service.core.modes import Mode
     from service.harness.in_process import run_landing
     from service.harness.stall import ServiceStall, without_reentry
 
-    name, stall_s, at_s, reentry = job
-    cfg = load_service_config()
+    name, stall_s, at_s, variant = job
+    reentry, validity_s = VARIANTS[variant]
+    cfg = override(load_service_config(), can={"command_validity_s": validity_s})
     stall = ServiceStall(stall_s)
     braking_s: list[float] = []
 
@@ -54,7 +62,7 @@ def _land(job: tuple[str, float, float, bool]) -> dict[str, Any]:
         run = run_landing(load_scenario(name), cfg, Path(tmp), seed=LANDING_SEED,
                           on_tick=on_tick, wrap_service=stall.install, virtual_time=True)
     e = run.emulator
-    return {"scenario": name, "stall_ms": stall_s * 1e3, "at_s": at_s, "reentry": reentry,
+    return {"scenario": name, "stall_ms": stall_s * 1e3, "at_s": at_s, "variant": variant,
             "lock_s": float(e.wheel_lock_time_s), "stop_m": float(e.stopping_distance_m),
             "stopped": bool(e.stopped),
             "braking_s": [braking_s[0], braking_s[-1]] if braking_s else None}
@@ -71,22 +79,23 @@ def run(quick: bool, workers: int | None = None, scenarios: tuple[str, ...] = SC
                            "draw_seed": DRAW_SEED, "landing_seed": LANDING_SEED,
                            "scenarios": {}}
     with pool:
-        bases = dict(zip(scenarios, pool.map(_land, [(s, 0.0, 0.0, True) for s in scenarios]),
+        bases = dict(zip(scenarios, pool.map(_land, [(s, 0.0, 0.0, "reentry")
+                                                      for s in scenarios]),
                          strict=True))
         rng = random.Random(DRAW_SEED)
-        jobs: list[tuple[str, float, float, bool]] = []
+        jobs: list[tuple[str, float, float, str]] = []
         for name in scenarios:
             start_s, end_s = bases[name]["braking_s"]
             for _ in range(n):
                 stall_s = rng.uniform(*STALL_MS) * 1e-3
                 at_s = rng.uniform(start_s, end_s)
-                jobs += [(name, stall_s, at_s, True), (name, stall_s, at_s, False)]
+                jobs += [(name, stall_s, at_s, v) for v in VARIANTS]
         rows: list[dict[str, Any]] = []
         for row in pool.map(_land, jobs, chunksize=1):
             rows.append(row)
             print(f"stall: {len(rows)}/{len(jobs)} {row['scenario']} "
                   f"{row['stall_ms']:.0f} ms at {row['at_s']:.2f} s "
-                  f"{'re-entry' if row['reentry'] else 'no re-entry'}: {row['stop_m']:.1f} m"
+                  f"{row['variant']}: {row['stop_m']:.1f} m"
                   + (f" lock {row['lock_s']:.3f} s" if row["lock_s"] > 0 else ""),
                   file=sys.stderr, flush=True)
     for name in scenarios:
@@ -94,8 +103,8 @@ def run(quick: bool, workers: int | None = None, scenarios: tuple[str, ...] = SC
         entry: dict[str, Any] = {"stop_without_stall_m": base["stop_m"],
                                  "lock_without_stall_s": base["lock_s"],
                                  "braking_s": base["braking_s"]}
-        for reentry, key in ((True, "reentry"), (False, "no_reentry")):
-            mine = [r for r in rows if r["scenario"] == name and r["reentry"] == reentry]
+        for key in VARIANTS:
+            mine = [r for r in rows if r["scenario"] == name and r["variant"] == key]
             mean_m = sum(r["stop_m"] for r in mine) / len(mine)
             entry[key] = {
                 "locks": sum(1 for r in mine if r["lock_s"] > 0.0),
@@ -112,14 +121,15 @@ def run(quick: bool, workers: int | None = None, scenarios: tuple[str, ...] = SC
 
 def markdown(result: dict[str, Any]) -> str:
     """The docs' table from the section's JSON."""
-    lines = ["| scenario | without a stall | re-entry: locks, mean stop, worst | "
-             "no re-entry: locks, mean stop, worst |", "|---|---|---|---|"]
+    lines = ["| scenario | without a stall | " + " | ".join(
+        f"{key.replace('_', ' ')}: locks, mean stop, worst" for key in VARIANTS) + " |",
+        "|---" * (2 + len(VARIANTS)) + "|"]
     for name, e in result["scenarios"].items():
         cells = []
-        for key in ("reentry", "no_reentry"):
+        for key in VARIANTS:
             r = e[key]
             locks = f"{r['locks']} (max {r['lock_max_s']:.3f} s)" if r["locks"] else "0"
             cells.append(f"{locks}, {(r['mean_stop_ratio'] - 1) * 100:+.2f} %, "
                          f"{(r['worst_stop_ratio'] - 1) * 100:+.2f} %")
-        lines.append(f"| {name} | {e['stop_without_stall_m']:.1f} m | {cells[0]} | {cells[1]} |")
+        lines.append(f"| {name} | {e['stop_without_stall_m']:.1f} m | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -42,14 +42,14 @@ class BrakeControl:
         """The loop at ``now_s`` [s]: the EMAs have their commands when it returns."""
         self._rearm_in_the_air()
         checked = self.check.check(self.inputs, now_s)
-        # A loop more than half a period late is a gap (the service stalled): the pipeline
-        # re-enters from what is measured. Less is the schedule's jitter.
+        # A loop that comes more than a period late (a loop missed: the service stalled) is a
+        # gap, and the pipeline re-enters from what is measured; less is the schedule's jitter.
         gap_s = now_s - self._last_step_s - self.period_s
         self._last_step_s = now_s
         outputs = tuple(self.pipeline.step(
             checked.sensors, checked.accel_mps2, self.period_s, checked.braking_allowed,
             checked.ground_speed_mps, checked.ground_speed_age_s, checked.usable,
-            gap_s if gap_s > 0.5 * self.period_s else 0.0))
+            gap_s if gap_s > self.period_s else 0.0))
         v_ref = self.pipeline.reference.speed_mps
         pipeline = self.pipeline
         self.check.track_stuck_wheels(outputs, v_ref, [pipeline.lock_threshold(w)

@@ -36,13 +36,13 @@ def test_the_analysis_bench_reports_its_throughput() -> None:
 def test_bench_demo_reports_each_landing_against_lockstep(
         capsys: pytest.CaptureFixture[str]) -> None:
     """With an injected stall of the service's control thread (30 ms, 15 periods), which its
-    counters see as skipped deadlines, at the instant the run reports."""
+    counters see as a loop started that late, at the instant the run reports."""
     assert main(["bench", "--quick", "--json", "--only", "demo", "--stall-ms", "30"]) == 0
     out = json.loads(capsys.readouterr().out)["demo"]
     assert out["mode"] == "processes" and len(out["runs"]) == 2 and out["stall_ms"] == 30.0
     for run in out["runs"]:
         assert run["stall_ms"] == 30.0 and run["stall_after_braking_began_s"] > 0.0
-        assert run["skipped_ticks"] >= 10
+        assert run["max_lateness_us"] >= 20_000
         assert run["stop_ratio_to_lockstep"] == pytest.approx(
             run["stopping_distance_m"] / run["lockstep_stopping_distance_m"])
         assert run["loops"] > 1000 and 0.0 <= run["deadline_misses_pct"] <= 100.0
@@ -55,7 +55,7 @@ def test_the_stall_bench_lands_each_stall_with_and_without_the_re_entry() -> Non
     out = run(quick=True, scenarios=("dry",), landings=1)
     dry = out["scenarios"]["dry"]
     assert dry["stop_without_stall_m"] > 0.0 and len(dry["braking_s"]) == 2
-    for key in ("reentry", "no_reentry"):
+    for key in ("reentry", "no_reentry", "reentry_validity_8ms"):
         (landing,) = dry[key]["landings"]
         assert 10.0 <= landing["stall_ms"] <= 60.0
         assert dry["braking_s"][0] <= landing["at_s"] <= dry["braking_s"][1]

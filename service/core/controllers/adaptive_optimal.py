@@ -768,25 +768,30 @@ class AdaptiveOptimalController:
                  speed_mps: float, dt_s: float) -> WheelCommand | None:
         """One loop of the re-entry after a gap, or None once it is over. The goal is the
         force the loop held before the gap (the hold's, in the hold), times
-        ``hold_force_fraction``, as the hold takes it; the force target ramps to it from the
-        force measured now over ``reentry_ramp_s``, through the hold's force law. It ends
-        when the measured force reaches the goal or the slip reaches the reference (the
-        runway gives less now), and the slip loop restarts from there (``restart``, the
-        reference from the measured slip). A slip beyond the deep-slip margin releases."""
+        ``hold_force_fraction``, as the hold takes it. A gap the EMA bridged (the force still
+        at the goal, or the slip at the reference: a stall shorter than its command timeout)
+        needs nothing more, and the loop goes on from its state, which still matches the
+        force. Otherwise the EMA released: the force target ramps to the goal from the force
+        measured now, over ``reentry_ramp_s``, through the hold's force law (at full current
+        the EMA overshot the hold's force and locked a wheel at 6 m/s), until the measured
+        force reaches the goal or the slip the reference (the runway gives less now); then
+        the slip loop restarts from there (``restart``, the reference from the measured
+        slip), as after a release. A slip beyond the deep-slip margin releases."""
         g, m = self._g, self._m
         holding = speed_mps < max(g.hold_speed_mps, self._hold_from_mps)
         goal_n = self._hold_force_n if holding and self._holding \
             else g.hold_force_fraction * self._force_avg_n
-        if math.isnan(self._reentry_target_n):
-            self._reentry_target_n = min(force_n, goal_n)
+        first = math.isnan(self._reentry_target_n)
         if force_n >= goal_n or slip >= self._lam_out or goal_n <= 0.0:
             self._reentry = False
-            if not holding:
+            if not first and not holding:
                 self.restart()
                 if self._auto:
                     self._lam_d = min(self._lam_d, max(g.slip_min, slip))
                     self._lam_d_dot = 0.0
             return None
+        if first:
+            self._reentry_target_n = force_n
         limit = m.current_limit_a
         if slip - self._lam_out > self._deep_slip_margin(self._lam_out):
             self._u = u = -limit
