@@ -797,7 +797,13 @@ class AdaptiveOptimalController:
             self._u = u = -limit
             return WheelCommand(current_a=u, slip_reference=self._lam_out)
         ramp_s = max(g.reentry_ramp_s, dt_s)
-        self._reentry_target_n = min(goal_n, self._reentry_target_n + goal_n * dt_s / ramp_s)
+        # The target leads the measured force by at most the error at which the force law's
+        # proportional term alone reaches the current limit: the pads' clearance, taken up at
+        # no force, must not wind the target up (it did, and the EMA came on at 40 A for
+        # 60 ms and overshot: a 14 ms lock on wet at 7 m/s; half that lead cost more distance).
+        lead_n = limit / g.hold_force_gain_apn if g.hold_force_gain_apn > 0.0 else goal_n
+        self._reentry_target_n = min(goal_n, self._reentry_target_n + goal_n * dt_s / ramp_s,
+                                     force_n + lead_n)
         target_n = self._reentry_target_n
         u = (self._k4_model * target_n / self._k3_model
              + g.hold_force_gain_apn * (target_n - force_n)
