@@ -56,6 +56,12 @@ class FrictionLaw(Protocol):
         ...
 
 
+def _mirrored(slip: float) -> tuple[float, float]:
+    """(sign, |slip| within 1): a wheel faster than the ground is pulled back by the same law,
+    mirrored, and beyond a locked wheel's slip of 1 the law holds its value there."""
+    return (-1.0, min(-slip, 1.0)) if slip < 0.0 else (1.0, min(slip, 1.0))
+
+
 @dataclass(frozen=True, slots=True)
 class Burckhardt:
     """``mu = (c1*(1 - exp(-c2*s)) - c3*s) * exp(-c4*s*v)``: Burckhardt with the usual speed term.
@@ -75,11 +81,7 @@ class Burckhardt:
                               f"got {self.c1}, {self.c2}, {self.c3}, {self.c4}")
 
     def mu_and_slope(self, slip: float, speed_mps: float) -> tuple[float, float]:
-        sign = 1.0
-        if slip < 0.0:  # wheel faster than the ground: the same law, mirrored
-            sign = -1.0
-            slip = -slip
-        slip = min(slip, 1.0)
+        sign, slip = _mirrored(slip)
         e = math.exp(-self.c2 * slip)
         base = self.c1 * (1.0 - e) - self.c3 * slip
         base_slope = self.c1 * self.c2 * e - self.c3
@@ -170,11 +172,7 @@ class MagicFormula:
                                   f"gives a negative friction {mu:.3g} at slip {slip:g}")
 
     def mu_and_slope(self, slip: float, speed_mps: float) -> tuple[float, float]:
-        sign = 1.0
-        if slip < 0.0:
-            sign = -1.0
-            slip = -slip
-        slip = min(slip, 1.0)
+        sign, slip = _mirrored(slip)
         b, c, d, e = self.b, self.c, self.d, self.e
         bs = b * slip
         phi = bs - e * (bs - math.atan(bs))
@@ -243,11 +241,7 @@ class Table:
         self.slopes = _pchip_slopes(slip, mu)
 
     def mu_and_slope(self, slip: float, speed_mps: float) -> tuple[float, float]:
-        sign = 1.0
-        if slip < 0.0:
-            sign = -1.0
-            slip = -slip
-        slip = min(slip, 1.0)
+        sign, slip = _mirrored(slip)
         xs = self.slip
         if slip >= xs[-1]:
             return _speed_term(self.mu[-1], 0.0, slip, self.c4, speed_mps, sign)

@@ -23,21 +23,22 @@ QUICK_RUNS = 2
 SCENARIO = "dry"
 STALL_DRAW_SEED = 28
 """Seed of the injected stalls' instants."""
-BRAKING_START_S = 0.5
-"""About when braking begins in a demo landing after touchdown [s] (the wheels spin up)."""
 
 
 def run(quick: bool, mode: str = "processes", stall_ms: float | None = None) -> dict[str, Any]:
     """The bench section: ``RUNS`` (``QUICK_RUNS``) demos in ``mode``, one after the other."""
     from plant_emulator.scenario import load_scenario
     from plant_emulator.sim import simulate
+    from service.core.modes import Mode
 
     runs: list[dict[str, Any]] = []
     rng = random.Random(STALL_DRAW_SEED)
     braking_s = 0.0
     if stall_ms:
-        braking_s = simulate(load_scenario(SCENARIO), record_state=False
-                             ).metrics["stopping_time_s"] - BRAKING_START_S
+        twin = simulate(load_scenario(SCENARIO), record_state=False)
+        braking = twin.trace["mode"][:, 0] == Mode.BRAKING
+        braking_s = float(twin.metrics["stopping_time_s"]
+                          - twin.trace["t_s"][braking.argmax()])
     with tempfile.TemporaryDirectory(prefix="uavbrake-demo-bench-") as tmp:
         for i in range(QUICK_RUNS if quick else RUNS):
             settings: list[str] = []

@@ -168,25 +168,3 @@ def run(quick: bool, workers: int | None = None) -> dict[str, Any]:
                                           "max_slip": r["max_slip"], "stopped": r["stopped"]}
                           for r in mine}}
     return out
-
-
-def markdown(result: dict[str, Any]) -> str:
-    """The table of docs/results.md: efficiency (lock time) per scenario and path."""
-    paths = list(result["paths"])
-    scenarios = list(result["paths"][paths[0]]["scenarios"])
-    lines = ["| scenario | " + " | ".join(paths) + " |",
-             "|---|" + "---|" * len(paths)]
-    for name in scenarios:
-        cells = []
-        for p in paths:
-            r = result["paths"][p]["scenarios"][name]
-            cells.append(f"{r['efficiency']:.3f}" + (f" ({r['lock_s']:.2f} s)"
-                                                     if r["lock_s"] > 0 else ""))
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    lines.append("| **worst below can** | " + " | ".join(
-        f"{result['paths'][p]['worst_below_can']:.3f}" for p in paths) + " |")
-    lines.append("| **locks** | " + " | ".join(str(result["paths"][p]["locks"])
-                                                for p in paths) + " |")
-    lines.append("| **refused to arm** | " + " | ".join(
-        "yes" if result["paths"][p]["refused"] else "no" for p in paths) + " |")
-    return "\n".join(lines)

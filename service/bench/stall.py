@@ -117,19 +117,3 @@ def run(quick: bool, workers: int | None = None, scenarios: tuple[str, ...] = SC
                              for r in mine]}
         out["scenarios"][name] = entry
     return out
-
-
-def markdown(result: dict[str, Any]) -> str:
-    """The docs' table from the section's JSON."""
-    lines = ["| scenario | without a stall | " + " | ".join(
-        f"{key.replace('_', ' ')}: locks, mean stop, worst" for key in VARIANTS) + " |",
-        "|---" * (2 + len(VARIANTS)) + "|"]
-    for name, e in result["scenarios"].items():
-        cells = []
-        for key in VARIANTS:
-            r = e[key]
-            locks = f"{r['locks']} (max {r['lock_max_s']:.3f} s)" if r["locks"] else "0"
-            cells.append(f"{locks}, {(r['mean_stop_ratio'] - 1) * 100:+.2f} %, "
-                         f"{(r['worst_stop_ratio'] - 1) * 100:+.2f} %")
-        lines.append(f"| {name} | {e['stop_without_stall_m']:.1f} m | " + " | ".join(cells) + " |")
-    return "\n".join(lines)

@@ -26,6 +26,16 @@ def _known_accel_radps2(t_s: float) -> float:
         2.0 * math.pi * 3.0 * t_s + 1.0)
 
 
+def _one_candidate_bank(c2: float) -> tuple[EstimatorGains, SurfaceBank]:
+    """The H law on one candidate, its filter at kappa = 20 ms."""
+    gains = EstimatorGains(filter_time_constant_s=0.02, forgetting_per_s=1.0,
+                           sigma_h_per_s=5000.0, sigma_ft_nps=5000.0, peak_slip_min=0.02,
+                           peak_slip_max=0.5, gamma_gradient=0.0)
+    return gains, SurfaceBank((c2,), gains, wheel_radius_m=RADIUS_M,
+                              wheel_inertia_kgm2=INERTIA_KGM2, initial_theta1_n=12000.0,
+                              initial_peak_slip=0.1, use_h=True)
+
+
 def test_windowed_least_squares_of_the_filtered_regression_is_the_true_theta() -> None:
     """With a constant Theta the filtered regression (8) y = Theta^T Psi_f holds, so
     G^{-1} Q is Theta. The filtered derivative of omega integrates omega_dot over each sample
@@ -34,11 +44,7 @@ def test_windowed_least_squares_of_the_filtered_regression_is_the_true_theta() -
     landing-like slip, while the slip was rising at up to 3.4 /s."""
     c1, c2, c3 = SURFACES["dry-asphalt"]
     theta = np.array([LOAD_N * c1, LOAD_N * c3])
-    gains = EstimatorGains(filter_time_constant_s=0.02, forgetting_per_s=1.0,
-                           sigma_h_per_s=5000.0, sigma_ft_nps=5000.0, peak_slip_min=0.02,
-                           peak_slip_max=0.5, gamma_gradient=0.0)
-    bank = SurfaceBank((c2,), gains, wheel_radius_m=RADIUS_M, wheel_inertia_kgm2=INERTIA_KGM2,
-                       initial_theta1_n=12000.0, initial_peak_slip=0.1, use_h=True)
+    bank = _one_candidate_bank(c2)[1]
     scale = RADIUS_M / INERTIA_KGM2
 
     def omega_dot(t_s: float) -> float:
@@ -92,11 +98,7 @@ def test_a_gap_skipped_leaves_the_filtered_regression_where_the_friction_puts_it
     enters y whole, 20 rad/s over kappa (1000 rad/s^2, 12 % of the friction's), as a friction
     the tyre never gave, and G, Q, H and the runway-change detector take it in."""
     c1, c2, c3 = SURFACES["dry-asphalt"]
-    gains = EstimatorGains(filter_time_constant_s=0.02, forgetting_per_s=1.0,
-                           sigma_h_per_s=5000.0, sigma_ft_nps=5000.0, peak_slip_min=0.02,
-                           peak_slip_max=0.5, gamma_gradient=0.0)
-    bank = SurfaceBank((c2,), gains, wheel_radius_m=RADIUS_M, wheel_inertia_kgm2=INERTIA_KGM2,
-                       initial_theta1_n=12000.0, initial_peak_slip=0.1, use_h=True)
+    gains, bank = _one_candidate_bank(c2)
     scale = RADIUS_M / INERTIA_KGM2
 
     def friction_radps2(lam: float) -> float:

@@ -650,11 +650,18 @@ class AdaptiveOptimalController:
             self._u = u = -limit
             return WheelCommand(current_a=u, slip_reference=self._lam_out)
         self._hold_deep = False
-        u = (self._k4_model * self._hold_force_n / self._k3_model
-             + g.hold_force_gain_apn * (self._hold_force_n - force_n)
-             - g.hold_damping_asprad * motor_speed_radps)
-        self._u = u = min(limit, max(-limit, u))
+        self._u = u = self._force_law_a(self._hold_force_n, force_n, motor_speed_radps)
         return WheelCommand(current_a=u, slip_reference=self._lam_out)
+
+    def _force_law_a(self, target_n: float, force_n: float, motor_speed_radps: float) -> float:
+        """The hold's force law [A]: the static current for ``target_n`` (``k4/k3``), a
+        proportional term on the force error and damping on the motor speed, within the
+        current limit."""
+        g, limit = self._g, self._m.current_limit_a
+        u = (self._k4_model * target_n / self._k3_model
+             + g.hold_force_gain_apn * (target_n - force_n)
+             - g.hold_damping_asprad * motor_speed_radps)
+        return min(limit, max(-limit, u))
 
     def _note_deep_release(self, deep: bool, speed_mps: float, dt_s: float) -> None:
         """A deep-slip release of the settled loop below twice ``hold_speed_mps`` moves the
@@ -804,11 +811,7 @@ class AdaptiveOptimalController:
         lead_n = limit / g.hold_force_gain_apn if g.hold_force_gain_apn > 0.0 else goal_n
         self._reentry_target_n = min(goal_n, self._reentry_target_n + goal_n * dt_s / ramp_s,
                                      force_n + lead_n)
-        target_n = self._reentry_target_n
-        u = (self._k4_model * target_n / self._k3_model
-             + g.hold_force_gain_apn * (target_n - force_n)
-             - g.hold_damping_asprad * motor_speed_radps)
-        self._u = u = min(limit, max(-limit, u))
+        self._u = u = self._force_law_a(self._reentry_target_n, force_n, motor_speed_radps)
         return WheelCommand(current_a=u, slip_reference=self._lam_out)
 
     # ------------------------------------------------------------------ logging
