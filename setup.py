@@ -34,6 +34,7 @@ COMPILED = [
     "service/core/controllers/peak_search.py",
     "service/core/pipeline.py",
     "service/core/modes.py",
+    "service/core/brake_modes.py",
     "service/core/loop_record.py",
     "service/core/freshness.py",
     "service/daemon/validation.py",

@@ -41,6 +41,7 @@ from plant_emulator.params import (
     WheelParams,
 )
 from protocols.errors import ConfigError
+from service.core.brake_modes import MAX_MODE, BrakeMode
 from service.core.controllers.base import SlipReference
 from service.core.resources import config_file
 from service.core.typed_toml import (
@@ -83,6 +84,9 @@ class Scenario:
     ``[model_error]`` table); None: the plant itself."""
     model_error: tuple[tuple[str, float], ...] = ()
     """The ``[model_error]`` factors other than 1, as (key, factor)."""
+    brake_mode: BrakeMode = MAX_MODE
+    """The brake mode from the brake onset (optional key ``brake_mode``, as ``uavbrake sim
+    --brake-mode`` takes it; ``max`` without it)."""
 
     @property
     def nominal_plant(self) -> PlantParams:
@@ -296,6 +300,7 @@ def scenario_from_table(data: dict[str, Any], where: str, default_name: str) -> 
         max_time_s=rate_or_time("max_time_s"),
         nominal=nominal if errors else None,
         model_error=tuple(sorted(errors.items())),
+        brake_mode=_brake_mode(data.get("brake_mode", "max"), where),
     )
     _check_controller_rate(plant.plant_rate_hz, rate, where)
     if plant.plant_rate_hz < 2000.0:
@@ -373,6 +378,14 @@ def with_controller_rate(scenario: Scenario, rate_hz: float) -> Scenario:
     plant rate."""
     _check_controller_rate(scenario.plant.plant_rate_hz, rate_hz, f"scenario {scenario.name}")
     return dataclasses.replace(scenario, controller_rate_hz=rate_hz)
+
+
+def _brake_mode(value: object, where: str) -> BrakeMode:
+    """The scenario's ``brake_mode``; ConfigError naming the scenario."""
+    try:
+        return BrakeMode.parse(str(value))
+    except ConfigError as e:
+        raise ConfigError(f"{where}: brake_mode: {e}") from None
 
 
 def with_slip_reference(scenario: Scenario, slip_reference: SlipReference) -> Scenario:

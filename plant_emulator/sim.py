@@ -7,10 +7,11 @@ Each control tick: sample the sensors, run ``BrakePipeline.step``, hold the comm
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from service.config import (
     staleness_limits,
 )
 from service.core import controllers
+from service.core.brake_modes import BrakeMode
 from service.core.controllers.base import NominalModel, SlipReference
 from service.core.freshness import (
     StalenessLimits,
@@ -103,7 +105,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
              service_config: Path | ServiceConfig = DEFAULT_CONFIG,
              loop_sink: LoopSink | None = None,
              progress: Callable[[float, float], None] | None = None,
-             record_state: bool = True, true_tyre_law: bool = False) -> SimResult:
+             record_state: bool = True, true_tyre_law: bool = False,
+             brake_modes: Sequence[tuple[float, BrakeMode]] | None = None) -> SimResult:
     """Run one landing to the stop (or ``scenario.max_time_s``).
 
     ``record_state`` False: the trace has no ``state.KEY`` columns (no metric reads them; a
@@ -115,6 +118,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     ``true_tyre_law``: the wheel-speed observer (``[pipeline] wheel_speed_observer``) predicts
     with the plant's friction law and load instead of its bank of shapes: the shapes' share
     of what the observer leaves.
+    ``brake_modes``: the brake mode's timeline, as (seconds after the brake onset, mode) in
+    time order (None: the scenario's ``brake_mode`` from the onset).
     """
     params = scenario.plant
     ref = slip_reference or scenario.slip_reference
@@ -134,7 +139,17 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     pipeline = BrakePipeline(model, config, lambda: make(model, ref, loaded),
                              params.aircraft.braked_wheels,
                              [_true_tyre_force(plant, w) for w in range(plant.n_wheels)]
-                             if true_tyre_law else None)
+                             if true_tyre_law else None, service.modes)
+    timeline = list(brake_modes) if brake_modes is not None \
+        else [(0.0, scenario.brake_mode)]
+    if not timeline or any(b[0] < a[0] for a, b in itertools.pairwise(timeline)):
+        raise ValueError("brake_modes: a non-empty timeline in time order")
+    brake_mode = timeline[0][1]
+    mode_rec: list[str] = []
+    ceiling_rec: list[float] = []
+    antiskid_rec: list[bool] = []
+    decel_rec: list[float] = []
+    target_rec: list[float] = []
     sensors = Sensors(params.sensors, plant, seed, requested_rates_hz(service.sensors),
                       scenario.controller_rate_hz)
     can_wheel = sensors.can_wheel_speed
@@ -172,7 +187,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     clamp_force_rec: list[float] = []
     mu_rec: list[float] = []
     load_rec: list[float] = []
-    mode_rec: list[str] = []
+    wheel_mode_rec: list[str] = []
     states: dict[str, list[object]] = {}
     currents = [0.0] * nw
     onset_index: int | None = None
@@ -213,6 +228,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         mavlink_age_s = plant.t_s - 0.5 * (sample_times_s[0] + sample_times_s[-1]) \
             if sample_times_s else math.inf
         ema_sample_age_s = frame.ema_age_s + ema_latency_s + 0.5 * dt_ctrl
+        if onset_index is not None:
+            brake_mode = mode_at(timeline, plant.t_s - onset_state[0])
         outputs = pipeline.step(
             [WheelSensors(c.speed_radps if c.source is not None else 0.0,
                           _finite(frame.motor_current_a[w]), _finite(frame.clamp_force_n[w]),
@@ -220,7 +237,7 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
                           ema_sample_age_s if c.source == "can" else mavlink_age_s,
                           frame.ema_new if c.source == "can" else bool(frame.wheel_samples))
              for w, c in enumerate(choices)],
-            accel, dt_ctrl, allowed, gs_speed, gs_age_s, usable)
+            accel, dt_ctrl, allowed, gs_speed, gs_age_s, usable, brake_mode=brake_mode)
         # A negative command is the EMA's RELEASE mode, as the daemon sends it on CAN.
         currents = [plant.release_current_a(w) if o.command.current_a < 0.0
                     else o.command.current_a for w, o in enumerate(outputs)]
@@ -233,12 +250,18 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         motor_current_rec.extend(plant.motor_current_a)
         clamp_force_rec.extend(plant.clamp_force_n)
         mu_rec.extend(plant.mu)
+        governor = pipeline.governor
+        mode_rec.append(str(governor.mode) if allowed else str(brake_mode))
+        decel_rec.append(governor.decel_mps2)
+        target_rec.append(governor.target_mps2)
         for o in outputs:
             slip_measured_rec.append(o.slip)
             slip_reference_rec.append(o.command.slip_reference)
             current_cmd_rec.append(o.command.current_a)
             load_rec.append(plant.load_per_wheel_n)
-            mode_rec.append(o.mode)
+            wheel_mode_rec.append(o.mode)
+            ceiling_rec.append(o.force_ceiling_n)
+            antiskid_rec.append(o.antiskid)
         if record_state or loop_sink is not None:
             wheel_states = [c.state() for c in pipeline.controllers]
             if record_state:
@@ -263,13 +286,16 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
 
     trace: dict[str, np.ndarray] = {
         "t_s": np.asarray(t_rec), "speed_mps": np.asarray(speed_rec),
-        "position_m": np.asarray(position_rec), "v_ref_mps": np.asarray(v_ref_rec)}
+        "position_m": np.asarray(position_rec), "v_ref_mps": np.asarray(v_ref_rec),
+        "brake_mode": np.asarray(mode_rec), "decel_mps2": np.asarray(decel_rec),
+        "decel_target_mps2": np.asarray(target_rec)}
     for key, flat in (("slip", slip_rec), ("slip_measured", slip_measured_rec),
                       ("slip_reference", slip_reference_rec),
                       ("current_cmd_a", current_cmd_rec),
                       ("motor_current_a", motor_current_rec),
                       ("clamp_force_n", clamp_force_rec), ("mu", mu_rec), ("load_n", load_rec),
-                      ("mode", mode_rec)):
+                      ("mode", wheel_mode_rec), ("force_ceiling_n", ceiling_rec),
+                      ("antiskid", antiskid_rec)):
         trace[key] = np.asarray(flat).reshape(-1, nw)
     for key, values in states.items():
         trace[f"state.{key}"] = np.asarray(values, dtype=float).reshape(-1, nw)
@@ -287,10 +313,56 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         "realtime_factor": plant.t_s / wall if wall > 0 else float("inf"),
         "plant": plant_summary(params),
     })
+    metrics.update(mode_metrics(trace, timeline, onset))
     if scenario.model_error:
         metrics["model_error"] = dict(scenario.model_error)
     metrics["sensor_path"] = sensor_path(sensors, scenario.controller_rate_hz, refused)
     return SimResult(metrics, trace, plant)
+
+
+def mode_at(timeline: Sequence[tuple[float, BrakeMode]], since_onset_s: float) -> BrakeMode:
+    """The mode of ``timeline`` (seconds after the onset, mode) at ``since_onset_s``: the last
+    entry that has begun, and the first before any has."""
+    mode = timeline[0][1]
+    for t_s, m in timeline:
+        if t_s <= since_onset_s + 1e-12:
+            mode = m
+    return mode
+
+
+def timeline_text(timeline: Sequence[tuple[float, BrakeMode]]) -> str:
+    """``decel:low`` for one mode, ``decel:low,max@3`` for a timeline (``--brake-mode``'s
+    form)."""
+    return ",".join(str(m) if i == 0 and t == 0.0 else f"{m}@{t:g}"
+                    for i, (t, m) in enumerate(timeline))
+
+
+DECEL_SETTLE_S = 1.0
+"""The deceleration metrics start this long after the brake onset [s] (the mode's ramp and the
+governor's settling before)."""
+
+
+def mode_metrics(trace: Mapping[str, np.ndarray], timeline: Sequence[tuple[float, BrakeMode]],
+                 onset: int) -> dict[str, Any]:
+    """``brake_mode``, and from the plant's truth, from ``DECEL_SETTLE_S`` after the onset to
+    the stop: ``mean_deceleration_mps2`` (the speed lost over the time), and
+    ``deceleration_rms_error_mps2`` against the ``decel`` target over the ticks that had one
+    (None without one)."""
+    t, v = trace["t_s"], trace["speed_mps"]
+    after = np.nonzero(t >= t[onset] + DECEL_SETTLE_S)[0]
+    out: dict[str, Any] = {"brake_mode": timeline_text(timeline),
+                           "mean_deceleration_mps2": None, "deceleration_rms_error_mps2": None}
+    if len(after) < 2:
+        return out
+    i0 = int(after[0])
+    out["mean_deceleration_mps2"] = float((v[i0] - v[-1]) / (t[-1] - t[i0]))
+    decel = -np.gradient(v[i0:], t[i0:])
+    target = trace["decel_target_mps2"][i0:]
+    has = np.isfinite(target)
+    if np.any(has):
+        out["deceleration_rms_error_mps2"] = float(np.sqrt(np.mean(
+            (decel[has] - target[has]) ** 2)))
+    return out
 
 
 def requested_rates_hz(sensors: SensorsConfig) -> dict[str, float]:

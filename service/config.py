@@ -21,6 +21,7 @@ from typing import Any, TypeVar
 
 from protocols import can_codec as cc
 from protocols.errors import ConfigError
+from service.core.brake_modes import ModeConfig
 from service.core.controllers import DEFAULT_GAINS_FILE
 from service.core.controllers.base import NominalModel, SlipReference
 from service.core.freshness import WHEEL_SPEED_SOURCES, StalenessLimits, stale_after_s
@@ -215,6 +216,8 @@ class ServiceConfig:
     """``[sensors]`` (optional table)."""
     timesync: TimeSyncConfig = TimeSyncConfig()
     """``[timesync]`` (optional table)."""
+    modes: ModeConfig = ModeConfig()
+    """``[modes]``, the brake modes' settings (optional table)."""
 
     def slip_reference(self) -> SlipReference:
         return SlipReference.parse(self.controller.slip_reference)
@@ -250,7 +253,7 @@ def override(cfg: ServiceConfig, **sections: dict[str, Any]) -> ServiceConfig:
 
 
 SECTIONS = ("loop", "controller", "mavlink", "can", "log", "pipeline", "model", "sensors",
-            "timesync")
+            "timesync", "modes")
 """The tables of the service TOML, in file order."""
 
 
@@ -302,6 +305,8 @@ def load_service_config(path: str | Path | None = None,
         else SensorsConfig(),
         timesync=_section(TimeSyncConfig, data, "timesync", p) if "timesync" in data
         else TimeSyncConfig(),
+        modes=ModeConfig.from_table(table(data, "modes", str(p)), p) if "modes" in data
+        else ModeConfig(),
     )
     check_service_config(cfg)
     return cfg

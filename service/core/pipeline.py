@@ -26,6 +26,11 @@ In ``BRAKING``, a wheel whose slip exceeds its lock threshold (``lock_threshold`
 slip the controller tracks, within [``lock_protection_slip``, ``lock_protection_slip_max``]) is
 released for that loop, whatever the controller asks, and the controller is not stepped
 [locked-wheel protection].
+
+The aircraft's brake mode (``service/core/brake_modes.py``: ``max``, ``manual``, ``decel``)
+sets a clamp-force ceiling per wheel. In BRAKING the controller applies no more than it, as it
+applies no more than the EMA's stall force, and less whenever its slip loop asks less, so the
+anti-skid keeps priority; LOW_SPEED holds the lower of its force and the ceiling.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from protocols.errors import ConfigError
+from service.core.brake_modes import MAX_MODE, BrakeMode, ModeConfig, ModeGovernor
 from service.core.controllers.base import (
     NominalModel,
     WheelCommand,
@@ -52,6 +58,10 @@ from service.core.wheel_observer import ObserverBank, ObserverGains, shape_laws
 
 HOLD_FORCE_AVERAGE_S = 0.2
 """Time constant of the clamp-force average that LOW_SPEED holds [s]."""
+CEILING_BOUND_FRACTION = 0.95
+"""A wheel whose average clamp force is below this share of the brake mode's ceiling is held
+there by the anti-skid, not by the mode [-]: the force law holds a steady ceiling within 5 %
+(the ``manual`` mode's tolerance, docs/service.md#brake-modes)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,14 +247,22 @@ class WheelOutput:
     observed_radps: Final[float]
     """The wheel-speed observer's estimate the loop acted on [rad/s]; NaN: the sample itself
     (no observer, or a fresh sample)."""
+    force_ceiling_n: Final[float]
+    """The brake mode's clamp-force ceiling this loop [N]; inf: none (``max``)."""
+    antiskid: Final[bool]
+    """Under a ceiling, the anti-skid's command was the lower one: it held the wheel below the
+    mode's force (False without a ceiling)."""
 
     # Final fields and a compiled __init__, as WheelSensors.
     def __init__(self, mode: str, slip: float, command: WheelCommand,
-                 observed_radps: float = math.nan) -> None:
+                 observed_radps: float = math.nan, force_ceiling_n: float = math.inf,
+                 antiskid: bool = False) -> None:
         self.mode = mode
         self.slip = slip
         self.command = command
         self.observed_radps = observed_radps
+        self.force_ceiling_n = force_ceiling_n
+        self.antiskid = antiskid
 
 
 class BrakePipeline:
@@ -252,9 +270,12 @@ class BrakePipeline:
 
     def __init__(self, model: NominalModel, config: PipelineConfig,
                  make_controller: Callable[[], WheelController], n_wheels: int,
-                 tyre_laws: list[Callable[[float, float], float]] | None = None) -> None:
+                 tyre_laws: list[Callable[[float, float], float]] | None = None,
+                 modes: ModeConfig | None = None) -> None:
         self.model = model
         self.config = config
+        self.modes_config = modes if modes is not None else ModeConfig()
+        """The brake modes' settings (``[modes]``; the defaults without it)."""
         self.make_controller = make_controller
         self.n_wheels = n_wheels
         self.lock_releases = [0] * n_wheels
@@ -299,6 +320,13 @@ class BrakePipeline:
                                        else [self.tyre_laws[w]]) for w in range(n_wheels)] \
             if cfg.wheel_speed_observer else []
         """Per wheel, with ``wheel_speed_observer``."""
+        self.governor = ModeGovernor(self.model, self.modes_config, n_wheels)
+        """The brake mode's clamp-force ceilings (``service.core.brake_modes``)."""
+        self._governed = [False] * n_wheels
+        """Whether the mode's force loop commands wheel w, not its controller (``_governs``)."""
+        self._bind_s = [0.0] * n_wheels
+        """How long wheel w's controller has been held at the ceiling far below its slip
+        reference [s]."""
 
     def set_gains(self, gains: object) -> None:
         """Give every wheel's controller new gains (its own ``Gains`` type); state is kept."""
@@ -308,10 +336,12 @@ class BrakePipeline:
     def step(self, wheels: Sequence[WheelSensors], accel_mps2: float, dt_s: float,
              brake_allowed: bool, ground_speed_mps: float | None = None,
              ground_speed_age_s: float = 0.0,
-             wheel_ok: Sequence[bool] | None = None, gap_s: float = 0.0) -> list[WheelOutput]:
+             wheel_ok: Sequence[bool] | None = None, gap_s: float = 0.0,
+             brake_mode: BrakeMode = MAX_MODE) -> list[WheelOutput]:
         """One loop. ``wheel_ok[w]`` False: wheel w's inputs failed validation (FAULT).
         ``gap_s`` [s]: how much longer than ``dt_s`` it has been since the last loop (0: on
-        time); a braking wheel's controller then re-enters (``WheelController.resume``)."""
+        time); a braking wheel's controller then re-enters (``WheelController.resume``).
+        ``brake_mode``: the aircraft's brake mode (``max``: no ceiling, as without it)."""
         cfg, model = self.config, self.model
         # The reference speed integrates the acceleration over the time that passed, a gap's
         # included: over one period after a 50 ms stall it was 0.4 m/s fast at 6 m/s, a slip
@@ -323,6 +353,10 @@ class BrakePipeline:
         # Only STANDBY and FAULT are reachable without a reference speed; NaN keeps the
         # comparisons below false there.
         ref_mps = v_ref if v_ref is not None else float("nan")
+        ceilings = self.governor.step(brake_mode, v_ref, dt_s + gap_s,
+                                      [s.clamp_force_n for s in wheels], brake_allowed)
+        braking = [False] * len(wheels)
+        held = [False] * len(wheels)
         for w, sensors in enumerate(wheels):
             mode = self.modes[w]
             if wheel_ok is not None and not wheel_ok[w]:
@@ -351,6 +385,9 @@ class BrakePipeline:
                     self.controllers[w].restart()  # its pads have opened
             self._released_s[w] = 0.0 if mode in (Mode.BRAKING, Mode.LOW_SPEED) \
                 else self._released_s[w] + dt_s
+            if self._released_s[w] > 0.0:
+                self._governed[w] = False  # a wheel brakes first under its controller
+                self._bind_s[w] = 0.0
             if mode == Mode.BRAKING:
                 # The force to hold below the cut-off is the recent average, not the force of
                 # the last loop: a controller may be in a momentary release at the hand-over.
@@ -359,9 +396,14 @@ class BrakePipeline:
                                               - self._hold_force_n[w])
             if mode == Mode.BRAKING and ref_mps < cfg.cutoff_speed_mps:
                 mode = Mode.LOW_SPEED
+            ceiling_n = ceilings[w]
             if mode == Mode.BRAKING and lam > self.lock_threshold(w):
                 self.lock_releases[w] += 1
                 cmd = release
+                held[w] = True
+            elif mode == Mode.BRAKING and self._governs(w, lam, ceiling_n):
+                # The mode holds its force; the controller waits (as in LOW_SPEED).
+                cmd = WheelCommand(self._mode_force_a(ceiling_n, sensors), self._tracked_slip[w])
             elif mode == Mode.BRAKING:
                 if gap_s > 0.0 and self._stepped[w] and self.modes[w] == Mode.BRAKING:
                     self.controllers[w].resume(lam, gap_s)
@@ -371,17 +413,73 @@ class BrakePipeline:
                     wheel_speed_radps=wheel_radps,
                     motor_current_a=sensors.motor_current_a,
                     clamp_force_n=sensors.clamp_force_n,
-                    motor_speed_radps=sensors.motor_speed_radps), dt_s)
+                    motor_speed_radps=sensors.motor_speed_radps,
+                    force_ceiling_n=ceiling_n), dt_s)
                 if not math.isnan(cmd.slip_reference):
                     self._tracked_slip[w] = cmd.slip_reference
+                held[w] = not cmd.at_ceiling
+                self._note_binding(w, lam, ceiling_n, cmd.at_ceiling, dt_s)
             elif mode == Mode.LOW_SPEED:
-                cmd = WheelCommand(self._force_hold_a(self._hold_force_n[w],
-                                                      sensors.clamp_force_n), float("nan"))
+                # Below the cut-off the force of the last 0.2 s is held; a wheel that was
+                # braking at the mode's ceiling follows the ceiling (the governor moves it).
+                hold_n = self._hold_force_n[w]
+                held[w] = hold_n < CEILING_BOUND_FRACTION * ceiling_n
+                target_n = hold_n if held[w] or math.isinf(ceiling_n) else ceiling_n
+                cmd = WheelCommand(self._force_hold_a(target_n, sensors.clamp_force_n)
+                                   if math.isinf(ceiling_n)
+                                   else self._mode_force_a(target_n, sensors), float("nan"))
             else:
                 cmd = release
+            braking[w] = mode in (Mode.BRAKING, Mode.LOW_SPEED)
             self.modes[w] = mode
-            out.append(WheelOutput(mode, lam, cmd, observed))
+            out.append(WheelOutput(mode, lam, cmd, observed, ceiling_n,
+                                   held[w] and not math.isinf(ceiling_n)))
+        self.governor.note_antiskid(braking, held)
         return out
+
+    def _governs(self, w: int, slip: float, ceiling_n: float) -> bool:
+        """Whether the brake mode's force loop commands braking wheel ``w`` this loop, not its
+        controller. A wheel brakes first under its controller, capped at the ceiling; once the
+        ceiling has held it ``antiskid_handback_s`` well below its slip reference
+        (``_note_binding``), the mode commands, and the controller waits, until the slip
+        reaches ``antiskid_handover_ratio`` of the reference it tracked, or the ceiling goes
+        (``max``): then the controller restarts from what is measured, as after a release.
+        Capped far below its reference for long, the slip loop passed only the downward
+        spikes of its noisy command (the encoder's slip quantum, 0.23/v), and the force bled
+        away (dry, ``decel:1.7``, below 24 m/s: a 0.5 m/s^2 stop)."""
+        if not self._governed[w]:
+            return False
+        cfg = self.modes_config
+        reference = self._tracked_slip[w]
+        if math.isinf(ceiling_n) or not slip <= cfg.antiskid_handover_ratio * reference:
+            self._governed[w] = False
+            self._bind_s[w] = 0.0
+            self.controllers[w].restart()
+            return False
+        return True
+
+    def _note_binding(self, w: int, slip: float, ceiling_n: float, bound: bool,
+                      dt_s: float) -> None:
+        """After a controller's step: wheel ``w`` at the ceiling with its slip below
+        ``antiskid_handback_ratio`` of its reference, ``antiskid_handback_s`` on end, passes to
+        the mode's force loop (``_governs``)."""
+        cfg = self.modes_config
+        binding = bound and not math.isinf(ceiling_n) \
+            and slip < cfg.antiskid_handback_ratio * self._tracked_slip[w]
+        self._bind_s[w] = self._bind_s[w] + dt_s if binding else 0.0
+        if self._bind_s[w] >= cfg.antiskid_handback_s:
+            self._governed[w] = True
+
+    def _mode_force_a(self, target_n: float, sensors: WheelSensors) -> float:
+        """The current that holds a brake mode's force ``target_n`` [A]: the static current,
+        ``force_gain_apn`` on the force error and ``force_damping_asprad`` on the motor speed,
+        within the current limit, and never the EMA's RELEASE (a negative command), so that
+        the force comes down at the ceiling's rate."""
+        m, cfg = self.model, self.modes_config
+        i = (target_n / m.stall_clamp_force_n * m.current_limit_a
+             + cfg.force_gain_apn * (target_n - sensors.clamp_force_n)
+             - cfg.force_damping_asprad * sensors.motor_speed_radps)
+        return min(max(i, 0.0), m.current_limit_a)
 
     def _observe(self, w: int, wheel_radps: float, sensors: WheelSensors, v_ref_mps: float,
                  dt_s: float, gap_s: float) -> float:

@@ -343,6 +343,9 @@ class AdaptiveOptimalController:
         """The hold starts below this speed too: a settled deep-slip release ended there."""
         self._slip_lp = 0.0
         self._force_avg_n = 0.0
+        self._ceiling_n = math.inf          # the brake mode's force ceiling this step
+        self._capped = False                # the last slip-loop step held at the ceiling
+        self._hold_capped = False           # the hold follows the ceiling
         self._holding = False
         self._hold_deep = False
         """Whether the hold is in a deep-slip release (``_hold``)."""
@@ -510,6 +513,7 @@ class AdaptiveOptimalController:
         omega = inp.wheel_speed_radps
         x2 = inp.clamp_force_n
         x3 = inp.motor_speed_radps
+        self._ceiling_n = inp.force_ceiling_n
         r, jw = m.wheel_radius_m, m.wheel_inertia_kgm2
         x1 = (v - r * omega) / v                                       # slip, eq. (2)
         known = -(m.torque_per_force_m * x2 + m.axle_friction_nmps * omega) / jw  # F, eq. (6)
@@ -595,7 +599,15 @@ class AdaptiveOptimalController:
         u_raw = (self._k4_model * x2 + self._k5_model * a2f + alpha2_dot + mu2
                  + u_o) / self._k3_model                               # eq. (28)
         limit = m.current_limit_a
-        u = min(limit, max(-limit, u_raw))
+        # The brake mode's ceiling is a torque limit as the EMA's stall force is: the current
+        # that holds it through the hold's force law (never the EMA's RELEASE, a negative
+        # command: the ceiling comes down at its rate). The integrals, the critic and the peak
+        # search then treat it as they treat the current limit.
+        top = limit
+        ceiling = self._ceiling_n
+        if ceiling < m.stall_clamp_force_n:
+            top = max(0.0, self._force_law_a(ceiling, x2, x3))
+        u = min(top, max(-limit, u_raw))
         deep = e1 > self._deep_slip_margin(lam_d)
         if deep:
             # Last line before a lock: the wheel is far past the peak, where slip diverges
@@ -605,7 +617,7 @@ class AdaptiveOptimalController:
         self._note_deep_release(deep, v, dt_s)
         # Conditional integration: a RISE integral grows only if that does not push the
         # command further into saturation (both integrals raise u when they decrease).
-        high, low = u_raw > limit, u_raw < -limit
+        high, low = u_raw > top, u_raw < -limit
         if not ((high and di1 < 0.0) or (low and di1 > 0.0)
                 or (opening_clamped and di1 > 0.0)):
             lim1 = g.rise1_integral_limit_per_s2
@@ -623,9 +635,11 @@ class AdaptiveOptimalController:
         self._saturated = 1.0 if (high or low) else 0.0
         # At the current limit with the clamp force near the EMA's stall force, the brake has
         # no torque left for the dither's upper half: the search may not rise (``PeakSearch``).
-        self._saturated_high = high and x2 >= _TORQUE_LIMIT_FRACTION * m.stall_clamp_force_n
+        self._saturated_high = high and x2 >= _TORQUE_LIMIT_FRACTION * min(
+            m.stall_clamp_force_n, ceiling)
+        self._capped = high and top < limit
         self._lam_out = lam_d
-        return WheelCommand(current_a=u, slip_reference=lam_d)
+        return WheelCommand(current_a=u, slip_reference=lam_d, at_ceiling=self._capped)
 
     def _hold(self, slip: float, force_n: float, motor_speed_radps: float,
               dt_s: float) -> WheelCommand:
@@ -641,17 +655,32 @@ class AdaptiveOptimalController:
         if not self._holding:
             self._holding = True
             self._hold_force_n = g.hold_force_fraction * self._force_avg_n
+            # Held at a brake mode's ceiling, the slip loop needed more than the ceiling: the
+            # hold follows the ceiling (the mode's governor keeps moving it), not a fraction of
+            # the force the ceiling allowed.
+            self._hold_capped = self._capped
         limit = m.current_limit_a
         if slip - self._lam_out > self._deep_slip_margin(self._lam_out):
             if not self._hold_deep:
+                if self._hold_capped:
+                    # The ceiling it followed was above what the surface gives here.
+                    self._hold_capped = False
+                    self._hold_force_n = min(self._ceiling_n, force_n)
                 self._hold_force_n *= 0.9
             self._hold_deep = True
             self._deep_releases += 1
             self._u = u = -limit
             return WheelCommand(current_a=u, slip_reference=self._lam_out)
         self._hold_deep = False
-        self._u = u = self._force_law_a(self._hold_force_n, force_n, motor_speed_radps)
-        return WheelCommand(current_a=u, slip_reference=self._lam_out)
+        ceiling = self._ceiling_n
+        capped = self._hold_capped and math.isfinite(ceiling)
+        u = self._force_law_a(ceiling if capped else min(self._hold_force_n, ceiling), force_n,
+                              motor_speed_radps)
+        if math.isfinite(ceiling):
+            u = max(0.0, u)  # under a mode its force comes down at the ceiling's rate
+        self._u = u
+        return WheelCommand(current_a=u, slip_reference=self._lam_out,
+                            at_ceiling=capped or ceiling <= self._hold_force_n)
 
     def _force_law_a(self, target_n: float, force_n: float, motor_speed_radps: float) -> float:
         """The hold's force law [A]: the static current for ``target_n`` (``k4/k3``), a
@@ -786,8 +815,8 @@ class AdaptiveOptimalController:
         slip), as after a release. A slip beyond the deep-slip margin releases."""
         g, m = self._g, self._m
         holding = speed_mps < max(g.hold_speed_mps, self._hold_from_mps)
-        goal_n = self._hold_force_n if holding and self._holding \
-            else g.hold_force_fraction * self._force_avg_n
+        goal_n = min(self._hold_force_n if holding and self._holding
+                     else g.hold_force_fraction * self._force_avg_n, self._ceiling_n)
         first = math.isnan(self._reentry_target_n)
         if force_n >= goal_n or slip >= self._lam_out or goal_n <= 0.0:
             self._reentry = False

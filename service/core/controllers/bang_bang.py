@@ -54,7 +54,8 @@ class BangBangController:
         lam = (inp.aircraft_speed_mps - m.wheel_radius_m * inp.wheel_speed_radps) \
             / inp.aircraft_speed_mps
         self._direction = 1.0 if lam < self._lam_d else -1.0       # bang-bang on slip error
-        self._ramp_n = min(self._stall_n, max(
+        top = min(self._stall_n, inp.force_ceiling_n)  # the brake mode's ceiling, as the stall
+        self._ramp_n = min(top, max(
             0.0, self._ramp_n + self._direction * g.force_rate_nps * dt_s))
         self._setpoint_n += (1.0 - math.exp(-dt_s / g.actuator_lag_s)) * (
             self._ramp_n - self._setpoint_n)
@@ -64,7 +65,8 @@ class BangBangController:
              - g.motor_damping_asprad * inp.motor_speed_radps)
         limit = m.current_limit_a
         u = min(limit, max(-limit, u))
-        return WheelCommand(current_a=u, slip_reference=self._lam_d)
+        return WheelCommand(current_a=u, slip_reference=self._lam_d,
+                            at_ceiling=self._ramp_n >= top and top < self._stall_n)
 
     def state(self) -> dict[str, float]:
         return {"force_setpoint_n": self._setpoint_n, "force_ramp_n": self._ramp_n,

@@ -92,19 +92,24 @@ class WheelInput:
     """EMA clamp force, the paper's 'pressure' P_A [N]."""
     motor_speed_radps: Final[float]
     """EMA motor speed [rad/s]."""
+    force_ceiling_n: Final[float]
+    """The brake mode's clamp-force ceiling [N] (``service.core.brake_modes``; inf: none, the
+    ``max`` mode). A controller applies no more than it, as it applies no more than the EMA's
+    stall force, and releases below it whenever its slip loop asks less."""
 
     # Final fields and an explicit __init__, not frozen=True: mypyc compiles this __init__
     # (a frozen dataclass's is generated at run time, 0.4-1.1 us a call); compiled, the
     # fields are read-only at run time too, and mypy holds them read-only everywhere.
     def __init__(self, aircraft_speed_mps: float, aircraft_accel_mps2: float,
                  wheel_speed_radps: float, motor_current_a: float, clamp_force_n: float,
-                 motor_speed_radps: float) -> None:
+                 motor_speed_radps: float, force_ceiling_n: float = math.inf) -> None:
         self.aircraft_speed_mps = aircraft_speed_mps
         self.aircraft_accel_mps2 = aircraft_accel_mps2
         self.wheel_speed_radps = wheel_speed_radps
         self.motor_current_a = motor_current_a
         self.clamp_force_n = clamp_force_n
         self.motor_speed_radps = motor_speed_radps
+        self.force_ceiling_n = force_ceiling_n
 
 
 @dataclass(init=False, unsafe_hash=True, slots=True)
@@ -113,11 +118,16 @@ class WheelCommand:
     """Motor-current command [A], within the EMA current limit."""
     slip_reference: Final[float]
     """The slip the controller is tracking this loop [-] (for logging)."""
+    at_ceiling: Final[bool]
+    """The brake mode's force ceiling (``WheelInput.force_ceiling_n``) limits this command:
+    the slip loop asked more."""
 
     # Final fields and a compiled __init__, as WheelInput.
-    def __init__(self, current_a: float, slip_reference: float) -> None:
+    def __init__(self, current_a: float, slip_reference: float,
+                 at_ceiling: bool = False) -> None:
         self.current_a = current_a
         self.slip_reference = slip_reference
+        self.at_ceiling = at_ceiling
 
 
 class WheelController(Protocol):

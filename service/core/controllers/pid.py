@@ -54,18 +54,20 @@ class PidController:
         v = inp.aircraft_speed_mps
         error = self.slip_reference - slip(v, inp.wheel_speed_radps, m.wheel_radius_m)
         stall = m.stall_clamp_force_n
+        top = min(stall, inp.force_ceiling_n)   # the brake mode's ceiling, as the EMA's stall
         demand = g.kp_n_per_mps * v * error + self.integral_n
-        saturated_high = demand >= stall and error > 0.0
+        saturated_high = demand >= top and error > 0.0
         saturated_low = demand <= 0.0 and error < 0.0
         if not (saturated_high or saturated_low):
             self.integral_n += g.ki_n_per_m * v * error * dt_s
-        demand = min(max(g.kp_n_per_mps * v * error + self.integral_n, 0.0), stall)
+        demand = min(max(g.kp_n_per_mps * v * error + self.integral_n, 0.0), top)
         self.force_demand_n = demand
         current = (demand / stall * m.current_limit_a
                    + g.force_kp_apn * (demand - inp.clamp_force_n)
                    - g.motor_damping_as * inp.motor_speed_radps)
         limit = m.current_limit_a
-        return WheelCommand(min(max(current, -limit), limit), self.slip_reference)
+        return WheelCommand(min(max(current, -limit), limit), self.slip_reference,
+                            at_ceiling=demand >= top and top < stall)
 
     def state(self) -> dict[str, float]:
         return {"integral_n": self.integral_n, "force_demand_n": self.force_demand_n}

@@ -1,0 +1,300 @@
+"""The aircraft's brake mode, and the governor that turns it into a clamp-force ceiling per wheel.
+
+The anti-skid (the slip controller of each wheel, ``service/core/pipeline.py``) stays underneath
+every mode, with priority over it, as CS 25.735 gives the anti-skid priority over an autobrake:
+a mode only sets a *ceiling* on the clamp force, which each wheel's controller treats as it
+treats the EMA's stall force (``WheelInput.force_ceiling_n``), as an anti-skid valve lowers the
+metered pressure of a hydraulic brake and never raises it. Modes (docs/service.md#brake-modes):
+
+- ``max``: no ceiling: braking at the friction limit, today's behaviour and the default.
+- ``manual:D``: the demand ``D`` (0..1) sets the clamp force, from 0 to ``manual_max_force_n``.
+- ``decel:A``, ``decel:low|medium|high``: a target deceleration [m/s^2] (the presets are
+  parameters, 1.7, 3.0 and 4.5 by default: the A320's LO and MED autobrake, and a HIGH above).
+  A PI governor on the reference speed's filtered deceleration, with the force the target needs
+  as feed-forward (docs/derivation.md section 12), sets the ceiling, as FlyByWire's A32NX
+  ``AutobrakeDecelerationGovernor`` is a PI on filtered longitudinal acceleration.
+
+Every change of the ceiling once braking has begun (a change of mode, an override, a new demand,
+the governor's own corrections) is rate-limited at ``force_rate_n_per_s``; the anti-skid's
+releases are not, because the controller asks less than the ceiling whenever its slip loop
+does. Braking that begins in a mode begins at the mode's force, as ``max`` begins at the
+controller's onset. Pure: no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from protocols.errors import ConfigError
+from service.core.controllers.base import NominalModel
+from service.core.typed_toml import Bound, build
+
+DECEL_PRESETS = ("low", "medium", "high")
+"""The named targets of ``decel``, each a parameter (``ModeConfig.decel_<name>_mps2``)."""
+
+
+CEILING_LEAD_STEPS = 2.0
+"""A falling ceiling stays within this many loops' rate of the measured force [-]."""
+
+
+class BrakeModeKind(StrEnum):
+    MAX = "max"
+    MANUAL = "manual"
+    DECEL = "decel"
+
+
+@dataclass(frozen=True, slots=True)
+class BrakeMode:
+    """One brake mode as chosen by the autopilot, the ground station or ``--brake-mode``."""
+
+    kind: BrakeModeKind
+    value: float = math.nan
+    """``manual``: the demand 0..1; ``decel``: the target [m/s^2] (NaN with a preset)."""
+    preset: str = ""
+    """``decel`` by name: one of ``DECEL_PRESETS`` (its value comes from the parameters)."""
+
+    @classmethod
+    def parse(cls, text: str) -> BrakeMode:
+        """``max``, ``manual:D`` (0 <= D <= 1), ``decel:A`` (A > 0 [m/s^2]) or
+        ``decel:low|medium|high``; ConfigError saying what is expected otherwise."""
+        name, _, arg = text.strip().partition(":")
+        expected = "expected max, manual:D (0..1), decel:A (m/s^2) or decel:low|medium|high"
+        if name == "max" and not arg:
+            return MAX_MODE
+        if name == "manual" and arg:
+            d = _number(arg, text, expected)
+            if not 0.0 <= d <= 1.0:
+                raise ConfigError(f"brake mode {text!r}: the manual demand must lie in 0..1")
+            return cls(BrakeModeKind.MANUAL, d)
+        if name == "decel" and arg in DECEL_PRESETS:
+            return cls(BrakeModeKind.DECEL, preset=arg)
+        if name == "decel" and arg:
+            a = _number(arg, text, expected)
+            if not 0.0 < a <= 20.0:
+                raise ConfigError(f"brake mode {text!r}: the deceleration must lie in "
+                                  f"(0, 20] m/s^2")
+            return cls(BrakeModeKind.DECEL, a)
+        raise ConfigError(f"brake mode {text!r}: {expected}")
+
+    def __str__(self) -> str:
+        if self.kind == BrakeModeKind.MAX:
+            return "max"
+        return f"{self.kind}:{self.preset or format(self.value, 'g')}"
+
+
+MAX_MODE = BrakeMode(BrakeModeKind.MAX)
+
+
+def _number(arg: str, text: str, expected: str) -> float:
+    try:
+        value = float(arg)
+    except ValueError:
+        raise ConfigError(f"brake mode {text!r}: {expected}") from None
+    if not math.isfinite(value):
+        raise ConfigError(f"brake mode {text!r}: not a finite number")
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class ModeConfig:
+    """The brake modes' settings: ``configs/service.toml`` ``[modes]``, every key optional."""
+
+    decel_low_mps2: float = 1.7
+    """``decel:low`` [m/s^2] (the A320's LO) ..."""
+    decel_medium_mps2: float = 3.0
+    """... ``decel:medium`` (its MED) ..."""
+    decel_high_mps2: float = 4.5
+    """... and ``decel:high``."""
+    force_rate_n_per_s: float = 100_000.0
+    """Fastest change of a mode's clamp-force ceiling [N/s]: 0 to this EMA's stall force
+    (56.5 kN) in 0.57 s."""
+    manual_max_force_n: float = 0.0
+    """The clamp force of ``manual:1`` [N]; 0: the EMA's stall force."""
+    decel_kp: float = 0.5
+    """The governor's proportional share: each m/s^2 of deceleration error adds this many to
+    the deceleration whose force is commanded [-] ..."""
+    decel_ki_per_s: float = 2.0
+    """... and its integral gain [1/s] (docs/derivation.md section 12) ..."""
+    decel_filter_s: float = 0.1
+    """... on the reference speed's deceleration low-passed with this time constant [s]."""
+    limit_margin_mps2: float = 0.3
+    """``decel`` is limited (BRAKE_STATUS flag, a STATUSTEXT) when the anti-skid holds every
+    braking wheel below the ceiling and the deceleration falls short of the target by more than
+    this [m/s^2] ..."""
+    limit_after_s: float = 0.5
+    """... for this long [s] (``manual``: the anti-skid holding every braking wheel below the
+    demanded force for this long)."""
+    force_gain_apn: float = 0.01
+    """The mode's force law: the static current for the ceiling, this gain on the force
+    error [A/N] ..."""
+    force_damping_asprad: float = 0.01
+    """... and this damping on the motor speed [A s/rad] (the controllers' hold's)."""
+    antiskid_handback_ratio: float = 0.5
+    """A wheel's controller held at the ceiling with its slip below this share of its slip
+    reference ... [-]"""
+    antiskid_handback_s: float = 0.1
+    """... this long [s] hands the wheel to the mode's force loop, ..."""
+    antiskid_handover_ratio: float = 0.8
+    """... which hands it back to the controller once its slip reaches this share of the
+    reference [-] (docs/derivation.md section 12)."""
+
+    @classmethod
+    def from_table(cls, values: dict[str, Any], path: Path) -> ModeConfig:
+        """From a parsed ``[modes]`` table; every value finite and >= 0, the presets, the
+        rate and the filter > 0."""
+        return build(cls, values, f"{path} [modes]",
+                     {k: Bound.POSITIVE for k in ("decel_low_mps2", "decel_medium_mps2",
+                                                  "decel_high_mps2", "force_rate_n_per_s",
+                                                  "decel_filter_s")})
+
+    def target_mps2(self, mode: BrakeMode) -> float:
+        """A ``decel`` mode's target [m/s^2], its preset's value where it names one."""
+        if mode.preset == "low":
+            return self.decel_low_mps2
+        if mode.preset == "medium":
+            return self.decel_medium_mps2
+        if mode.preset == "high":
+            return self.decel_high_mps2
+        return mode.value
+
+
+class ModeGovernor:
+    """Per aircraft: the brake mode -> a clamp-force ceiling for each braked wheel.
+
+    ``step`` once a loop before the wheels' controllers; ``note_antiskid`` after them, with
+    which wheels the anti-skid held below the ceiling (the governor's anti-windup and the
+    limit flag read it)."""
+
+    def __init__(self, model: NominalModel, config: ModeConfig, n_wheels: int) -> None:
+        self.model = model
+        self.config = config
+        self.n_wheels = n_wheels
+        stall_n = model.stall_clamp_force_n
+        self.max_force_n = config.manual_max_force_n if 0.0 < config.manual_max_force_n \
+            < stall_n else stall_n
+        # Steady braking: each braked wheel's tyre force r F_x balances its brake torque
+        # K_b P (the wheel's own inertia and axle friction are small), and the tyre forces
+        # decelerate the mass: a = n K_b P / (m r), so P = m r a / (n K_b) per wheel.
+        self.n_per_mps2 = model.mass_kg * model.wheel_radius_m / (
+            model.braked_wheels * model.torque_per_force_m)
+        self.reset()
+
+    def reset(self) -> None:
+        """No mode engaged: released, or a new landing."""
+        self.mode = MAX_MODE
+        self.ceilings_n: list[float] = [math.inf] * self.n_wheels
+        """Per wheel, the ceiling the wheels follow this loop [N] (inf: none, ``max``)."""
+        self.target_mps2 = math.nan
+        self.decel_mps2 = math.nan
+        """The reference speed's deceleration, low-passed [m/s^2] (NaN before two loops)."""
+        self.limited = False
+        """The anti-skid holds the mode below what it asks, ``limit_after_s`` or longer."""
+        self._integral_mps2 = 0.0
+        self._v_prev: float | None = None
+        self._limited_s = 0.0
+        self._antiskid = [False] * self.n_wheels
+        self._braking = [False] * self.n_wheels
+        self._engaging = True
+
+    def step(self, mode: BrakeMode, v_ref_mps: float | None, dt_s: float,
+             forces_n: Sequence[float], engaged: bool) -> list[float]:
+        """The ceilings for this loop [N] per wheel (inf: none). ``forces_n``: each wheel's
+        measured clamp force (a mode that engages, or takes over from ``max``, ramps from
+        it); ``engaged``: braking is allowed (else everything resets)."""
+        cfg = self.config
+        if not engaged:
+            self.reset()
+            return self.ceilings_n
+        self._filter_decel(v_ref_mps, dt_s)
+        self.mode = mode
+        goal_n = math.inf
+        if mode.kind == BrakeModeKind.MANUAL:
+            goal_n = mode.value * self.max_force_n
+            self.target_mps2 = math.nan
+            self._integral_mps2 = 0.0
+        elif mode.kind == BrakeModeKind.DECEL:
+            goal_n = self._govern(cfg.target_mps2(mode), dt_s)
+        else:
+            self.target_mps2 = math.nan
+            self._integral_mps2 = 0.0
+        step_n = cfg.force_rate_n_per_s * dt_s
+        ceilings = self.ceilings_n
+        for w in range(self.n_wheels):
+            c = ceilings[w]
+            if math.isinf(c) and math.isinf(goal_n):
+                continue  # max, as today: no ceiling at all
+            if math.isinf(c) and self._engaging:
+                c = goal_n  # braking begins in this mode: the controller's own onset
+            elif math.isinf(c):
+                c = max(forces_n[w], 0.0)  # a mode takes over from max: from the force there is
+            if goal_n < c:
+                # Down: at the rate, and never further below the force there is than the
+                # ceiling's lead: the EMA lags a ramp, and a ceiling far below its force asked
+                # it to catch up faster than the rate (157 kN/s in 10 ms from 100 kN/s).
+                c = max(goal_n, c - step_n, forces_n[w] - CEILING_LEAD_STEPS * step_n)
+            elif self._antiskid[w] or not self._braking[w]:
+                c = min(goal_n, c + step_n)  # the controller asks less: no force to lead
+            else:
+                c = min(goal_n, c + step_n, max(forces_n[w], 0.0) + CEILING_LEAD_STEPS * step_n)
+            ceilings[w] = math.inf if c >= self.model.stall_clamp_force_n \
+                and math.isinf(goal_n) else c
+        self._engaging = False
+        self._note_limit(dt_s)
+        return ceilings
+
+    def note_antiskid(self, braking: Sequence[bool], antiskid: Sequence[bool]) -> None:
+        """After the wheels' step: per wheel, whether it is braking under the slip loop or the
+        low-speed hold, and whether the anti-skid's command was the lower one (it held the
+        wheel below the ceiling)."""
+        for w in range(self.n_wheels):
+            self._braking[w] = braking[w]
+            self._antiskid[w] = antiskid[w]
+
+    def _all_held(self) -> bool:
+        """Every braking wheel was held below the ceiling by the anti-skid last loop (False
+        while none brakes)."""
+        held = [a for a, b in zip(self._antiskid, self._braking, strict=True) if b]
+        return bool(held) and all(held)
+
+    def _filter_decel(self, v_ref_mps: float | None, dt_s: float) -> None:
+        if v_ref_mps is None or dt_s <= 0.0:
+            return
+        if self._v_prev is not None:
+            raw = (self._v_prev - v_ref_mps) / dt_s
+            if math.isnan(self.decel_mps2):
+                self.decel_mps2 = raw
+            else:
+                k = 1.0 - math.exp(-dt_s / self.config.decel_filter_s)
+                self.decel_mps2 += k * (raw - self.decel_mps2)
+        self._v_prev = v_ref_mps
+
+    def _govern(self, target_mps2: float, dt_s: float) -> float:
+        """The decel governor's ceiling [N]: the force ``target + kp e + integral`` needs,
+        the integral clamped to what the EMA can reach (anti-windup). While the anti-skid
+        holds every braking wheel, the integral may still rise, so that the ceiling leaves the
+        anti-skid alone (``max``) where the surface cannot give the target."""
+        cfg = self.config
+        self.target_mps2 = target_mps2
+        measured = self.decel_mps2
+        error = 0.0 if math.isnan(measured) else target_mps2 - measured
+        reach_mps2 = self.model.stall_clamp_force_n / self.n_per_mps2
+        self._integral_mps2 = min(max(self._integral_mps2 + cfg.decel_ki_per_s * error * dt_s,
+                                      -target_mps2), reach_mps2 - target_mps2)
+        command = min(max(target_mps2 + cfg.decel_kp * error + self._integral_mps2, 0.0),
+                      reach_mps2)
+        return command * self.n_per_mps2
+
+    def _note_limit(self, dt_s: float) -> None:
+        cfg = self.config
+        short = True
+        if self.mode.kind == BrakeModeKind.DECEL:
+            short = not math.isnan(self.decel_mps2) and \
+                self.target_mps2 - self.decel_mps2 > cfg.limit_margin_mps2
+        held = self.mode.kind != BrakeModeKind.MAX and self._all_held() and short
+        self._limited_s = self._limited_s + dt_s if held else 0.0
+        self.limited = self._limited_s >= cfg.limit_after_s
