@@ -32,7 +32,7 @@ from service.config import (
     staleness_limits,
 )
 from service.core import controllers
-from service.core.brake_modes import BrakeMode
+from service.core.brake_modes import BrakeMode, mode_at, timeline_text
 from service.core.controllers.base import NominalModel, SlipReference
 from service.core.freshness import (
     StalenessLimits,
@@ -318,23 +318,6 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         metrics["model_error"] = dict(scenario.model_error)
     metrics["sensor_path"] = sensor_path(sensors, scenario.controller_rate_hz, refused)
     return SimResult(metrics, trace, plant)
-
-
-def mode_at(timeline: Sequence[tuple[float, BrakeMode]], since_onset_s: float) -> BrakeMode:
-    """The mode of ``timeline`` (seconds after the onset, mode) at ``since_onset_s``: the last
-    entry that has begun, and the first before any has."""
-    mode = timeline[0][1]
-    for t_s, m in timeline:
-        if t_s <= since_onset_s + 1e-12:
-            mode = m
-    return mode
-
-
-def timeline_text(timeline: Sequence[tuple[float, BrakeMode]]) -> str:
-    """``decel:low`` for one mode, ``decel:low,max@3`` for a timeline (``--brake-mode``'s
-    form)."""
-    return ",".join(str(m) if i == 0 and t == 0.0 else f"{m}@{t:g}"
-                    for i, (t, m) in enumerate(timeline))
 
 
 DECEL_SETTLE_S = 1.0

@@ -20,6 +20,8 @@ examples:
   uavbrake sim --scenario wet --controller pid --slip-reference fixed:0.12 \
       --set ki_n_per_m=8000
   uavbrake sim --scenario configs/scenarios/my-runway.toml --seed 3
+  uavbrake sim --scenario wet --brake-mode decel:medium      autobrake at 3 m/s^2
+  uavbrake sim --brake-mode decel:low,max@3 --json           max from 3 s after the onset
 
 Scenarios live in configs/scenarios/*.toml (a name, or a path to your own file that
 `extends = "_common.toml"`). Gains live in configs/controllers.toml, one table per controller.
@@ -78,6 +80,13 @@ def _print_summary(m: dict[str, Any]) -> None:
     else:
         lines.append(f"  DID NOT STOP within the scenario's time limit "
                      f"({m['stopping_distance_m']:.1f} m covered)")
+    if m.get("brake_mode", "max") != "max":
+        rms = m["deceleration_rms_error_mps2"]
+        mean = m["mean_deceleration_mps2"]
+        lines.append(f"  brake mode {m['brake_mode']}: deceleration "
+                     + (f"{mean:.2f} m/s^2 mean" if mean is not None else "not measured")
+                     + (f", {rms:.2f} m/s^2 RMS from the target" if rms is not None else "")
+                     + " (plant's truth, 1 s after the onset to the stop)")
     lines += [
         f"  ideal stop {m['ideal_stopping_distance_m']:.1f} m  ->  braking efficiency "
         f"{m['braking_efficiency']:.3f}",
@@ -94,9 +103,11 @@ def _print_summary(m: dict[str, Any]) -> None:
 def _cmd_sim(args: argparse.Namespace) -> int:
     from plant_emulator.scenario import load_scenario
     from plant_emulator.sim import simulate
+    from service.core.brake_modes import parse_timeline
 
     scenario = load_scenario(args.scenario)
     ref = SlipReference.parse(args.slip_reference) if args.slip_reference else None
+    timeline = parse_timeline(args.brake_mode) if args.brake_mode else None
     if args.autopilot_log:
         from pathlib import Path
 
@@ -124,7 +135,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         sink = sim_loop_sink(writer)
     try:
         result = simulate(scenario, args.controller, ref, args.seed, gains, loop_sink=sink,
-                          progress=progress if show else None)
+                          progress=progress if show else None, brake_modes=timeline)
     finally:
         if writer is not None:
             health = writer.close()
@@ -412,6 +423,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: 0)")
     sim.add_argument("--set", action="append", default=[], metavar="GAIN=VALUE",
                      help="override one controller gain from configs/controllers.toml; repeat")
+    sim.add_argument("--brake-mode", metavar="MODE[,MODE@T]",
+                     help="the brake mode from the brake onset (default: the scenario's "
+                          "brake_mode, else max): max (at the friction limit), manual:D (the "
+                          "demand D, 0..1, sets the clamp force), decel:A (a deceleration of A "
+                          "m/s^2) or decel:low|medium|high (1.7, 3.0, 4.5 m/s^2 by default, "
+                          "[modes] in the service config); the anti-skid under each. A "
+                          "timeline changes mode T s after the onset: decel:low,max@3")
     sim.add_argument("--log", metavar="FILE.mcap",
                      help="write every loop to an MCAP log (the daemon's schema, with the "
                           "plant's truth)")

@@ -53,8 +53,9 @@ class BrakeMode:
     """One brake mode as chosen by the autopilot, the ground station or ``--brake-mode``."""
 
     kind: BrakeModeKind
-    value: float = math.nan
-    """``manual``: the demand 0..1; ``decel``: the target [m/s^2] (NaN with a preset)."""
+    value: float = 0.0
+    """``manual``: the demand 0..1; ``decel``: the target [m/s^2] (0 with a preset, and for
+    ``max``)."""
     preset: str = ""
     """``decel`` by name: one of ``DECEL_PRESETS`` (its value comes from the parameters)."""
 
@@ -88,6 +89,52 @@ class BrakeMode:
 
 
 MAX_MODE = BrakeMode(BrakeModeKind.MAX)
+
+
+Timeline = list[tuple[float, BrakeMode]]
+"""Brake modes in time order, each from its instant [s after the brake onset]."""
+
+
+def parse_timeline(text: str) -> Timeline:
+    """``MODE[,MODE@T]...`` (``uavbrake sim --brake-mode``): the first mode from the onset
+    (or from its ``@T``), each next one from T seconds after it, in time order; ConfigError
+    otherwise."""
+    timeline: Timeline = []
+    for part in text.split(","):
+        mode_text, at, t_text = part.strip().partition("@")
+        t_s = 0.0
+        if at:
+            try:
+                t_s = float(t_text)
+            except ValueError:
+                raise ConfigError(f"brake mode {part.strip()!r}: @T must be seconds after the "
+                                  f"onset, e.g. max@3") from None
+            if not (math.isfinite(t_s) and t_s >= 0.0):
+                raise ConfigError(f"brake mode {part.strip()!r}: @T must be >= 0 s")
+        elif timeline:
+            raise ConfigError(f"brake modes {text!r}: every mode after the first needs its "
+                              f"@T, e.g. decel:low,max@3")
+        if timeline and t_s < timeline[-1][0]:
+            raise ConfigError(f"brake modes {text!r}: the times must not decrease")
+        timeline.append((t_s, BrakeMode.parse(mode_text)))
+    return timeline
+
+
+def mode_at(timeline: Sequence[tuple[float, BrakeMode]], since_onset_s: float) -> BrakeMode:
+    """The mode of ``timeline`` (seconds after the onset, mode) at ``since_onset_s``: the last
+    entry that has begun, and the first before any has."""
+    mode = timeline[0][1]
+    for t_s, m in timeline:
+        if t_s <= since_onset_s + 1e-12:
+            mode = m
+    return mode
+
+
+def timeline_text(timeline: Sequence[tuple[float, BrakeMode]]) -> str:
+    """``decel:low`` for one mode, ``decel:low,max@3`` for a timeline (``--brake-mode``'s
+    form)."""
+    return ",".join(str(m) if i == 0 and t == 0.0 else f"{m}@{t:g}"
+                    for i, (t, m) in enumerate(timeline))
 
 
 def _number(arg: str, text: str, expected: str) -> float:

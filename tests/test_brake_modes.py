@@ -1,0 +1,229 @@
+"""Brake modes (service/core/brake_modes.py): parsing, the governor alone, and landings in the
+lockstep simulator judged on the plant's truth (docs/service.md#brake-modes)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sim import SimResult, nominal_model, simulate
+from protocols.errors import ConfigError
+from service.config import load_service_config
+from service.core.brake_modes import (
+    MAX_MODE,
+    BrakeMode,
+    BrakeModeKind,
+    ModeConfig,
+    ModeGovernor,
+    parse_timeline,
+    timeline_text,
+)
+
+RATE_N_PER_S = ModeConfig().force_rate_n_per_s
+WINDOW_LOOPS = 5
+"""10 ms at the scenarios' 500 Hz."""
+
+
+def land(scenario: str, modes: str) -> SimResult:
+    return simulate(load_scenario(scenario), brake_modes=parse_timeline(modes),
+                    record_state=False)
+
+
+# ------------------------------------------------------------------ parsing
+
+
+@pytest.mark.parametrize("text", ["max", "manual:0", "manual:0.35", "manual:1", "decel:2.5",
+                                  "decel:low", "decel:medium", "decel:high"])
+def test_a_mode_reads_back_as_it_was_written(text: str) -> None:
+    assert str(BrakeMode.parse(text)) == text
+
+
+@pytest.mark.parametrize(("text", "fragment"), [
+    ("maximum", "expected max"), ("manual", "expected max"), ("manual:1.5", "0..1"),
+    ("manual:nan", "finite"), ("decel:0", "(0, 20]"), ("decel:-2", "(0, 20]"),
+    ("decel:fast", "expected max"), ("max:1", "expected max")])
+def test_a_bad_mode_is_refused_with_what_is_expected(text: str, fragment: str) -> None:
+    with pytest.raises(ConfigError, match=fragment.replace("(", r"\(").replace("]", r"\]")):
+        BrakeMode.parse(text)
+
+
+def test_a_timeline_needs_times_in_order() -> None:
+    timeline = parse_timeline("decel:low,max@3,manual:0.2@4.5")
+    assert [t for t, _ in timeline] == [0.0, 3.0, 4.5]
+    assert timeline_text(timeline) == "decel:low,max@3,manual:0.2@4.5"
+    for bad, fragment in (("max,decel:3", "needs its @T"), ("max@2,decel:3@1", "not decrease"),
+                          ("max@-1", ">= 0"), ("max@soon", "seconds")):
+        with pytest.raises(ConfigError, match=fragment):
+            parse_timeline(bad)
+
+
+def test_modes_config_is_optional_and_checked(tmp_path: Path) -> None:
+    shipped = load_service_config()
+    assert shipped.modes.decel_low_mps2 == 1.7
+    assert shipped.modes.force_rate_n_per_s == 100_000.0
+    text = shipped.path.read_text()
+    bare = tmp_path / "bare.toml"
+    bare.write_text(text.split("\n[modes]")[0] if "\n[modes]" in text else text)
+    assert load_service_config(bare).modes == ModeConfig()
+    for body, fragment in (("decel_low_mps2 = 0.0", "decel_low_mps2"),
+                           ("force_rate_n_per_s = -1.0", "force_rate_n_per_s"),
+                           ("deceleration = 3.0", "deceleration")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(bare.read_text() + f"\n[modes]\n{body}\n")
+        with pytest.raises(ConfigError, match=fragment):
+            load_service_config(bad)
+
+
+def test_a_scenario_may_name_its_brake_mode(tmp_path: Path) -> None:
+    assert load_scenario("dry").brake_mode == MAX_MODE
+    dry = Path(__file__).parents[1] / "configs" / "scenarios" / "dry.toml"
+    path = tmp_path / "autobrake.toml"
+    path.write_text(f'extends = "{dry}"\nbrake_mode = "decel:medium"\n')
+    assert str(load_scenario(path).brake_mode) == "decel:medium"
+    path.write_text(path.read_text().replace("decel:medium", "decel:9000"))
+    with pytest.raises(ConfigError, match=r"autobrake.toml: brake_mode"):
+        load_scenario(path)
+
+
+# ------------------------------------------------------------------ the governor alone
+
+
+def governor() -> ModeGovernor:
+    model = nominal_model(load_scenario("dry").plant)
+    return ModeGovernor(model, ModeConfig(), model.braked_wheels)
+
+
+def test_manual_asks_its_share_of_the_stall_force_from_the_onset() -> None:
+    g = governor()
+    stall = g.model.stall_clamp_force_n
+    ceilings = g.step(BrakeMode.parse("manual:0.4"), 50.0, 0.002, [0.0, 0.0], engaged=True)
+    assert ceilings == pytest.approx([0.4 * stall] * 2)
+    assert g.step(MAX_MODE, 50.0, 0.002, [0.0, 0.0], engaged=False) == [math.inf] * 2
+
+
+def test_the_decel_feed_forward_is_the_force_the_target_needs() -> None:
+    """Before any deceleration is measured the ceiling is the target's force: m r a / (n K_b)
+    per wheel, from the nominal model."""
+    g = governor()
+    m = g.model
+    ceilings = g.step(BrakeMode.parse("decel:3"), 50.0, 0.002, [0.0, 0.0], engaged=True)
+    expected = m.mass_kg * m.wheel_radius_m * 3.0 / (m.braked_wheels * m.torque_per_force_m)
+    assert ceilings == pytest.approx([expected] * 2)
+
+
+def test_a_change_of_mode_ramps_the_ceiling_at_the_rate_and_max_ends_it() -> None:
+    g = governor()
+    stall, dt = g.model.stall_clamp_force_n, 0.002
+    g.step(BrakeMode.parse("manual:0.2"), 50.0, dt, [0.0, 0.0], engaged=True)
+    g.note_antiskid([True, True], [False, False])
+    previous = 0.2 * stall
+    reached_inf = False
+    for k in range(400):
+        # The force follows the ceiling exactly: its lead never limits the ramp here.
+        c = g.step(MAX_MODE, 50.0 - k * dt, dt, [previous] * 2, engaged=True)[0]
+        g.note_antiskid([True, True], [False, False])
+        if math.isinf(c):
+            reached_inf = True
+            break
+        assert c - previous <= RATE_N_PER_S * dt * (1 + 1e-9)
+        previous = c
+    assert reached_inf
+    assert previous == pytest.approx(stall, abs=RATE_N_PER_S * dt)
+
+
+# ------------------------------------------------------------------ landings (lockstep)
+
+
+def decel_rms(r: SimResult) -> float:
+    value = r.metrics["deceleration_rms_error_mps2"]
+    assert value is not None
+    return float(value)
+
+
+@pytest.mark.parametrize("scenario", ["dry", "wet"])
+@pytest.mark.parametrize("target", ["1.7", "3"])
+def test_decel_holds_its_target_on_the_plants_truth(scenario: str, target: str) -> None:
+    r = land(scenario, f"decel:{target}")
+    assert r.metrics["stopped"]
+    assert r.metrics["wheel_lock_time_s"] == 0.0
+    assert decel_rms(r) <= 0.3
+    assert r.metrics["mean_deceleration_mps2"] == pytest.approx(float(target), abs=0.1)
+
+
+@pytest.mark.parametrize(("scenario", "mode"), [("dry", "decel:12"), ("wet", "decel:high"),
+                                                ("snow", "decel:medium"), ("ice", "decel:low")])
+def test_a_target_the_surface_cannot_give_brakes_as_max(scenario: str, mode: str) -> None:
+    maximum = land(scenario, "max").metrics
+    r = land(scenario, mode).metrics
+    if scenario == "wet":
+        # 4.5 m/s^2 lies below wet's limit (7.1): held, not the limit's figure.
+        assert r["mean_deceleration_mps2"] == pytest.approx(4.5, abs=0.1)
+        return
+    assert r["wheel_lock_time_s"] == 0.0
+    assert r["braking_efficiency"] >= maximum["braking_efficiency"] - 0.02
+
+
+def test_max_is_todays_behaviour_to_the_last_digit() -> None:
+    default = simulate(load_scenario("wet"), record_state=False)
+    explicit = land("wet", "max")
+    for key in ("stopping_distance_m", "braking_efficiency", "control_energy_a2s",
+                "slip_rms_error"):
+        assert explicit.metrics[key] == default.metrics[key]
+    assert np.all(np.isinf(explicit.trace["force_ceiling_n"]))
+
+
+@pytest.mark.parametrize("scenario", ["dry", "wet"])
+def test_manual_holds_the_demanded_force(scenario: str) -> None:
+    demand = 0.3
+    r = land(scenario, f"manual:{demand}")
+    t, force = r.trace["t_s"], r.trace["clamp_force_n"]
+    target = demand * nominal_model(load_scenario(scenario).plant).stall_clamp_force_n
+    onset = float(t[np.argmax(r.trace["mode"][:, 0] == "BRAKING")])
+    steady = (t > onset + 1.0) & (r.trace["mode"][:, 0] == "BRAKING")
+    assert np.count_nonzero(steady) > 1000
+    assert np.all(np.abs(force[steady] - target) <= 0.05 * target)
+    assert r.metrics["wheel_lock_time_s"] == 0.0
+
+
+@pytest.mark.parametrize("scenario", ["dry", "ice", "wet-to-dry"])
+def test_manual_at_full_demand_still_never_locks(scenario: str) -> None:
+    r = land(scenario, "manual:1")
+    assert r.metrics["wheel_lock_time_s"] == 0.0
+    assert r.metrics["stopped"]
+
+
+def worst_mode_rate(r: SimResult, after_s: float) -> float:
+    """The fastest change of clamp force over any 10 ms window, after ``after_s`` from the
+    brake onset, in which the mode commanded the wheel at both ends (the anti-skid's own
+    commands aside) [N/s]."""
+    t, force = r.trace["t_s"], r.trace["clamp_force_n"]
+    ceiling, antiskid = r.trace["force_ceiling_n"], r.trace["antiskid"]
+    onset = float(t[np.argmax(r.trace["mode"][:, 0] != "STANDBY")])
+    n = WINDOW_LOOPS
+    worst = 0.0
+    for w in range(force.shape[1]):
+        rate = np.abs(force[n:, w] - force[:-n, w]) / (t[n:] - t[:-n])
+        # the mode commands across the window: a finite ceiling and no anti-skid command
+        commanded = np.isfinite(ceiling[:, w]) & ~antiskid[:, w].astype(bool)
+        across = np.lib.stride_tricks.sliding_window_view(commanded, n + 1).all(axis=1)
+        chosen = across & (t[n:] > onset + after_s)
+        assert np.count_nonzero(chosen) > 50
+        worst = max(worst, float(np.max(rate[chosen])))
+    return worst
+
+
+@pytest.mark.parametrize("modes", ["max,decel:3@3", "decel:3,max@3", "decel:medium,manual:0.2@3",
+                                   "manual:0.2,decel:high@3", "manual:1,decel:low@3"])
+@pytest.mark.parametrize("scenario", ["dry", "wet"])
+def test_a_change_of_mode_never_moves_the_force_faster_than_the_rate(scenario: str,
+                                                                     modes: str) -> None:
+    r = land(scenario, modes)
+    assert r.metrics["wheel_lock_time_s"] == 0.0
+    assert worst_mode_rate(r, after_s=3.0) <= RATE_N_PER_S
+    kinds = {BrakeModeKind(m.split(":")[0]) for m in r.metrics["brake_mode"].split(",")
+             for m in [m.split("@")[0]]}
+    assert len(kinds) == 2
