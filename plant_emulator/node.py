@@ -45,6 +45,7 @@ from plant_emulator.surfaces import runway_optimal_slip
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from protocols.errors import ProtocolError
+from service.core.brake_modes import Timeline, mode_at
 from service.core.metrics import STOP_SPEED_MPS, lock_slip, stop_and_lock_metrics
 from service.runtime.realtime import (
     collection_paused,
@@ -80,6 +81,9 @@ class EmulatorSettings:
     refuse_streams: tuple[int, ...] = ()
     """MAVLink message ids whose SET_MESSAGE_INTERVAL this autopilot refuses (DENIED), for
     tests; it streams them at the scenario's rate all the same."""
+    brake_modes: Timeline | None = None
+    """The brake modes its BRAKE_COMMAND asks for after the onset (``parse_timeline``);
+    None: the scenario's ``brake_mode``."""
 
 
 STREAM_OF_MESSAGE = {9000: "wheel_speed", 33: "ground_speed", 105: "accel"}
@@ -139,6 +143,7 @@ class EmulatorNode:
         self.counters = [0] * self.plant.n_wheels
         self.heartbeat_seq = 0
         self.faults = faults if faults is not None else FaultInjector()
+        self.brake_modes: Timeline = settings.brake_modes or [(0.0, scenario.brake_mode)]
         sp = scenario.plant.sensors
         self._link_rng = random.Random(seed ^ 0x7153)
         """The TIMESYNC legs' jitter: a generator of its own, so the sensors draw what they
@@ -390,11 +395,14 @@ class EmulatorNode:
             self.heartbeat_seq = (self.heartbeat_seq + 1) % 256
             landed = mc.LandedState.IN_AIR if airborne else mc.LandedState.ON_GROUND
             self._send_mav(mc.build_extended_sys_state(landed))
-            demand = 0.0 if airborne or pl.t_s < self.scenario.plant.initial.brake_onset_s \
-                else 1.0
+            onset_s = self.scenario.plant.initial.brake_onset_s
+            mode_id, demand, target = mode_at(self.brake_modes,
+                                              pl.t_s - onset_s).command_fields()
+            if airborne or pl.t_s < onset_s:
+                demand = 0.0
             self._send_mav(mc.build_brake_command(mc.BrakeCommand(
                 target_system=0, target_component=0, time_boot_ms=t_us // 1000,
-                demand=demand, armed=True)))
+                demand=demand, armed=True, brake_mode=mode_id, target=target)))
         # WHEEL_DISTANCE: each sample that has arrived, stamped with its measurement time.
         radius_m = self.scenario.plant.wheel.radius_m
         counts_per_rad = self.scenario.plant.sensors.encoder_counts_per_rev / (2.0 * math.pi)

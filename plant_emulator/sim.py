@@ -272,7 +272,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
                         column.append(row[key])
             if loop_sink is not None:
                 loop_sink(_loop_record(tick, plant, frame, accel, v_ref, outputs,
-                                       wheel_states, choices, name_sources))
+                                       wheel_states, choices, name_sources,
+                                       pipeline.governor.record(brake_mode)))
         if (onset_index is not None and plant.speed_mps <= STOP_SPEED_MPS) or \
                 plant.t_s >= scenario.max_time_s:
             break
@@ -409,12 +410,14 @@ def _finite(value: float) -> float:
 def _loop_record(tick: int, plant: Plant, frame: SensorFrame, accel_mps2: float,
                  v_ref: float | None,
                  outputs: list[WheelOutput], wheel_states: list[dict[str, float]],
-                 choices: list[WheelSpeedChoice], name_sources: bool) -> dict[str, Any]:
+                 choices: list[WheelSpeedChoice], name_sources: bool,
+                 brake: dict[str, Any] | None) -> dict[str, Any]:
     """One ``/uavbrake/loop`` record (``service.core.loop_record``), with the plant's truth.
     The ages of wheel speed, acceleration and EMA status are those of the sensor model (0 for
     a stream on time at the control rate); ``speed_age_s`` is 0 (the ground speed's age at
     use is in the reference's history); the aircraft's mode is wheel 0's. ``name_sources``:
-    each wheel says which wheel-speed source it used."""
+    each wheel says which wheel-speed source it used; ``brake``: the brake mode's
+    (``ModeGovernor.record``)."""
     return loop_record(
         t_s=plant.t_s, index=tick, start_ns=round(plant.t_s * 1e9), compute_us=0.0,
         lateness_us=0.0, overruns=0, reference_speed_mps=v_ref, speed_age_s=0.0,
@@ -425,6 +428,7 @@ def _loop_record(tick: int, plant: Plant, frame: SensorFrame, accel_mps2: float,
         wheel_speed_age_s=frame.wheel_speed_age_s, ema_age_s=[frame.ema_age_s] * len(outputs),
         outputs=outputs, controller_states=wheel_states,
         wheel_speed_sources=[c.source for c in choices] if name_sources else None,
+        brake=brake,
         truth={"position_m": plant.position_m, "speed_mps": plant.speed_mps,
                "wheels": [{"slip": plant.slip[w], "mu": plant.mu[w],
                            "load_n": plant.load_per_wheel_n,

@@ -67,6 +67,28 @@ class BrakeFault(enum.IntFlag):
     MAVLINK_SIGNING_MISMATCH = dialect.UAVBRAKE_FAULT_MAVLINK_SIGNING_MISMATCH
 
 
+class BrakeModeId(enum.IntEnum):
+    """UAVBRAKE_BRAKE_MODE of the dialect (BRAKE_COMMAND and BRAKE_STATUS ``brake_mode``)."""
+
+    MAX = dialect.UAVBRAKE_BRAKE_MODE_MAX
+    MANUAL = dialect.UAVBRAKE_BRAKE_MODE_MANUAL
+    DECEL = dialect.UAVBRAKE_BRAKE_MODE_DECEL
+    DECEL_LOW = dialect.UAVBRAKE_BRAKE_MODE_DECEL_LOW
+    DECEL_MEDIUM = dialect.UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM
+    DECEL_HIGH = dialect.UAVBRAKE_BRAKE_MODE_DECEL_HIGH
+
+
+class BrakeFlags(enum.IntFlag):
+    """UAVBRAKE_BRAKE_FLAGS of the dialect (BRAKE_STATUS ``brake_flags``)."""
+
+    NONE = 0
+    LIMITED = dialect.UAVBRAKE_BRAKE_FLAGS_LIMITED
+
+
+MAX_TARGET_DECEL_MPS2 = 20.0
+"""Largest DECEL target a BRAKE_COMMAND may carry [m/s^2] (2 g)."""
+
+
 class LandedState(enum.IntEnum):
     """MAV_LANDED_STATE."""
 
@@ -133,6 +155,10 @@ class BrakeCommand:
     demand: float
     """0 none .. 1 maximum braking."""
     armed: bool
+    brake_mode: BrakeModeId = BrakeModeId.MAX
+    """The brake mode (extension field: MAX from a sender without it)."""
+    target: float = 0.0
+    """DECEL: the target deceleration [m/s^2]; 0 otherwise."""
 
     def is_for(self, system: int, component: int) -> bool:
         """True if addressed to (system, component) or broadcast (0) on either."""
@@ -222,6 +248,13 @@ class BrakeStatus:
     sample_age_max_s: float = math.nan
     """Largest measured age of the timestamped samples the loop read [s]; NaN: none (a
     sender without the extension fields sends 0)."""
+    brake_mode: BrakeModeId = BrakeModeId.MAX
+    """The brake mode in force (extension field)."""
+    brake_target: float = math.nan
+    """Its target: m/s^2 for DECEL and its presets, the demand for MANUAL; NaN for MAX."""
+    deceleration_mps2: float = math.nan
+    """The achieved deceleration, from the reference speed [m/s^2]; NaN before braking."""
+    brake_flags: BrakeFlags = BrakeFlags.NONE
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,13 +343,22 @@ def build_extended_sys_state(landed_state: LandedState) -> MAVLinkMessage:
 
 
 def build_brake_command(command: BrakeCommand) -> MAVLinkMessage:
-    """BRAKE_COMMAND; ProtocolError unless 0 <= demand <= 1."""
+    """BRAKE_COMMAND; ProtocolError unless 0 <= demand <= 1 and a DECEL target lies in
+    (0, ``MAX_TARGET_DECEL_MPS2``]."""
     if not 0.0 <= command.demand <= 1.0:
         raise ProtocolError(f"brake demand {command.demand} outside 0..1")
+    _check_target(command.brake_mode, command.target)
     return _BUILD.brake_command_encode(command.target_system, command.target_component,
                                        command.time_boot_ms, command.demand,
                                        dialect.UAVBRAKE_ARM_ARM if command.armed
-                                       else dialect.UAVBRAKE_ARM_DISARM)
+                                       else dialect.UAVBRAKE_ARM_DISARM,
+                                       int(command.brake_mode), command.target)
+
+
+def _check_target(mode: BrakeModeId, target: float) -> None:
+    if mode == BrakeModeId.DECEL and not 0.0 < target <= MAX_TARGET_DECEL_MPS2:
+        raise ProtocolError(f"BRAKE_COMMAND DECEL target {target} m/s^2 outside "
+                            f"(0, {MAX_TARGET_DECEL_MPS2:g}]")
 
 
 def build_brake_status(status: BrakeStatus) -> MAVLinkMessage:
@@ -331,7 +373,9 @@ def build_brake_status(status: BrakeStatus) -> MAVLinkMessage:
         _pad([w.peak_friction for w in wheels]), _pad([w.optimal_slip for w in wheels]),
         int(status.faults), int(status.mode), [int(m) for m in _pad([w.mode for w in wheels])],
         [int(f) for f in _pad([w.ema_faults for w in wheels])], len(wheels),
-        status.clock_offset_us, status.timesync_rtt_us, status.sample_age_max_s)
+        status.clock_offset_us, status.timesync_rtt_us, status.sample_age_max_s,
+        int(status.brake_mode), status.brake_target, status.deceleration_mps2,
+        int(status.brake_flags))
 
 
 def build_timesync(tc1_ns: int, ts1_ns: int) -> MAVLinkMessage:
@@ -459,13 +503,21 @@ def parse_landed_state(msg: dialect.MAVLink_extended_sys_state_message) -> Lande
 
 
 def parse_brake_command(msg: dialect.MAVLink_brake_command_message) -> BrakeCommand:
-    """BRAKE_COMMAND -> BrakeCommand; ProtocolError on NaN, demand outside 0..1, bad arm."""
+    """BRAKE_COMMAND -> BrakeCommand; ProtocolError on NaN, demand outside 0..1, bad arm, an
+    undefined brake mode, a DECEL target outside (0, ``MAX_TARGET_DECEL_MPS2``]."""
     if not 0.0 <= msg.demand <= 1.0:
         raise ProtocolError(f"brake demand {msg.demand} outside 0..1")
     if msg.arm not in (dialect.UAVBRAKE_ARM_DISARM, dialect.UAVBRAKE_ARM_ARM):
         raise ProtocolError(f"BRAKE_COMMAND arm {msg.arm} undefined")
+    try:
+        mode = BrakeModeId(msg.brake_mode)
+    except ValueError:
+        raise ProtocolError(f"BRAKE_COMMAND brake_mode {msg.brake_mode} undefined") from None
+    target = float(msg.target)
+    _check_target(mode, target)
     return BrakeCommand(msg.target_system, msg.target_component, msg.time_boot_ms,
-                        float(msg.demand), msg.arm == dialect.UAVBRAKE_ARM_ARM)
+                        float(msg.demand), msg.arm == dialect.UAVBRAKE_ARM_ARM, mode,
+                        target if mode == BrakeModeId.DECEL else 0.0)
 
 
 def parse_brake_status(msg: dialect.MAVLink_brake_status_message) -> BrakeStatus:
@@ -482,7 +534,10 @@ def parse_brake_status(msg: dialect.MAVLink_brake_status_message) -> BrakeStatus
                            mode=BrakeMode(msg.mode), faults=BrakeFault(msg.faults),
                            wheels=wheels, clock_offset_us=msg.clock_offset,
                            timesync_rtt_us=msg.timesync_rtt,
-                           sample_age_max_s=msg.sample_age_max)
+                           sample_age_max_s=msg.sample_age_max,
+                           brake_mode=BrakeModeId(msg.brake_mode),
+                           brake_target=msg.brake_target, deceleration_mps2=msg.deceleration,
+                           brake_flags=BrakeFlags(msg.brake_flags))
     except ValueError as error:
         raise ProtocolError(f"BRAKE_STATUS: {error}") from error
 

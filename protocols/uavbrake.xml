@@ -51,6 +51,33 @@
         <description>Apply the demand once the protections allow.</description>
       </entry>
     </enum>
+    <enum name="UAVBRAKE_BRAKE_MODE">
+      <description>The aircraft's brake mode, chosen by BRAKE_COMMAND; the anti-skid works under every one, with priority over it.</description>
+      <entry value="0" name="UAVBRAKE_BRAKE_MODE_MAX">
+        <description>Brake at the friction limit (the anti-skid's optimum). A sender without the brake_mode field sends this.</description>
+      </entry>
+      <entry value="1" name="UAVBRAKE_BRAKE_MODE_MANUAL">
+        <description>The demand (0..1) sets the clamp force, from 0 to the configured maximum; the anti-skid only lowers it.</description>
+      </entry>
+      <entry value="2" name="UAVBRAKE_BRAKE_MODE_DECEL">
+        <description>Autobrake: hold the deceleration in target (m/s^2).</description>
+      </entry>
+      <entry value="3" name="UAVBRAKE_BRAKE_MODE_DECEL_LOW">
+        <description>Autobrake at the LOW preset (parameter BRK_DECEL_LOW, 1.7 m/s^2 by default).</description>
+      </entry>
+      <entry value="4" name="UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM">
+        <description>Autobrake at the MEDIUM preset (BRK_DECEL_MED, 3.0 m/s^2 by default).</description>
+      </entry>
+      <entry value="5" name="UAVBRAKE_BRAKE_MODE_DECEL_HIGH">
+        <description>Autobrake at the HIGH preset (BRK_DECEL_HIGH, 4.5 m/s^2 by default).</description>
+      </entry>
+    </enum>
+    <enum name="UAVBRAKE_BRAKE_FLAGS" bitmask="true">
+      <description>BRAKE_STATUS brake_flags.</description>
+      <entry value="1" name="UAVBRAKE_BRAKE_FLAGS_LIMITED">
+        <description>The anti-skid holds every braking wheel below what the brake mode asks: the runway cannot give the target (for at least 0.5 s).</description>
+      </entry>
+    </enum>
     <enum name="COMP_METADATA_TYPE">
       <description>Types of component metadata (as in MAVLink's development.xml, https://mavlink.io/en/messages/development.html#COMP_METADATA_TYPE; pymavlink 2.4.50's common.xml lacks it).</description>
       <entry value="0" name="COMP_METADATA_TYPE_GENERAL">
@@ -73,7 +100,7 @@
       <field type="float[4]" name="peak_friction">Estimated peak tyre-runway friction coefficient per wheel.</field>
       <field type="float[4]" name="optimal_slip">Estimated slip at peak friction per wheel.</field>
       <field type="uint32_t" name="faults" enum="UAVBRAKE_FAULT" display="bitmask">Aircraft-level fault flags.</field>
-      <field type="uint8_t" name="mode" enum="UAVBRAKE_MODE">Aircraft brake mode.</field>
+      <field type="uint8_t" name="mode" enum="UAVBRAKE_MODE">Aircraft brake state (the most severe of the wheels' states; the chosen brake mode is brake_mode).</field>
       <field type="uint8_t[4]" name="wheel_mode" enum="UAVBRAKE_MODE">Mode per wheel.</field>
       <field type="uint8_t[4]" name="wheel_faults">EMA fault bits per wheel (EMA_HEARTBEAT FaultWord, low byte).</field>
       <field type="uint8_t" name="wheel_count">Number of valid wheel entries, 0..4.</field>
@@ -81,6 +108,10 @@
       <field type="int64_t" name="clock_offset" units="us">The autopilot's clock minus the brake controller's monotonic clock, measured by TIMESYNC; 0 while timesync_rtt is 0.</field>
       <field type="uint32_t" name="timesync_rtt" units="us">Round trip of the TIMESYNC exchange the offset comes from; 0: no answer yet, and the sample ages are the configured worst case.</field>
       <field type="float" name="sample_age_max" units="s">Largest age, since its measurement on the autopilot, of the timestamped samples (WHEEL_DISTANCE, GLOBAL_POSITION_INT, the IMU) the last loop read; NaN: none read yet.</field>
+      <field type="uint8_t" name="brake_mode" enum="UAVBRAKE_BRAKE_MODE">The brake mode in force (the last valid BRAKE_COMMAND's).</field>
+      <field type="float" name="brake_target">The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL); NaN for MAX.</field>
+      <field type="float" name="deceleration" units="m/s/s">Achieved deceleration, from the reference speed as the brake controller sees it, low-passed; NaN before braking.</field>
+      <field type="uint8_t" name="brake_flags" enum="UAVBRAKE_BRAKE_FLAGS" display="bitmask">Brake-mode flags.</field>
     </message>
     <message id="42651" name="BRAKE_COMMAND">
       <description>Brake demand from the autopilot or the pilot, streamed at 10 Hz or more; the brake controller releases when it stops arriving.</description>
@@ -89,6 +120,9 @@
       <field type="uint32_t" name="time_boot_ms" units="ms">Sender's time since boot.</field>
       <field type="float" name="demand">Brake demand, 0 none .. 1 maximum.</field>
       <field type="uint8_t" name="arm" enum="UAVBRAKE_ARM">Arm or disarm the brake controller.</field>
+      <extensions/>
+      <field type="uint8_t" name="brake_mode" enum="UAVBRAKE_BRAKE_MODE">Brake mode; 0 (MAX) from a sender without the field. Braking still needs a demand above 0.05.</field>
+      <field type="float" name="target">DECEL: the target deceleration, m/s^2, in (0, 20]; ignored otherwise.</field>
     </message>
     <message id="397" name="COMPONENT_METADATA">
       <description>The MAVLink FTP URI and CRC32 of the component's general metadata file; requested with MAV_CMD_REQUEST_MESSAGE (param1 397). The definition of MAVLink's development.xml (https://mavlink.io/en/messages/development.html#COMPONENT_METADATA), which pymavlink 2.4.50's common.xml lacks; the same fields give the same CRC_EXTRA (182).</description>

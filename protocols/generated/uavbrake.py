@@ -412,6 +412,32 @@ enums["UAVBRAKE_ARM"][1] = EnumEntry("UAVBRAKE_ARM_ARM", """Apply the demand onc
 UAVBRAKE_ARM_ENUM_END = 2
 enums["UAVBRAKE_ARM"][2] = EnumEntry("UAVBRAKE_ARM_ENUM_END", """""")
 
+# UAVBRAKE_BRAKE_MODE
+enums["UAVBRAKE_BRAKE_MODE"] = Enum()
+enums["UAVBRAKE_BRAKE_MODE"].bitmask = False
+UAVBRAKE_BRAKE_MODE_MAX = 0
+enums["UAVBRAKE_BRAKE_MODE"][0] = EnumEntry("UAVBRAKE_BRAKE_MODE_MAX", """Brake at the friction limit (the anti-skid's optimum). A sender without the brake_mode field sends this.""")
+UAVBRAKE_BRAKE_MODE_MANUAL = 1
+enums["UAVBRAKE_BRAKE_MODE"][1] = EnumEntry("UAVBRAKE_BRAKE_MODE_MANUAL", """The demand (0..1) sets the clamp force, from 0 to the configured maximum; the anti-skid only lowers it.""")
+UAVBRAKE_BRAKE_MODE_DECEL = 2
+enums["UAVBRAKE_BRAKE_MODE"][2] = EnumEntry("UAVBRAKE_BRAKE_MODE_DECEL", """Autobrake: hold the deceleration in target (m/s^2).""")
+UAVBRAKE_BRAKE_MODE_DECEL_LOW = 3
+enums["UAVBRAKE_BRAKE_MODE"][3] = EnumEntry("UAVBRAKE_BRAKE_MODE_DECEL_LOW", """Autobrake at the LOW preset (parameter BRK_DECEL_LOW, 1.7 m/s^2 by default).""")
+UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM = 4
+enums["UAVBRAKE_BRAKE_MODE"][4] = EnumEntry("UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM", """Autobrake at the MEDIUM preset (BRK_DECEL_MED, 3.0 m/s^2 by default).""")
+UAVBRAKE_BRAKE_MODE_DECEL_HIGH = 5
+enums["UAVBRAKE_BRAKE_MODE"][5] = EnumEntry("UAVBRAKE_BRAKE_MODE_DECEL_HIGH", """Autobrake at the HIGH preset (BRK_DECEL_HIGH, 4.5 m/s^2 by default).""")
+UAVBRAKE_BRAKE_MODE_ENUM_END = 6
+enums["UAVBRAKE_BRAKE_MODE"][6] = EnumEntry("UAVBRAKE_BRAKE_MODE_ENUM_END", """""")
+
+# UAVBRAKE_BRAKE_FLAGS
+enums["UAVBRAKE_BRAKE_FLAGS"] = Enum()
+enums["UAVBRAKE_BRAKE_FLAGS"].bitmask = True
+UAVBRAKE_BRAKE_FLAGS_LIMITED = 1
+enums["UAVBRAKE_BRAKE_FLAGS"][1] = EnumEntry("UAVBRAKE_BRAKE_FLAGS_LIMITED", """The anti-skid holds every braking wheel below what the brake mode asks: the runway cannot give the target (for at least 0.5 s).""")
+UAVBRAKE_BRAKE_FLAGS_ENUM_END = 2
+enums["UAVBRAKE_BRAKE_FLAGS"][2] = EnumEntry("UAVBRAKE_BRAKE_FLAGS_ENUM_END", """""")
+
 # COMP_METADATA_TYPE
 enums["COMP_METADATA_TYPE"] = Enum()
 enums["COMP_METADATA_TYPE"].bitmask = False
@@ -6603,22 +6629,22 @@ class MAVLink_brake_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_BRAKE_STATUS
     msgname = "BRAKE_STATUS"
-    fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max"]
-    ordered_fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max"]
-    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "int64_t", "uint32_t", "float"]
-    fielddisplays_by_name: Dict[str, str] = {"faults": "bitmask"}
-    fieldenums_by_name: Dict[str, str] = {"faults": "UAVBRAKE_FAULT", "mode": "UAVBRAKE_MODE", "wheel_mode": "UAVBRAKE_MODE"}
-    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "reference_speed": "m/s", "current": "A", "clamp_force": "N", "clock_offset": "us", "timesync_rtt": "us", "sample_age_max": "s"}
-    native_format = bytearray(b"<QfffffffIBBBBqIf")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
-    lengths = [1, 1, 4, 4, 4, 4, 4, 4, 1, 1, 4, 4, 1, 1, 1, 1]
-    array_lengths = [0, 0, 4, 4, 4, 4, 4, 4, 0, 0, 4, 4, 0, 0, 0, 0]
+    fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max", "brake_mode", "brake_target", "deceleration", "brake_flags"]
+    ordered_fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max", "brake_mode", "brake_target", "deceleration", "brake_flags"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "int64_t", "uint32_t", "float", "uint8_t", "float", "float", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"faults": "bitmask", "brake_flags": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"faults": "UAVBRAKE_FAULT", "mode": "UAVBRAKE_MODE", "wheel_mode": "UAVBRAKE_MODE", "brake_mode": "UAVBRAKE_BRAKE_MODE", "brake_flags": "UAVBRAKE_BRAKE_FLAGS"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "reference_speed": "m/s", "current": "A", "clamp_force": "N", "clock_offset": "us", "timesync_rtt": "us", "sample_age_max": "s", "deceleration": "m/s/s"}
+    native_format = bytearray(b"<QfffffffIBBBBqIfBffB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
+    lengths = [1, 1, 4, 4, 4, 4, 4, 4, 1, 1, 4, 4, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 4, 4, 4, 4, 4, 4, 0, 0, 4, 4, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 162
-    unpacker = struct.Struct("<Qf4f4f4f4f4f4fIB4B4BBqIf")
+    unpacker = struct.Struct("<Qf4f4f4f4f4f4fIB4B4BBqIfBffB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0):
+    def __init__(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0):
         MAVLink_message.__init__(self, MAVLink_brake_status_message.id, MAVLink_brake_status_message.msgname)
         self._fieldnames = MAVLink_brake_status_message.fieldnames
         self._instance_field = MAVLink_brake_status_message.instance_field
@@ -6639,9 +6665,13 @@ class MAVLink_brake_status_message(MAVLink_message):
         self.clock_offset = clock_offset
         self.timesync_rtt = timesync_rtt
         self.sample_age_max = sample_age_max
+        self.brake_mode = brake_mode
+        self.brake_target = brake_target
+        self.deceleration = deceleration
+        self.brake_flags = brake_flags
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.reference_speed, self.slip[0], self.slip[1], self.slip[2], self.slip[3], self.slip_reference[0], self.slip_reference[1], self.slip_reference[2], self.slip_reference[3], self.current[0], self.current[1], self.current[2], self.current[3], self.clamp_force[0], self.clamp_force[1], self.clamp_force[2], self.clamp_force[3], self.peak_friction[0], self.peak_friction[1], self.peak_friction[2], self.peak_friction[3], self.optimal_slip[0], self.optimal_slip[1], self.optimal_slip[2], self.optimal_slip[3], self.faults, self.mode, self.wheel_mode[0], self.wheel_mode[1], self.wheel_mode[2], self.wheel_mode[3], self.wheel_faults[0], self.wheel_faults[1], self.wheel_faults[2], self.wheel_faults[3], self.wheel_count, self.clock_offset, self.timesync_rtt, self.sample_age_max), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.reference_speed, self.slip[0], self.slip[1], self.slip[2], self.slip[3], self.slip_reference[0], self.slip_reference[1], self.slip_reference[2], self.slip_reference[3], self.current[0], self.current[1], self.current[2], self.current[3], self.clamp_force[0], self.clamp_force[1], self.clamp_force[2], self.clamp_force[3], self.peak_friction[0], self.peak_friction[1], self.peak_friction[2], self.peak_friction[3], self.optimal_slip[0], self.optimal_slip[1], self.optimal_slip[2], self.optimal_slip[3], self.faults, self.mode, self.wheel_mode[0], self.wheel_mode[1], self.wheel_mode[2], self.wheel_mode[3], self.wheel_faults[0], self.wheel_faults[1], self.wheel_faults[2], self.wheel_faults[3], self.wheel_count, self.clock_offset, self.timesync_rtt, self.sample_age_max, self.brake_mode, self.brake_target, self.deceleration, self.brake_flags), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -6657,22 +6687,22 @@ class MAVLink_brake_command_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_BRAKE_COMMAND
     msgname = "BRAKE_COMMAND"
-    fieldnames = ["target_system", "target_component", "time_boot_ms", "demand", "arm"]
-    ordered_fieldnames = ["time_boot_ms", "demand", "target_system", "target_component", "arm"]
-    fieldtypes = ["uint8_t", "uint8_t", "uint32_t", "float", "uint8_t"]
+    fieldnames = ["target_system", "target_component", "time_boot_ms", "demand", "arm", "brake_mode", "target"]
+    ordered_fieldnames = ["time_boot_ms", "demand", "target_system", "target_component", "arm", "brake_mode", "target"]
+    fieldtypes = ["uint8_t", "uint8_t", "uint32_t", "float", "uint8_t", "uint8_t", "float"]
     fielddisplays_by_name: Dict[str, str] = {}
-    fieldenums_by_name: Dict[str, str] = {"arm": "UAVBRAKE_ARM"}
+    fieldenums_by_name: Dict[str, str] = {"arm": "UAVBRAKE_ARM", "brake_mode": "UAVBRAKE_BRAKE_MODE"}
     fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms"}
-    native_format = bytearray(b"<IfBBB")
-    orders = [2, 3, 0, 1, 4]
-    lengths = [1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0]
+    native_format = bytearray(b"<IfBBBBf")
+    orders = [2, 3, 0, 1, 4, 5, 6]
+    lengths = [1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0]
     crc_extra = 52
-    unpacker = struct.Struct("<IfBBB")
+    unpacker = struct.Struct("<IfBBBBf")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int):
+    def __init__(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0):
         MAVLink_message.__init__(self, MAVLink_brake_command_message.id, MAVLink_brake_command_message.msgname)
         self._fieldnames = MAVLink_brake_command_message.fieldnames
         self._instance_field = MAVLink_brake_command_message.instance_field
@@ -6682,9 +6712,11 @@ class MAVLink_brake_command_message(MAVLink_message):
         self.time_boot_ms = time_boot_ms
         self.demand = demand
         self.arm = arm
+        self.brake_mode = brake_mode
+        self.target = target
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.demand, self.target_system, self.target_component, self.arm), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.demand, self.target_system, self.target_component, self.arm, self.brake_mode, self.target), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17420,7 +17452,7 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def brake_status_encode(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0) -> MAVLink_brake_status_message:
+    def brake_status_encode(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0) -> MAVLink_brake_status_message:
         """
         Brake controller telemetry to the ground station, per braked wheel (up
         to 4; entries beyond wheel_count are 0).
@@ -17434,18 +17466,22 @@ class MAVLink(object):
         peak_friction             : Estimated peak tyre-runway friction coefficient per wheel. (type:float)
         optimal_slip              : Estimated slip at peak friction per wheel. (type:float)
         faults                    : Aircraft-level fault flags. (type:uint32_t, values:UAVBRAKE_FAULT)
-        mode                      : Aircraft brake mode. (type:uint8_t, values:UAVBRAKE_MODE)
+        mode                      : Aircraft brake state (the most severe of the wheels' states; the chosen brake mode is brake_mode). (type:uint8_t, values:UAVBRAKE_MODE)
         wheel_mode                : Mode per wheel. (type:uint8_t, values:UAVBRAKE_MODE)
         wheel_faults              : EMA fault bits per wheel (EMA_HEARTBEAT FaultWord, low byte). (type:uint8_t)
         wheel_count               : Number of valid wheel entries, 0..4. (type:uint8_t)
         clock_offset              : The autopilot's clock minus the brake controller's monotonic clock, measured by TIMESYNC; 0 while timesync_rtt is 0. [us] (type:int64_t)
         timesync_rtt              : Round trip of the TIMESYNC exchange the offset comes from; 0: no answer yet, and the sample ages are the configured worst case. [us] (type:uint32_t)
         sample_age_max            : Largest age, since its measurement on the autopilot, of the timestamped samples (WHEEL_DISTANCE, GLOBAL_POSITION_INT, the IMU) the last loop read; NaN: none read yet. [s] (type:float)
+        brake_mode                : The brake mode in force (the last valid BRAKE_COMMAND's). (type:uint8_t, values:UAVBRAKE_BRAKE_MODE)
+        brake_target              : The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL); NaN for MAX. (type:float)
+        deceleration              : Achieved deceleration, from the reference speed as the brake controller sees it, low-passed; NaN before braking. [m/s/s] (type:float)
+        brake_flags               : Brake-mode flags. (type:uint8_t, values:UAVBRAKE_BRAKE_FLAGS)
 
         """
-        return MAVLink_brake_status_message(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max)
+        return MAVLink_brake_status_message(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max, brake_mode, brake_target, deceleration, brake_flags)
 
-    def brake_status_send(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, force_mavlink1: bool = False) -> None:
+    def brake_status_send(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0, force_mavlink1: bool = False) -> None:
         """
         Brake controller telemetry to the ground station, per braked wheel (up
         to 4; entries beyond wheel_count are 0).
@@ -17459,32 +17495,22 @@ class MAVLink(object):
         peak_friction             : Estimated peak tyre-runway friction coefficient per wheel. (type:float)
         optimal_slip              : Estimated slip at peak friction per wheel. (type:float)
         faults                    : Aircraft-level fault flags. (type:uint32_t, values:UAVBRAKE_FAULT)
-        mode                      : Aircraft brake mode. (type:uint8_t, values:UAVBRAKE_MODE)
+        mode                      : Aircraft brake state (the most severe of the wheels' states; the chosen brake mode is brake_mode). (type:uint8_t, values:UAVBRAKE_MODE)
         wheel_mode                : Mode per wheel. (type:uint8_t, values:UAVBRAKE_MODE)
         wheel_faults              : EMA fault bits per wheel (EMA_HEARTBEAT FaultWord, low byte). (type:uint8_t)
         wheel_count               : Number of valid wheel entries, 0..4. (type:uint8_t)
         clock_offset              : The autopilot's clock minus the brake controller's monotonic clock, measured by TIMESYNC; 0 while timesync_rtt is 0. [us] (type:int64_t)
         timesync_rtt              : Round trip of the TIMESYNC exchange the offset comes from; 0: no answer yet, and the sample ages are the configured worst case. [us] (type:uint32_t)
         sample_age_max            : Largest age, since its measurement on the autopilot, of the timestamped samples (WHEEL_DISTANCE, GLOBAL_POSITION_INT, the IMU) the last loop read; NaN: none read yet. [s] (type:float)
+        brake_mode                : The brake mode in force (the last valid BRAKE_COMMAND's). (type:uint8_t, values:UAVBRAKE_BRAKE_MODE)
+        brake_target              : The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL); NaN for MAX. (type:float)
+        deceleration              : Achieved deceleration, from the reference speed as the brake controller sees it, low-passed; NaN before braking. [m/s/s] (type:float)
+        brake_flags               : Brake-mode flags. (type:uint8_t, values:UAVBRAKE_BRAKE_FLAGS)
 
         """
-        self.send(self.brake_status_encode(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max), force_mavlink1=force_mavlink1)
+        self.send(self.brake_status_encode(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max, brake_mode, brake_target, deceleration, brake_flags), force_mavlink1=force_mavlink1)
 
-    def brake_command_encode(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int) -> MAVLink_brake_command_message:
-        """
-        Brake demand from the autopilot or the pilot, streamed at 10 Hz or
-        more; the brake controller releases when it stops arriving.
-
-        target_system             : System ID. (type:uint8_t)
-        target_component          : Component ID of the brake controller. (type:uint8_t)
-        time_boot_ms              : Sender's time since boot. [ms] (type:uint32_t)
-        demand                    : Brake demand, 0 none .. 1 maximum. (type:float)
-        arm                       : Arm or disarm the brake controller. (type:uint8_t, values:UAVBRAKE_ARM)
-
-        """
-        return MAVLink_brake_command_message(target_system, target_component, time_boot_ms, demand, arm)
-
-    def brake_command_send(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, force_mavlink1: bool = False) -> None:
+    def brake_command_encode(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0) -> MAVLink_brake_command_message:
         """
         Brake demand from the autopilot or the pilot, streamed at 10 Hz or
         more; the brake controller releases when it stops arriving.
@@ -17494,9 +17520,27 @@ class MAVLink(object):
         time_boot_ms              : Sender's time since boot. [ms] (type:uint32_t)
         demand                    : Brake demand, 0 none .. 1 maximum. (type:float)
         arm                       : Arm or disarm the brake controller. (type:uint8_t, values:UAVBRAKE_ARM)
+        brake_mode                : Brake mode; 0 (MAX) from a sender without the field. Braking still needs a demand above 0.05. (type:uint8_t, values:UAVBRAKE_BRAKE_MODE)
+        target                    : DECEL: the target deceleration, m/s^2, in (0, 20]; ignored otherwise. (type:float)
 
         """
-        self.send(self.brake_command_encode(target_system, target_component, time_boot_ms, demand, arm), force_mavlink1=force_mavlink1)
+        return MAVLink_brake_command_message(target_system, target_component, time_boot_ms, demand, arm, brake_mode, target)
+
+    def brake_command_send(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0, force_mavlink1: bool = False) -> None:
+        """
+        Brake demand from the autopilot or the pilot, streamed at 10 Hz or
+        more; the brake controller releases when it stops arriving.
+
+        target_system             : System ID. (type:uint8_t)
+        target_component          : Component ID of the brake controller. (type:uint8_t)
+        time_boot_ms              : Sender's time since boot. [ms] (type:uint32_t)
+        demand                    : Brake demand, 0 none .. 1 maximum. (type:float)
+        arm                       : Arm or disarm the brake controller. (type:uint8_t, values:UAVBRAKE_ARM)
+        brake_mode                : Brake mode; 0 (MAX) from a sender without the field. Braking still needs a demand above 0.05. (type:uint8_t, values:UAVBRAKE_BRAKE_MODE)
+        target                    : DECEL: the target deceleration, m/s^2, in (0, 20]; ignored otherwise. (type:float)
+
+        """
+        self.send(self.brake_command_encode(target_system, target_component, time_boot_ms, demand, arm, brake_mode, target), force_mavlink1=force_mavlink1)
 
     def component_metadata_encode(self, time_boot_ms: int, file_crc: int, uri: bytes) -> MAVLink_component_metadata_message:
         """

@@ -247,6 +247,7 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
     from plant_emulator.faults import FaultInjector, load_faults
     from plant_emulator.node import EmulatorSettings
     from plant_emulator.scenario import load_scenario
+    from service.core.brake_modes import parse_timeline
     from service.daemon.signing import read_signing_key
     from service.harness.runner import emulator_node
 
@@ -262,7 +263,9 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
         timeout = {"command_timeout_s": args.command_timeout_s}
     settings = EmulatorSettings(rate_hz=args.rate_hz, nodes=nodes,
                                 sched_fifo_priority=args.sched_fifo_priority,
-                                refuse_streams=tuple(args.refuse_stream), **timeout)
+                                refuse_streams=tuple(args.refuse_stream),
+                                brake_modes=parse_timeline(args.brake_mode)
+                                if args.brake_mode else None, **timeout)
     node, close = emulator_node(scenario, args.mavlink, args.can_interface, args.can_channel,
                                 settings, args.seed, key, faults)
     def progress(t_s: float, speed_mps: float) -> None:
@@ -284,10 +287,12 @@ def _cmd_emulator(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from service.core.brake_modes import parse_timeline
     from service.harness.runner import run_demo
 
     demo = run_demo(args.scenario, args.controller, args.seed, Path(args.out), args.config,
-                    progress=print, settings=args.set, mode=args.nodes)
+                    progress=print, settings=args.set, mode=args.nodes,
+                    brake_modes=parse_timeline(args.brake_mode) if args.brake_mode else None)
     print((demo.out_dir / "report.md").read_text())
     print(f"report: {demo.out_dir / 'report.md'}")
     return 0 if demo.emulator.stopped else 1
@@ -563,6 +568,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "long (default: 20 ms, the requirement this project puts to the EMA, "
                           "docs/reliability.md); raise it only for a service run below 50 Hz")
     emu.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    emu.add_argument("--brake-mode", metavar="MODE[,MODE@T]",
+                     help="the brake mode its BRAKE_COMMAND asks for from the brake onset, as "
+                          "`uavbrake sim --brake-mode` takes it (default: the scenario's)")
     emu.add_argument("--refuse-stream", type=int, action="append", default=[], metavar="MSG_ID",
                      help="answer MAV_CMD_SET_MESSAGE_INTERVAL for this message id with DENIED "
                           "(e.g. 9000, WHEEL_DISTANCE), as an autopilot that refuses; repeatable")
@@ -594,6 +602,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--controller", choices=controllers.names(),
                       help="override the service config's controller")
     demo.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    demo.add_argument("--brake-mode", metavar="MODE[,MODE@T]",
+                      help="the brake mode the emulator's BRAKE_COMMAND asks for from the "
+                           "brake onset, and the lockstep twin's, as `uavbrake sim "
+                           "--brake-mode` takes it (default: the scenario's, else max)")
     demo.add_argument("--out", default="out", help="output folder (default: out/)")
     demo.add_argument("--config", help="service TOML (default: configs/service.toml)")
     demo.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",

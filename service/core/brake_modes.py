@@ -30,6 +30,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+from protocols import mavlink_codec as mc
 from protocols.errors import ConfigError
 from service.core.controllers.base import NominalModel
 from service.core.typed_toml import Bound, build
@@ -87,8 +88,40 @@ class BrakeMode:
             return "max"
         return f"{self.kind}:{self.preset or format(self.value, 'g')}"
 
+    @classmethod
+    def from_command(cls, command: mc.BrakeCommand) -> BrakeMode:
+        """The mode a (parsed, so valid) BRAKE_COMMAND sets: MANUAL takes its demand."""
+        mode_id = command.brake_mode
+        if mode_id == mc.BrakeModeId.MANUAL:
+            return cls(BrakeModeKind.MANUAL, command.demand)
+        if mode_id == mc.BrakeModeId.DECEL:
+            return cls(BrakeModeKind.DECEL, command.target)
+        if mode_id in _PRESET_OF:
+            return cls(BrakeModeKind.DECEL, preset=_PRESET_OF[mode_id])
+        return MAX_MODE
+
+    def command_fields(self) -> tuple[mc.BrakeModeId, float, float]:
+        """(brake_mode, demand, target) of the BRAKE_COMMAND that sets this mode and brakes:
+        ``manual`` sends its demand, every other mode demand 1."""
+        if self.kind == BrakeModeKind.MANUAL:
+            return mc.BrakeModeId.MANUAL, self.value, 0.0
+        if self.kind == BrakeModeKind.DECEL and not self.preset:
+            return mc.BrakeModeId.DECEL, 1.0, self.value
+        return self.to_mav(), 1.0, 0.0
+
+    def to_mav(self) -> mc.BrakeModeId:
+        """The mode as BRAKE_COMMAND and BRAKE_STATUS carry it."""
+        if self.kind == BrakeModeKind.MANUAL:
+            return mc.BrakeModeId.MANUAL
+        if self.kind == BrakeModeKind.DECEL:
+            return _ID_OF.get(self.preset, mc.BrakeModeId.DECEL)
+        return mc.BrakeModeId.MAX
+
 
 MAX_MODE = BrakeMode(BrakeModeKind.MAX)
+_PRESET_OF = {mc.BrakeModeId.DECEL_LOW: "low", mc.BrakeModeId.DECEL_MEDIUM: "medium",
+              mc.BrakeModeId.DECEL_HIGH: "high"}
+_ID_OF = {name: mode_id for mode_id, name in _PRESET_OF.items()}
 
 
 Timeline = list[tuple[float, BrakeMode]]
@@ -293,6 +326,24 @@ class ModeGovernor:
         self._engaging = False
         self._note_limit(dt_s)
         return ceilings
+
+    def target_of(self, mode: BrakeMode) -> float:
+        """``mode``'s target as BRAKE_STATUS reports it: [m/s^2] for ``decel``, the demand for
+        ``manual``, NaN for ``max``."""
+        if mode.kind == BrakeModeKind.DECEL:
+            return self.config.target_mps2(mode)
+        if mode.kind == BrakeModeKind.MANUAL:
+            return mode.value
+        return math.nan
+
+    def record(self, mode: BrakeMode) -> dict[str, Any] | None:
+        """The loop record's ``aircraft.brake`` for the commanded ``mode``: its name, target,
+        the deceleration and the limit flag; None in ``max`` with no ceiling left (the record
+        then has no ``brake``, which means ``max``)."""
+        if mode.kind == BrakeModeKind.MAX and all(math.isinf(c) for c in self.ceilings_n):
+            return None
+        return {"mode": str(mode), "target": self.target_of(mode),
+                "decel_mps2": self.decel_mps2, "limited": self.limited}
 
     def note_antiskid(self, braking: Sequence[bool], antiskid: Sequence[bool]) -> None:
         """After the wheels' step: per wheel, whether it is braking under the slip loop or the

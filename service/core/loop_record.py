@@ -20,7 +20,8 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
                 command_us: float | None = None,
                 wheel_speed_sources: Sequence[str | None] | None = None,
                 sample_ages_s: tuple[float, float, float] | None = None,
-                clock_synced: bool | None = None) -> dict[str, Any]:
+                clock_synced: bool | None = None,
+                brake: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """One loop record.
 
     ``t_s``: time since the run started [s]; ``index``: loop counter; ``start_ns``: loop start
@@ -39,7 +40,9 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
     simulator's; omitted when None). ``command_us``: loop start to the last EMA command sent
     [us] (the daemon's; omitted when None). ``sample_ages_s``: since their measurement, the
     last WHEEL_DISTANCE, ground-speed and acceleration samples [s], and ``clock_synced``:
-    whether TIMESYNC placed them (the daemon's; omitted when None)."""
+    whether TIMESYNC placed them (the daemon's; omitted when None). ``brake``: the brake mode
+    (``ModeGovernor.record``; omitted when None, which is ``max``); each wheel's
+    ``force_ceiling_n`` is there while its ceiling is finite."""
     aircraft: dict[str, Any] = {
         "speed_mps": math.nan if reference_speed_mps is None else reference_speed_mps,
         "speed_age_s": speed_age_s, "accel_mps2": accel_mps2, "accel_age_s": accel_age_s,
@@ -52,6 +55,8 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
                                      "ground_speed": ground_speed_s, "accel": accel_s}
     if clock_synced is not None:
         aircraft["clock_synced"] = clock_synced
+    if brake is not None:
+        aircraft["brake"] = dict(brake)
     loop: dict[str, Any] = {"index": index, "start_ns": start_ns, "compute_us": compute_us,
                             "lateness_us": lateness_us, "overruns": overruns}
     if command_us is not None:
@@ -69,6 +74,8 @@ def loop_record(*, t_s: float, index: int, start_ns: int, compute_us: float,
     for wheel, o in zip(wheels, outputs, strict=True):
         if not math.isnan(o.observed_radps):
             wheel["observer_wheel_speed_radps"] = o.observed_radps
+        if not math.isinf(o.force_ceiling_n):
+            wheel["force_ceiling_n"] = o.force_ceiling_n
     if wheel_speed_sources is not None:
         for wheel, source in zip(wheels, wheel_speed_sources, strict=True):
             wheel["wheel_speed_source"] = source

@@ -13,6 +13,7 @@ from typing import Protocol
 
 from protocols import mavlink_codec as mc
 from protocols.generated import uavbrake as dialect
+from service.core.brake_modes import MAX_MODE, BrakeMode, ModeGovernor
 from service.core.modes import Mode
 from service.core.pipeline import WheelOutput
 from service.daemon.counters import Counters
@@ -125,6 +126,23 @@ class ModeReporter:
         self.say = say
         self.counters = counters
         self._modes: list[str] = [Mode.STANDBY] * n_wheels
+        self._brake_mode = MAX_MODE
+        self._limit_said = False
+
+    def report_brake_mode(self, mode: BrakeMode, governor: ModeGovernor) -> None:
+        """Says a change of the commanded brake mode, and once per mode engaged, at WARNING,
+        that the anti-skid limits it (``ModeGovernor.limited``: the runway cannot give it)."""
+        if mode != self._brake_mode:
+            self.say(dialect.MAV_SEVERITY_INFO, f"brake mode {self._brake_mode} -> {mode}",
+                     "service")
+            self._brake_mode = mode
+            self._limit_said = False
+        if governor.limited and not self._limit_said:
+            achieved = governor.decel_mps2
+            self.say(dialect.MAV_SEVERITY_WARNING,
+                     f"brake mode {mode} limited by the anti-skid at {achieved:.1f} m/s^2: "
+                     f"the runway gives less than the mode asks", "service")
+            self._limit_said = True
 
     def report(self, outputs: Sequence[WheelOutput], faults: int) -> None:
         """This loop's ``outputs``; ``faults``: the input fault bits the event names."""

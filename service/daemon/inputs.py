@@ -16,6 +16,7 @@ from typing import Any, Generic, TypeVar
 
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
+from service.core.brake_modes import MAX_MODE, BrakeMode
 from service.core.clock_sync import ClockEstimate
 
 T = TypeVar("T")
@@ -65,6 +66,8 @@ class Inputs:
         """value: True on ground."""
         self.brake: Stamped[tuple[float, bool]] | None = None
         """value: (demand 0..1 [-], armed)."""
+        self.brake_mode: BrakeMode = MAX_MODE
+        """The brake mode of the last valid BRAKE_COMMAND (``max`` before any)."""
         self.ema: list[Stamped[cc.EmaStatus] | None] = [None] * n_wheels
         """value: the wheel's EMA status."""
         self.sender_clock: tuple[float, float] | None = None
@@ -140,3 +143,4 @@ class MavlinkInputs:
         elif isinstance(parsed, mc.BrakeCommand) and parsed.is_for(self.system_id,
                                                                     self.component_id):
             inp.brake = inp.stamp((parsed.demand, parsed.armed), now_s)
+            inp.brake_mode = BrakeMode.from_command(parsed)

@@ -346,6 +346,7 @@ class Service:
         log's, the held CAN ones and a link's signing mismatch)."""
         faults = step.inputs.faults
         self.mode_report.report(step.outputs, faults)
+        self.mode_report.report_brake_mode(step.inputs.brake_mode, self.pipeline.governor)
         if self.run_log.degraded():
             faults |= int(mc.BrakeFault.LOG_DEGRADED)
         return self.fault_report.report(faults, now_s, self.ema,
@@ -358,7 +359,8 @@ class Service:
     def _send_brake_status(self, step: ControlStep, faults: int, now_s: float,
                            sample_ages_s: tuple[float, float, float]) -> None:
         msg = brake_status(step, self._controller_states(), faults, now_s - self.started_s,
-                           self.timesync.status_fields(now_s, sample_ages_s))
+                           self.timesync.status_fields(now_s, sample_ages_s),
+                           self.pipeline.governor)
         for link in self.links:
             link.send(msg)
 
@@ -391,7 +393,8 @@ class Service:
             ema_age_s=ages.ema_s, outputs=step.outputs,
             controller_states=self._controller_states(), faults=faults,
             wheel_speed_sources=checked.wheel_speed_sources, sample_ages_s=sample_ages_s,
-            clock_synced=self.inputs.clock is not None))
+            clock_synced=self.inputs.clock is not None,
+            brake=self.pipeline.governor.record(step.inputs.brake_mode)))
 
     def _collect_garbage_if_idle(self, index: int, step: ControlStep) -> None:
         """With ``gc_freeze``: a collection every ``IDLE_GC_PERIOD_S``, only while nothing is

@@ -8,17 +8,19 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from protocols import mavlink_codec as mc
+from service.core.brake_modes import ModeGovernor
 from service.core.modes import Mode, aircraft_mode
 from service.daemon.control import ControlStep
 
 
 def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, float]],
-                 faults: int, t_s: float, clock: tuple[int, int, float] = (0, 0, math.nan)
-                 ) -> Any:
+                 faults: int, t_s: float, clock: tuple[int, int, float] = (0, 0, math.nan),
+                 governor: ModeGovernor | None = None) -> Any:
     """The BRAKE_STATUS message of a loop at ``t_s`` [s since the start] with the reported
     ``faults`` bits; ``controller_states``: each wheel's ``WheelController.state()``;
     ``clock``: (clock_offset [us], timesync_rtt [us], sample_age_max [s])
-    (``TimeSyncClient.status_fields``)."""
+    (``TimeSyncClient.status_fields``); ``governor``: the pipeline's, for the brake mode's
+    target, deceleration and limit flag (None: the mode alone)."""
     wheels = []
     for out, ema, state in zip(step.outputs, step.inputs.ema, controller_states, strict=True):
         wheels.append(mc.WheelTelemetry(
@@ -29,9 +31,15 @@ def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, flo
             optimal_slip=state.get("optimal_slip", math.nan),
             mode=Mode(out.mode).to_mav(), ema_faults=int(ema.faults) if ema else 0))
     v_ref = step.reference_speed_mps
+    mode = step.inputs.brake_mode
     return mc.build_brake_status(mc.BrakeStatus(
         time_usec=round(t_s * 1e6), reference_speed_mps=v_ref if v_ref is not None
         else math.nan, mode=aircraft_mode(Mode(o.mode) for o in step.outputs).to_mav(),
         faults=mc.BrakeFault(faults), wheels=tuple(wheels), clock_offset_us=clock[0],
-        timesync_rtt_us=clock[1], sample_age_max_s=clock[2]))
+        timesync_rtt_us=clock[1], sample_age_max_s=clock[2],
+        brake_mode=mode.to_mav(),
+        brake_target=governor.target_of(mode) if governor is not None else math.nan,
+        deceleration_mps2=governor.decel_mps2 if governor is not None else math.nan,
+        brake_flags=mc.BrakeFlags.LIMITED if governor is not None and governor.limited
+        else mc.BrakeFlags.NONE))
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from service.config import ServiceConfig, staleness_limits
+from service.core.brake_modes import BrakeMode
 from service.core.freshness import (
     MAX_WHEEL_SPEED_RADPS,
     WheelSpeedChoice,
@@ -97,6 +98,8 @@ class CheckedInputs:
     braking_allowed: bool
     """On the ground, an armed and fresh demand above the threshold, and a reference speed
     that has not coasted too long."""
+    brake_mode: BrakeMode
+    """The last valid BRAKE_COMMAND's brake mode (``max`` before any)."""
     ground_speed_mps: float | None
     """A new ground-speed sample for the reference [m/s], None if there is none this loop."""
     ground_speed_age_s: float
@@ -212,6 +215,7 @@ class InputCheck:
             allowed, usable = False, (True,) * self.n_wheels
         return CheckedInputs(
             sensors=sensors, usable=usable, accel_mps2=accel, braking_allowed=allowed,
+            brake_mode=inputs.brake_mode,
             ground_speed_mps=gs.sample_mps, ground_speed_age_s=gs.sample_age_s,
             faults=faults, ema=tuple(e.value if e is not None else None for e in emas),
             ages=InputAges(age_s(ground, now_s), age_s(acc, now_s),

@@ -28,6 +28,7 @@ from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario
 from protocols import mavlink_codec as mc
 from service.config import ServiceConfig, override
+from service.core.brake_modes import Timeline
 from service.daemon.counters import Counters
 from service.daemon.service import Service, make_links
 from service.daemon.signing import read_signing_key
@@ -128,7 +129,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
                 status: Callable[[str], None] | None = None,
                 progress: Callable[[float, float], None] | None = None,
                 emulator_key: bytes | SameKey | None = SameKey.SERVICE,
-                refuse_streams: tuple[int, ...] = ()) -> LandingRun:
+                refuse_streams: tuple[int, ...] = (),
+                brake_modes: Timeline | None = None) -> LandingRun:
     """Fly ``scenario`` against a service built from ``cfg`` (its MAVLink and CAN endpoints
     are replaced by loopback ones; ``gcs_connection`` is its ground-station endpoint, empty:
     none), with ``faults`` in the emulator. The service logs to ``log_dir``.
@@ -148,7 +150,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     per plant second. ``emulator_key``: the emulator's MAVLink key, by default the
     service's (``emulator_signing_key``); None for an unsigned emulator, or another key (the
     signing-mismatch tests). ``refuse_streams``: MAVLink message ids whose
-    SET_MESSAGE_INTERVAL the emulator refuses (``EmulatorSettings.refuse_streams``)."""
+    SET_MESSAGE_INTERVAL the emulator refuses (``EmulatorSettings.refuse_streams``);
+    ``brake_modes``: what its BRAKE_COMMAND asks for (``EmulatorSettings.brake_modes``)."""
     port = free_udp_port()
     # In real time as root both loops run SCHED_FIFO, as they would on the aircraft: a loaded
     # machine then distorts the landing far less.
@@ -183,7 +186,8 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
                         EmulatorSettings(rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes,
                                          cutoff_speed_mps=cfg.pipeline.cutoff_speed_mps,
                                          sched_fifo_priority=fifo,
-                                         refuse_streams=refuse_streams),
+                                         refuse_streams=refuse_streams,
+                                         brake_modes=brake_modes),
                         seed=seed, clock_s=clock_s, faults=injector)
     hook = None if on_tick is None else (lambda: on_tick(node, service))
     t0 = time.monotonic()

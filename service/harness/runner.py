@@ -19,6 +19,7 @@ from plant_emulator.node import EmulatorNode, EmulatorResult, EmulatorSettings
 from plant_emulator.scenario import Scenario, load_scenario, with_controller_rate
 from protocols.errors import ConfigError
 from service.config import DEFAULT_CONFIG, ServiceConfig, load_service_config, override
+from service.core.brake_modes import Timeline
 from service.harness.in_process import (
     LOOP_FIFO_PRIORITY,
     emulator_endpoint,
@@ -65,12 +66,15 @@ both in this process on a python-can ``virtual`` bus (``harness.run_landing``)."
 
 def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Path,
              config_path: Path | None, progress: Callable[[str], None],
-             settings: list[str] | tuple[str, ...] = (), mode: str = "processes") -> DemoResult:
+             settings: list[str] | tuple[str, ...] = (), mode: str = "processes",
+             brake_modes: Timeline | None = None) -> DemoResult:
     """An emulator-in-the-loop landing (``mode``: ``DEMO_MODES``) with a ground-station port,
     compared with the lockstep simulator; writes result.json, report.md and the analysis of the
     service's log. ``settings``: ``SECTION.KEY=VALUE`` over the service config (``uavbrake
     service --set``); the emulator and the lockstep comparison run at the service's
-    ``loop.rate_hz``. MAVLink runs on UDP loopback in both modes."""
+    ``loop.rate_hz``. MAVLink runs on UDP loopback in both modes. ``brake_modes``: what the
+    emulator's BRAKE_COMMAND asks for (None: the scenario's ``brake_mode``), and the lockstep
+    twin's."""
     from plant_emulator.sim import simulate
     from service.analysis.analyze import analyze
 
@@ -103,7 +107,7 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
 
     if mode == "threads":
         run = run_landing(scenario, cfg, out_dir, seed=seed, gcs_connection=gcs,
-                          status=progress, progress=speed)
+                          status=progress, progress=speed, brake_modes=brake_modes)
         c = run.counters
         emulator, log_paths = run.emulator, run.log_paths
         service_stats: dict[str, Any] = {
@@ -114,9 +118,9 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
         emulator, service_stats, log_paths = _land_across_processes(
             scenario, cfg, config_path, [*settings, *([f"controller.name={controller}"]
                                                      if controller else [])],
-            out_dir, seed, gcs, progress, speed)
+            out_dir, seed, gcs, progress, speed, brake_modes)
     lockstep = simulate(scenario, cfg.controller.name, cfg.slip_reference(), seed,
-                        service_config=cfg).metrics
+                        service_config=cfg, brake_modes=brake_modes).metrics
     demo = DemoResult(out_dir, emulator, lockstep, service_stats, log_paths, gcs, mode)
     write_demo_report(demo, scenario, cfg)
     # The post-flight analysis of the service's own log: metrics, health, plots, report.html.
@@ -127,7 +131,8 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
 def _land_across_processes(scenario: Scenario, cfg: ServiceConfig, config_path: Path | None,
                            settings: list[str], out_dir: Path, seed: int, gcs: str,
                            progress: Callable[[str], None],
-                           speed: Callable[[float, float], None]
+                           speed: Callable[[float, float], None],
+                           brake_modes: Timeline | None
                            ) -> tuple[EmulatorResult, dict[str, Any], list[Path]]:
     """The demo's ``processes`` mode: ``uavbrake service`` as a child process (READY=1 on a
     notification socket, stopped with SIGTERM after the landing), the emulator on this
@@ -159,7 +164,7 @@ def _land_across_processes(scenario: Scenario, cfg: ServiceConfig, config_path: 
                     buses.can_channel, EmulatorSettings(
                         rate_hz=cfg.loop.rate_hz, nodes=cfg.can.nodes,
                         cutoff_speed_mps=cfg.pipeline.cutoff_speed_mps,
-                        sched_fifo_priority=fifo), seed, key)
+                        sched_fifo_priority=fifo, brake_modes=brake_modes), seed, key)
                 try:
                     result = node.run(progress=speed)
                 finally:
@@ -200,7 +205,7 @@ def write_demo_report(demo: DemoResult, scenario: Scenario, cfg: ServiceConfig) 
         + ("emulator and service in two processes, CAN on the unix_dgram interface"
            if demo.mode == "processes" else
            "emulator and service in one process, CAN on a python-can virtual bus")
-        + ", MAVLink over UDP loopback.",
+        + ", MAVLink over UDP loopback. Brake mode " + f"`{ls['brake_mode']}`.",
         "",
         "| | emulator-in-the-loop | lockstep sim |",
         "|---|---|---|",

@@ -98,14 +98,28 @@ def test_extended_sys_state_round_trip(state: mc.LandedState) -> None:
 
 
 brake_commands = st.builds(mc.BrakeCommand, st.integers(0, 255), st.integers(0, 255),
-                           st.integers(0, 2**32 - 1), st.floats(0, 1), st.booleans())
+                           st.integers(0, 2**32 - 1), st.floats(0, 1), st.booleans(),
+                           st.sampled_from(mc.BrakeModeId),
+                           st.floats(0.5, mc.MAX_TARGET_DECEL_MPS2, width=32))
 
 
 @given(brake_commands)
 def test_brake_command_round_trip(command: mc.BrakeCommand) -> None:
     got = mc.parse_message(_trip(mc.build_brake_command(command)))
+    target = command.target if command.brake_mode == mc.BrakeModeId.DECEL else 0.0
     assert got == mc.BrakeCommand(command.target_system, command.target_component,
-                                  command.time_boot_ms, _f32(command.demand), command.armed)
+                                  command.time_boot_ms, _f32(command.demand), command.armed,
+                                  command.brake_mode, target)
+
+
+def test_brake_command_from_a_sender_without_the_mode_fields() -> None:
+    """brake_mode and target are MAVLink 2 extensions: a BRAKE_COMMAND packed without them
+    (today's senders) parses as MAX, and the message's CRC_EXTRA is the one before them."""
+    old = dialect.MAVLink_brake_command_message(1, 191, 7, 0.8, 1)
+    assert old.crc_extra == dialect.MAVLink_brake_command_message.crc_extra
+    got = mc.parse_message(_trip(old))
+    assert isinstance(got, mc.BrakeCommand)
+    assert (got.brake_mode, got.target, got.demand) == (mc.BrakeModeId.MAX, 0.0, _f32(0.8))
 
 
 f32s = st.floats(-1e6, 1e6, width=32)
@@ -116,7 +130,8 @@ wheel_telemetry = st.builds(mc.WheelTelemetry, f32s, f32s, f32s, f32s, f32s, f32
 @given(st.builds(mc.BrakeStatus, st.integers(0, 2**64 - 1), f32s, st.sampled_from(mc.BrakeMode),
                  st.integers(0, 511).map(mc.BrakeFault),
                  st.lists(wheel_telemetry, max_size=4).map(tuple),
-                 st.integers(-2**63, 2**63 - 1), st.integers(0, 2**32 - 1), f32s))
+                 st.integers(-2**63, 2**63 - 1), st.integers(0, 2**32 - 1), f32s,
+                 st.sampled_from(mc.BrakeModeId), f32s, f32s, st.sampled_from(mc.BrakeFlags)))
 def test_brake_status_round_trip(status: mc.BrakeStatus) -> None:
     assert mc.parse_message(_trip(mc.build_brake_status(status))) == status
 
@@ -130,6 +145,7 @@ def test_brake_status_from_a_sender_without_the_clock_fields() -> None:
     got = mc.parse_message(_trip(old))
     assert isinstance(got, mc.BrakeStatus)
     assert (got.clock_offset_us, got.timesync_rtt_us, got.sample_age_max_s) == (0, 0, 0.0)
+    assert (got.brake_mode, got.brake_flags) == (mc.BrakeModeId.MAX, mc.BrakeFlags.NONE)
 
 
 @given(st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1))
@@ -155,6 +171,13 @@ def test_parsers_reject_implausible_values() -> None:
         dialect.MAVLink_brake_command_message(1, 191, 0, math.nan, 1),
         dialect.MAVLink_brake_command_message(1, 191, 0, 1.5, 1),
         dialect.MAVLink_brake_command_message(1, 191, 0, 0.5, 7),
+        dialect.MAVLink_brake_command_message(1, 191, 0, 0.5, 1, 9, 0.0),
+        dialect.MAVLink_brake_command_message(1, 191, 0, 0.5, 1, int(mc.BrakeModeId.DECEL),
+                                              0.0),
+        dialect.MAVLink_brake_command_message(1, 191, 0, 0.5, 1, int(mc.BrakeModeId.DECEL),
+                                              math.nan),
+        dialect.MAVLink_brake_command_message(1, 191, 0, 0.5, 1, int(mc.BrakeModeId.DECEL),
+                                              25.0),
         dialect.MAVLink_vfr_hud_message(0, -1.0, 0, 0, 0, 0),
         dialect.MAVLink_vfr_hud_message(0, math.inf, 0, 0, 0, 0),
         dialect.MAVLink_highres_imu_message(0, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1),
