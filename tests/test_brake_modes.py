@@ -12,6 +12,7 @@ import pytest
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sim import SimResult, nominal_model, simulate
 from protocols.errors import ConfigError
+from service.bench.modes import land, manual_force_error, worst_mode_rate_n_per_s
 from service.config import load_service_config
 from service.core.brake_modes import (
     MAX_MODE,
@@ -24,13 +25,6 @@ from service.core.brake_modes import (
 )
 
 RATE_N_PER_S = ModeConfig().force_rate_n_per_s
-WINDOW_LOOPS = 5
-"""10 ms at the scenarios' 500 Hz."""
-
-
-def land(scenario: str, modes: str) -> SimResult:
-    return simulate(load_scenario(scenario), brake_modes=parse_timeline(modes),
-                    record_state=False)
 
 
 # ------------------------------------------------------------------ parsing
@@ -65,9 +59,16 @@ def test_modes_config_is_optional_and_checked(tmp_path: Path) -> None:
     shipped = load_service_config()
     assert shipped.modes.decel_low_mps2 == 1.7
     assert shipped.modes.force_rate_n_per_s == 100_000.0
-    text = shipped.path.read_text()
+    # The shipped file without its [modes] table: every line from the header to the next one.
+    lines, kept, inside = shipped.path.read_text().splitlines(), [], False
+    for line in lines:
+        if line.startswith("["):
+            inside = line.startswith("[modes]")
+        if not inside:
+            kept.append(line)
     bare = tmp_path / "bare.toml"
-    bare.write_text(text.split("\n[modes]")[0] if "\n[modes]" in text else text)
+    bare.write_text("\n".join(kept) + "\n")
+    assert "[modes]" not in bare.read_text()
     assert load_service_config(bare).modes == ModeConfig()
     for body, fragment in (("decel_low_mps2 = 0.0", "decel_low_mps2"),
                            ("force_rate_n_per_s = -1.0", "force_rate_n_per_s"),
@@ -178,14 +179,8 @@ def test_max_is_todays_behaviour_to_the_last_digit() -> None:
 
 @pytest.mark.parametrize("scenario", ["dry", "wet"])
 def test_manual_holds_the_demanded_force(scenario: str) -> None:
-    demand = 0.3
-    r = land(scenario, f"manual:{demand}")
-    t, force = r.trace["t_s"], r.trace["clamp_force_n"]
-    target = demand * nominal_model(load_scenario(scenario).plant).stall_clamp_force_n
-    onset = float(t[np.argmax(r.trace["mode"][:, 0] == "BRAKING")])
-    steady = (t > onset + 1.0) & (r.trace["mode"][:, 0] == "BRAKING")
-    assert np.count_nonzero(steady) > 1000
-    assert np.all(np.abs(force[steady] - target) <= 0.05 * target)
+    r = land(scenario, "manual:0.3")
+    assert manual_force_error(r, scenario, 0.3) <= 0.05
     assert r.metrics["wheel_lock_time_s"] == 0.0
 
 
@@ -196,26 +191,6 @@ def test_manual_at_full_demand_still_never_locks(scenario: str) -> None:
     assert r.metrics["stopped"]
 
 
-def worst_mode_rate(r: SimResult, after_s: float) -> float:
-    """The fastest change of clamp force over any 10 ms window, after ``after_s`` from the
-    brake onset, in which the mode commanded the wheel at both ends (the anti-skid's own
-    commands aside) [N/s]."""
-    t, force = r.trace["t_s"], r.trace["clamp_force_n"]
-    ceiling, antiskid = r.trace["force_ceiling_n"], r.trace["antiskid"]
-    onset = float(t[np.argmax(r.trace["mode"][:, 0] != "STANDBY")])
-    n = WINDOW_LOOPS
-    worst = 0.0
-    for w in range(force.shape[1]):
-        rate = np.abs(force[n:, w] - force[:-n, w]) / (t[n:] - t[:-n])
-        # the mode commands across the window: a finite ceiling and no anti-skid command
-        commanded = np.isfinite(ceiling[:, w]) & ~antiskid[:, w].astype(bool)
-        across = np.lib.stride_tricks.sliding_window_view(commanded, n + 1).all(axis=1)
-        chosen = across & (t[n:] > onset + after_s)
-        assert np.count_nonzero(chosen) > 50
-        worst = max(worst, float(np.max(rate[chosen])))
-    return worst
-
-
 @pytest.mark.parametrize("modes", ["max,decel:3@3", "decel:3,max@3", "decel:medium,manual:0.2@3",
                                    "manual:0.2,decel:high@3", "manual:1,decel:low@3"])
 @pytest.mark.parametrize("scenario", ["dry", "wet"])
@@ -223,7 +198,7 @@ def test_a_change_of_mode_never_moves_the_force_faster_than_the_rate(scenario: s
                                                                      modes: str) -> None:
     r = land(scenario, modes)
     assert r.metrics["wheel_lock_time_s"] == 0.0
-    assert worst_mode_rate(r, after_s=3.0) <= RATE_N_PER_S
+    assert worst_mode_rate_n_per_s(r, after_s=3.0) <= RATE_N_PER_S
     kinds = {BrakeModeKind(m.split(":")[0]) for m in r.metrics["brake_mode"].split(",")
              for m in [m.split("@")[0]]}
     assert len(kinds) == 2

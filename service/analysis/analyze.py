@@ -179,6 +179,16 @@ def mode_timeline(trace: LogTrace) -> list[dict[str, Any]]:
     return sorted(out, key=lambda e: (e["t_s"], e["wheel"]))
 
 
+def brake_mode_timeline(trace: LogTrace) -> list[dict[str, Any]]:
+    """Every change of the brake mode in force: ``{t_s, from, to}`` (none in a log that stayed
+    in ``max``)."""
+    m = trace.brake_mode
+    if m is None or not m.size:
+        return []
+    return [{"t_s": float(trace.t_s[k]), "from": str(m[k - 1]), "to": str(m[k])}
+            for k in np.nonzero(m[1:] != m[:-1])[0] + 1]
+
+
 def fault_timeline(trace: LogTrace) -> list[dict[str, Any]]:
     """Changes of the aircraft fault bitmask (``UAVBRAKE_FAULT`` names), and every event of
     severity WARNING or worse (MAV_SEVERITY <= 4)."""
@@ -256,6 +266,7 @@ def log_health(trace: LogTrace) -> dict[str, Any]:
         out["mavlink_rejects_note"] = "not logged (/uavbrake/mavlink_raw empty)"
     out.update(trace.import_health)
     out["mode_timeline"] = mode_timeline(trace)
+    out["brake_mode_timeline"] = brake_mode_timeline(trace)
     out["fault_timeline"] = fault_timeline(trace)
     out["events"] = trace.events
     return out
@@ -374,6 +385,8 @@ def _timeline_lines(s: dict[str, Any], limit: int = 40) -> list[str]:
              for e in s["health"]["mode_timeline"]]
     items += [(e["t_s"], f"fault ({e['source']}): {', '.join(e['faults'])}")
               for e in s["health"]["fault_timeline"]]
+    items += [(e["t_s"], f"brake mode: {e['from']} -> {e['to']}")
+              for e in s["health"].get("brake_mode_timeline", [])]
     items.sort(key=lambda x: x[0])
     lines = [f"{t:9.3f} s  {text}" for t, text in items[:limit]]
     if len(items) > limit:

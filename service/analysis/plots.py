@@ -241,6 +241,34 @@ def _rollout(ax: Axes, traces: list[LogTrace], many: bool) -> bool:
     return drew
 
 
+def _brake_modes(ax: Axes, traces: list[LogTrace], many: bool) -> bool:
+    """The brake mode's target against the deceleration achieved (the governor's, from the
+    reference speed; and the plant's, in a sim log), each change of mode marked and named."""
+    drew = False
+    for c, t in enumerate(traces):
+        if t.brake_mode is None or t.brake_decel_mps2 is None or t.brake_target is None:
+            continue
+        head = f"{t.label} " if many else ""
+        decel = np.where(np.char.startswith(t.brake_mode, "decel"), t.brake_target, np.nan)
+        ax.plot(t.t_s, decel, color=f"C{c}", lw=1.5, ls=":", label=f"{head}target")
+        ax.plot(t.t_s, t.brake_decel_mps2, color=f"C{c}", lw=0.8,
+                label=f"{head}deceleration (reference speed)")
+        if t.truth is not None and len(t.t_s) > 2:
+            true = -np.gradient(t.truth["speed_mps"], t.t_s)
+            ax.plot(t.t_s, true, color=f"C{c}", lw=0.4, alpha=0.5,
+                    label=f"{head}deceleration (plant)")
+        changes = np.concatenate(([0], np.nonzero(t.brake_mode[1:] != t.brake_mode[:-1])[0]
+                                  + 1))
+        for k in changes:
+            ax.axvline(float(t.t_s[k]), color=f"C{c}", lw=0.5, alpha=0.6)
+            ax.annotate(str(t.brake_mode[k]), (float(t.t_s[k]), 1.0),
+                        xycoords=("data", "axes fraction"), rotation=90, fontsize=7,
+                        va="top", ha="right", color=f"C{c}")
+        drew = True
+    ax.set_ylabel("deceleration [m/s^2]")
+    return drew
+
+
 ESTIMATE_PREFIXES = ("theta", "excitation")
 CRITIC_PREFIXES = ("critic_w",)
 
@@ -266,6 +294,10 @@ PLOTS: tuple[tuple[str, str, Draw, str], ...] = (
     ("Rollout (an autopilot's log)", "rollout.png", _rollout,
      "Ground speed (left) and deceleration over 0.5 s (right, dashed) from touchdown, and each "
      "wheel's slip times 10 (thin) where the log has wheel distances."),
+    ("Brake mode", "brake_mode.png", _brake_modes,
+     "The brake mode's timeline (each change marked and named), its target deceleration "
+     "(dotted) and the deceleration achieved: the governor's, from the reference speed, and "
+     "the plant's (sim). Drawn for a log that left max."),
     ("Loop timing", "timing.png", _timing,
      "Histogram of loop start lateness and compute time (daemon logs; sim logs have none)."),
 )

@@ -59,7 +59,8 @@ Progress = Callable[[str, float], None]
 """``progress(stage, fraction_done)``: stage is a short phrase, fraction in 0..1."""
 
 WHEEL_FIELDS = ("wheel_speed_radps", "motor_current_a", "clamp_force_n", "motor_speed_radps",
-                "slip", "slip_reference", "current_cmd_a", "observer_wheel_speed_radps")
+                "slip", "slip_reference", "current_cmd_a", "observer_wheel_speed_radps",
+                "force_ceiling_n")
 """Per-wheel numbers of a loop record, each an [n, wheels] array in ``LogTrace.wheels``."""
 TRUTH_WHEEL_FIELDS = ("slip", "mu", "load_n", "clamp_force_n")
 
@@ -127,6 +128,13 @@ class LogTrace:
     rollout: Any = None
     """An autopilot's log only: its ``service.analysis.autopilot.Rollout`` (GNSS fixes, height,
     landed state, and the signals they came from)."""
+    brake_mode: np.ndarray | None = None
+    """The brake mode in force [n] (``max`` where the record has no ``aircraft.brake``); None:
+    the log never left ``max`` (or predates brake modes)."""
+    brake_target: np.ndarray | None = None
+    """``aircraft.brake.target`` [n]: m/s^2 for ``decel``, the demand for ``manual``, NaN."""
+    brake_decel_mps2: np.ndarray | None = None
+    """``aircraft.brake.decel_mps2`` [n]: the deceleration the governor measured [m/s^2]."""
 
     @property
     def n_wheels(self) -> int:
@@ -180,6 +188,11 @@ def _columns(raw: list[Any], layout: _Layout) -> tuple[Columns, int]:
     cols: Columns = {"t_s": _floats([r["t_s"] for r in records])}
     for key in ("speed_mps", "accel_mps2", "faults"):
         cols[f"aircraft.{key}"] = _floats([a.get(key) for a in aircraft])
+    brakes = [a.get("brake") if isinstance(a.get("brake"), dict) else {} for a in aircraft]
+    cols["aircraft.brake.mode"] = np.array([str(b.get("mode", "max")) for b in brakes],
+                                           dtype=str)
+    for key in ("target", "decel_mps2"):
+        cols[f"aircraft.brake.{key}"] = _floats([b.get(key) for b in brakes])
     for key in ("index", "lateness_us", "compute_us", "overruns"):
         cols[f"loop.{key}"] = _floats([lp.get(key) for lp in loops])
     for key in WHEEL_FIELDS:
@@ -218,6 +231,11 @@ def _trace(cols: Columns, others: dict[str, list[Any]], loss: dict[str, Any], pa
         can_frames=_raw_frames(others.get(TOPIC_CAN_RAW, [])),
         mavlink_frames=_raw_frames(others.get(TOPIC_MAVLINK_RAW, [])),
         loss=loss, bytes_read=bytes_read, records_read=records_read)
+    modes = cols["aircraft.brake.mode"]
+    if np.any(modes != "max"):
+        trace.brake_mode = modes
+        trace.brake_target = cols["aircraft.brake.target"]
+        trace.brake_decel_mps2 = cols["aircraft.brake.decel_mps2"]
     if run is None:
         trace.notes.append("no /uavbrake/run record: controller, rate and plant unknown")
     return trace

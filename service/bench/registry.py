@@ -24,6 +24,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "ground-station": ("service.bench.ground_station", "run"),
     "timesync": ("service.bench.timesync", "run"),
     "stall": ("service.bench.stall", "run"),
+    "modes": ("service.bench.modes", "run"),
 }
 
 
