@@ -188,7 +188,8 @@ def _columns(raw: list[Any], layout: _Layout) -> tuple[Columns, int]:
     cols: Columns = {"t_s": _floats([r["t_s"] for r in records])}
     for key in ("speed_mps", "accel_mps2", "faults"):
         cols[f"aircraft.{key}"] = _floats([a.get(key) for a in aircraft])
-    brakes = [a.get("brake") if isinstance(a.get("brake"), dict) else {} for a in aircraft]
+    brakes: list[dict[str, Any]] = [b if isinstance(b := a.get("brake"), dict) else {}
+                                    for a in aircraft]
     cols["aircraft.brake.mode"] = np.array([str(b.get("mode", "max")) for b in brakes],
                                            dtype=str)
     for key in ("target", "decel_mps2"):
