@@ -388,6 +388,25 @@ def _brake_mode(value: object, where: str) -> BrakeMode:
         raise ConfigError(f"{where}: brake_mode: {e}") from None
 
 
+def rejected_take_off(scenario: Scenario, speed_mps: float,
+                      demand: float = 1.0) -> Scenario:
+    """``scenario``'s aircraft and runway in a rejected take-off: on the ground at
+    ``speed_mps`` with its lift dumpers stowed (the take-off lift throughout), the brake in
+    ``rto`` (``rto:demand``) from the onset, which is the reject (the plant has no thrust, so
+    the roll before it is not flown; ``simulate`` starts ``rto`` armed)."""
+    def take_off(p: PlantParams) -> PlantParams:
+        a = p.aircraft
+        return dataclasses.replace(
+            p, initial=dataclasses.replace(p.initial, speed_mps=speed_mps),
+            aircraft=dataclasses.replace(a, lift_coefficient_dumped=a.lift_coefficient))
+
+    mode = BrakeMode.parse("rto" if demand == 1.0 else f"rto:{demand:g}")
+    return dataclasses.replace(
+        scenario, name=f"{scenario.name}-rto-{speed_mps:g}", plant=take_off(scenario.plant),
+        nominal=None if scenario.nominal is None else take_off(scenario.nominal),
+        brake_mode=mode)
+
+
 def with_slip_reference(scenario: Scenario, slip_reference: SlipReference) -> Scenario:
     return dataclasses.replace(scenario, slip_reference=slip_reference)
 

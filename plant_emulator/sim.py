@@ -32,7 +32,7 @@ from service.config import (
     staleness_limits,
 )
 from service.core import controllers
-from service.core.brake_modes import BrakeMode, mode_at, timeline_text
+from service.core.brake_modes import BrakeMode, BrakeModeKind, mode_at, timeline_text
 from service.core.controllers.base import NominalModel, SlipReference
 from service.core.freshness import (
     StalenessLimits,
@@ -119,7 +119,9 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     with the plant's friction law and load instead of its bank of shapes: the shapes' share
     of what the observer leaves.
     ``brake_modes``: the brake mode's timeline, as (seconds after the brake onset, mode) in
-    time order (None: the scenario's ``brake_mode`` from the onset).
+    time order (None: the scenario's ``brake_mode`` from the onset). A timeline that starts in
+    ``rto`` starts it armed: the plant starts at the reject's speed, and the brake onset is the
+    reject.
     """
     params = scenario.plant
     ref = slip_reference or scenario.slip_reference
@@ -145,6 +147,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
     if not timeline or any(b[0] < a[0] for a, b in itertools.pairwise(timeline)):
         raise ValueError("brake_modes: a non-empty timeline in time order")
     brake_mode = timeline[0][1]
+    if brake_mode.kind == BrakeModeKind.RTO:
+        pipeline.governor.arm_rto()  # armed before the take-off roll the plant cannot fly
     mode_rec: list[str] = []
     ceiling_rec: list[float] = []
     antiskid_rec: list[bool] = []

@@ -76,6 +76,7 @@ class BrakeModeId(enum.IntEnum):
     DECEL_LOW = dialect.UAVBRAKE_BRAKE_MODE_DECEL_LOW
     DECEL_MEDIUM = dialect.UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM
     DECEL_HIGH = dialect.UAVBRAKE_BRAKE_MODE_DECEL_HIGH
+    RTO = dialect.UAVBRAKE_BRAKE_MODE_RTO
 
 
 class BrakeFlags(enum.IntFlag):
@@ -83,6 +84,8 @@ class BrakeFlags(enum.IntFlag):
 
     NONE = 0
     LIMITED = dialect.UAVBRAKE_BRAKE_FLAGS_LIMITED
+    RTO_ARMED = dialect.UAVBRAKE_BRAKE_FLAGS_RTO_ARMED
+    RTO_TRIGGERED = dialect.UAVBRAKE_BRAKE_FLAGS_RTO_TRIGGERED
 
 
 MAX_TARGET_DECEL_MPS2 = 20.0
@@ -159,6 +162,8 @@ class BrakeCommand:
     """The brake mode (extension field: MAX from a sender without it)."""
     target: float = 0.0
     """DECEL: the target deceleration [m/s^2]; 0 otherwise."""
+    throttle_idle: bool = False
+    """The UAVBRAKE_COMMAND_FLAGS THROTTLE_IDLE bit: in RTO, a reject."""
 
     def is_for(self, system: int, component: int) -> bool:
         """True if addressed to (system, component) or broadcast (0) on either."""
@@ -352,7 +357,9 @@ def build_brake_command(command: BrakeCommand) -> MAVLinkMessage:
                                        command.time_boot_ms, command.demand,
                                        dialect.UAVBRAKE_ARM_ARM if command.armed
                                        else dialect.UAVBRAKE_ARM_DISARM,
-                                       int(command.brake_mode), command.target)
+                                       int(command.brake_mode), command.target,
+                                       dialect.UAVBRAKE_COMMAND_FLAGS_THROTTLE_IDLE
+                                       if command.throttle_idle else 0)
 
 
 def _check_target(mode: BrakeModeId, target: float) -> None:
@@ -517,7 +524,8 @@ def parse_brake_command(msg: dialect.MAVLink_brake_command_message) -> BrakeComm
     _check_target(mode, target)
     return BrakeCommand(msg.target_system, msg.target_component, msg.time_boot_ms,
                         float(msg.demand), msg.arm == dialect.UAVBRAKE_ARM_ARM, mode,
-                        target if mode == BrakeModeId.DECEL else 0.0)
+                        target if mode == BrakeModeId.DECEL else 0.0,
+                        bool(msg.flags & dialect.UAVBRAKE_COMMAND_FLAGS_THROTTLE_IDLE))
 
 
 def parse_brake_status(msg: dialect.MAVLink_brake_status_message) -> BrakeStatus:

@@ -71,11 +71,26 @@
       <entry value="5" name="UAVBRAKE_BRAKE_MODE_DECEL_HIGH">
         <description>Autobrake at the HIGH preset (BRK_DECEL_HIGH, 4.5 m/s^2 by default).</description>
       </entry>
+      <entry value="6" name="UAVBRAKE_BRAKE_MODE_RTO">
+        <description>Rejected take-off: arms on the ground below BRK_RTO_ARM_SPD with no demand, disarms off the ground or above BRK_RTO_LIFTOFF. A reject (a demand, or the THROTTLE_IDLE flag) at or above BRK_RTO_MIN_SPD brakes at MAX to the stop; otherwise the demand sets the clamp force, as MANUAL.</description>
+      </entry>
+    </enum>
+    <enum name="UAVBRAKE_COMMAND_FLAGS" bitmask="true">
+      <description>BRAKE_COMMAND flags.</description>
+      <entry value="1" name="UAVBRAKE_COMMAND_FLAGS_THROTTLE_IDLE">
+        <description>The throttle is at idle: in RTO, a reject (demand 1).</description>
+      </entry>
     </enum>
     <enum name="UAVBRAKE_BRAKE_FLAGS" bitmask="true">
       <description>BRAKE_STATUS brake_flags.</description>
       <entry value="1" name="UAVBRAKE_BRAKE_FLAGS_LIMITED">
         <description>The anti-skid holds every braking wheel below what the brake mode asks: the runway cannot give the target (for at least 0.5 s).</description>
+      </entry>
+      <entry value="2" name="UAVBRAKE_BRAKE_FLAGS_RTO_ARMED">
+        <description>RTO is armed.</description>
+      </entry>
+      <entry value="4" name="UAVBRAKE_BRAKE_FLAGS_RTO_TRIGGERED">
+        <description>A reject triggered RTO: maximum braking to the stop.</description>
       </entry>
     </enum>
     <enum name="COMP_METADATA_TYPE">
@@ -123,6 +138,7 @@
       <extensions/>
       <field type="uint8_t" name="brake_mode" enum="UAVBRAKE_BRAKE_MODE">Brake mode; 0 (MAX) from a sender without the field. Braking still needs a demand above 0.05.</field>
       <field type="float" name="target">DECEL: the target deceleration, m/s^2, in (0, 20]; ignored otherwise.</field>
+      <field type="uint8_t" name="flags" enum="UAVBRAKE_COMMAND_FLAGS" display="bitmask">Command flags.</field>
     </message>
     <message id="397" name="COMPONENT_METADATA">
       <description>The MAVLink FTP URI and CRC32 of the component's general metadata file; requested with MAV_CMD_REQUEST_MESSAGE (param1 397). The definition of MAVLink's development.xml (https://mavlink.io/en/messages/development.html#COMPONENT_METADATA), which pymavlink 2.4.50's common.xml lacks; the same fields give the same CRC_EXTRA (182).</description>

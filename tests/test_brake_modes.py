@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_emulator.scenario import load_scenario
+from plant_emulator.scenario import load_scenario, rejected_take_off
 from plant_emulator.sim import SimResult, nominal_model, simulate
 from protocols.errors import ConfigError
 from service.bench.modes import land, manual_force_error, worst_mode_rate_n_per_s
@@ -31,13 +31,14 @@ RATE_N_PER_S = ModeConfig().force_rate_n_per_s
 
 
 @pytest.mark.parametrize("text", ["max", "manual:0", "manual:0.35", "manual:1", "decel:2.5",
-                                  "decel:low", "decel:medium", "decel:high"])
+                                  "decel:low", "decel:medium", "decel:high", "rto", "rto:0.4"])
 def test_a_mode_reads_back_as_it_was_written(text: str) -> None:
     assert str(BrakeMode.parse(text)) == text
 
 
 @pytest.mark.parametrize(("text", "fragment"), [
     ("maximum", "expected max"), ("manual", "expected max"), ("manual:1.5", "0..1"),
+    ("rto:2", "0..1"), ("rto:x", "expected max"),
     ("manual:nan", "finite"), ("decel:0", "(0, 20]"), ("decel:-2", "(0, 20]"),
     ("decel:fast", "expected max"), ("max:1", "expected max")])
 def test_a_bad_mode_is_refused_with_what_is_expected(text: str, fragment: str) -> None:
@@ -202,3 +203,60 @@ def test_a_change_of_mode_never_moves_the_force_faster_than_the_rate(scenario: s
     kinds = {BrakeModeKind(m.split(":")[0]) for m in r.metrics["brake_mode"].split(",")
              for m in [m.split("@")[0]]}
     assert len(kinds) == 2
+
+
+# ------------------------------------------------------------------ rejected take-off
+
+
+@pytest.mark.parametrize("scenario", ["dry", "wet"])
+@pytest.mark.parametrize("demand", [1.0, 0.3])
+def test_a_reject_at_speed_brakes_as_max_from_that_instant(scenario: str, demand: float) -> None:
+    """From 40 m/s with the lift dumpers stowed: any demand while armed, above the minimum
+    speed (30 m/s), stops within 2 % of max started at the same instant."""
+    rto = rejected_take_off(load_scenario(scenario), 40.0, demand)
+    r = simulate(rto, record_state=False).metrics
+    maximum = simulate(rto, brake_modes=parse_timeline("max"), record_state=False).metrics
+    assert r["wheel_lock_time_s"] == 0.0 and r["stopped"]
+    assert r["stopping_distance_m"] == pytest.approx(maximum["stopping_distance_m"], rel=0.02)
+
+
+@pytest.mark.parametrize("scenario", ["dry", "wet"])
+def test_a_reject_below_the_minimum_speed_follows_the_demand(scenario: str) -> None:
+    demand = 0.3
+    rto = rejected_take_off(load_scenario(scenario), 20.0, demand)
+    r = simulate(rto, record_state=False)
+    maximum = simulate(rto, brake_modes=parse_timeline("max"), record_state=False).metrics
+    assert manual_force_error(r, scenario, demand) <= 0.05
+    assert r.metrics["stopping_distance_m"] > 1.3 * maximum["stopping_distance_m"]
+
+
+def test_rto_arms_slow_on_the_ground_triggers_once_and_disarms_in_the_air() -> None:
+    g = governor()
+    rto, dt, forces = BrakeMode.parse("rto:0.4"), 0.002, [0.0, 0.0]
+    g.step(rto, 45.0, dt, forces, engaged=False)
+    assert not g.rto_armed  # selected at speed: not armed
+    g.step(rto, 5.0, dt, forces, engaged=False)
+    assert g.rto_armed and not g.rto_triggered  # before the roll
+    g.step(rto, 25.0, dt, forces, engaged=True)  # a demand below 30 m/s: follows it
+    assert not g.rto_triggered and g.ceilings_n[0] == pytest.approx(
+        0.4 * g.model.stall_clamp_force_n)
+    g.step(rto, 31.0, dt, forces, engaged=False)
+    g.step(rto, 31.0, dt, forces, engaged=True)  # the reject
+    assert g.rto_triggered and g.ceilings_n == [math.inf] * 2
+    g.step(rto, 20.0, dt, forces, engaged=True)
+    assert g.rto_triggered  # max to the stop
+    g.step(rto, 20.0, dt, forces, engaged=False, on_ground=False)
+    assert not g.rto_armed and not g.rto_triggered
+
+
+def test_the_throttle_idle_flag_is_a_reject_in_rto() -> None:
+    from protocols import mavlink_codec as mc
+    from service.daemon.inputs import Inputs, MavlinkInputs
+
+    inputs = Inputs(2)
+    mav = MavlinkInputs(inputs, 2, 0.3, 1, 191)
+    for throttle_idle, demand in ((True, 1.0), (False, 0.0)):
+        mav.take(mc.build_brake_command(mc.BrakeCommand(
+            1, 191, 0, 0.0, True, mc.BrakeModeId.RTO, throttle_idle=throttle_idle)), 1.0)
+        assert inputs.brake is not None and inputs.brake.value[0] == demand
+        assert inputs.brake_mode.kind == BrakeModeKind.RTO

@@ -427,16 +427,30 @@ UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM = 4
 enums["UAVBRAKE_BRAKE_MODE"][4] = EnumEntry("UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM", """Autobrake at the MEDIUM preset (BRK_DECEL_MED, 3.0 m/s^2 by default).""")
 UAVBRAKE_BRAKE_MODE_DECEL_HIGH = 5
 enums["UAVBRAKE_BRAKE_MODE"][5] = EnumEntry("UAVBRAKE_BRAKE_MODE_DECEL_HIGH", """Autobrake at the HIGH preset (BRK_DECEL_HIGH, 4.5 m/s^2 by default).""")
-UAVBRAKE_BRAKE_MODE_ENUM_END = 6
-enums["UAVBRAKE_BRAKE_MODE"][6] = EnumEntry("UAVBRAKE_BRAKE_MODE_ENUM_END", """""")
+UAVBRAKE_BRAKE_MODE_RTO = 6
+enums["UAVBRAKE_BRAKE_MODE"][6] = EnumEntry("UAVBRAKE_BRAKE_MODE_RTO", """Rejected take-off: arms on the ground below BRK_RTO_ARM_SPD with no demand, disarms off the ground or above BRK_RTO_LIFTOFF. A reject (a demand, or the THROTTLE_IDLE flag) at or above BRK_RTO_MIN_SPD brakes at MAX to the stop; otherwise the demand sets the clamp force, as MANUAL.""")
+UAVBRAKE_BRAKE_MODE_ENUM_END = 7
+enums["UAVBRAKE_BRAKE_MODE"][7] = EnumEntry("UAVBRAKE_BRAKE_MODE_ENUM_END", """""")
+
+# UAVBRAKE_COMMAND_FLAGS
+enums["UAVBRAKE_COMMAND_FLAGS"] = Enum()
+enums["UAVBRAKE_COMMAND_FLAGS"].bitmask = True
+UAVBRAKE_COMMAND_FLAGS_THROTTLE_IDLE = 1
+enums["UAVBRAKE_COMMAND_FLAGS"][1] = EnumEntry("UAVBRAKE_COMMAND_FLAGS_THROTTLE_IDLE", """The throttle is at idle: in RTO, a reject (demand 1).""")
+UAVBRAKE_COMMAND_FLAGS_ENUM_END = 2
+enums["UAVBRAKE_COMMAND_FLAGS"][2] = EnumEntry("UAVBRAKE_COMMAND_FLAGS_ENUM_END", """""")
 
 # UAVBRAKE_BRAKE_FLAGS
 enums["UAVBRAKE_BRAKE_FLAGS"] = Enum()
 enums["UAVBRAKE_BRAKE_FLAGS"].bitmask = True
 UAVBRAKE_BRAKE_FLAGS_LIMITED = 1
 enums["UAVBRAKE_BRAKE_FLAGS"][1] = EnumEntry("UAVBRAKE_BRAKE_FLAGS_LIMITED", """The anti-skid holds every braking wheel below what the brake mode asks: the runway cannot give the target (for at least 0.5 s).""")
-UAVBRAKE_BRAKE_FLAGS_ENUM_END = 2
-enums["UAVBRAKE_BRAKE_FLAGS"][2] = EnumEntry("UAVBRAKE_BRAKE_FLAGS_ENUM_END", """""")
+UAVBRAKE_BRAKE_FLAGS_RTO_ARMED = 2
+enums["UAVBRAKE_BRAKE_FLAGS"][2] = EnumEntry("UAVBRAKE_BRAKE_FLAGS_RTO_ARMED", """RTO is armed.""")
+UAVBRAKE_BRAKE_FLAGS_RTO_TRIGGERED = 4
+enums["UAVBRAKE_BRAKE_FLAGS"][4] = EnumEntry("UAVBRAKE_BRAKE_FLAGS_RTO_TRIGGERED", """A reject triggered RTO: maximum braking to the stop.""")
+UAVBRAKE_BRAKE_FLAGS_ENUM_END = 5
+enums["UAVBRAKE_BRAKE_FLAGS"][5] = EnumEntry("UAVBRAKE_BRAKE_FLAGS_ENUM_END", """""")
 
 # COMP_METADATA_TYPE
 enums["COMP_METADATA_TYPE"] = Enum()
@@ -6687,22 +6701,22 @@ class MAVLink_brake_command_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_BRAKE_COMMAND
     msgname = "BRAKE_COMMAND"
-    fieldnames = ["target_system", "target_component", "time_boot_ms", "demand", "arm", "brake_mode", "target"]
-    ordered_fieldnames = ["time_boot_ms", "demand", "target_system", "target_component", "arm", "brake_mode", "target"]
-    fieldtypes = ["uint8_t", "uint8_t", "uint32_t", "float", "uint8_t", "uint8_t", "float"]
-    fielddisplays_by_name: Dict[str, str] = {}
-    fieldenums_by_name: Dict[str, str] = {"arm": "UAVBRAKE_ARM", "brake_mode": "UAVBRAKE_BRAKE_MODE"}
+    fieldnames = ["target_system", "target_component", "time_boot_ms", "demand", "arm", "brake_mode", "target", "flags"]
+    ordered_fieldnames = ["time_boot_ms", "demand", "target_system", "target_component", "arm", "brake_mode", "target", "flags"]
+    fieldtypes = ["uint8_t", "uint8_t", "uint32_t", "float", "uint8_t", "uint8_t", "float", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"arm": "UAVBRAKE_ARM", "brake_mode": "UAVBRAKE_BRAKE_MODE", "flags": "UAVBRAKE_COMMAND_FLAGS"}
     fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms"}
-    native_format = bytearray(b"<IfBBBBf")
-    orders = [2, 3, 0, 1, 4, 5, 6]
-    lengths = [1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<IfBBBBfB")
+    orders = [2, 3, 0, 1, 4, 5, 6, 7]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 52
-    unpacker = struct.Struct("<IfBBBBf")
+    unpacker = struct.Struct("<IfBBBBfB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0):
+    def __init__(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0, flags: int = 0):
         MAVLink_message.__init__(self, MAVLink_brake_command_message.id, MAVLink_brake_command_message.msgname)
         self._fieldnames = MAVLink_brake_command_message.fieldnames
         self._instance_field = MAVLink_brake_command_message.instance_field
@@ -6714,9 +6728,10 @@ class MAVLink_brake_command_message(MAVLink_message):
         self.arm = arm
         self.brake_mode = brake_mode
         self.target = target
+        self.flags = flags
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.demand, self.target_system, self.target_component, self.arm, self.brake_mode, self.target), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.demand, self.target_system, self.target_component, self.arm, self.brake_mode, self.target, self.flags), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17510,7 +17525,7 @@ class MAVLink(object):
         """
         self.send(self.brake_status_encode(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max, brake_mode, brake_target, deceleration, brake_flags), force_mavlink1=force_mavlink1)
 
-    def brake_command_encode(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0) -> MAVLink_brake_command_message:
+    def brake_command_encode(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0, flags: int = 0) -> MAVLink_brake_command_message:
         """
         Brake demand from the autopilot or the pilot, streamed at 10 Hz or
         more; the brake controller releases when it stops arriving.
@@ -17522,11 +17537,12 @@ class MAVLink(object):
         arm                       : Arm or disarm the brake controller. (type:uint8_t, values:UAVBRAKE_ARM)
         brake_mode                : Brake mode; 0 (MAX) from a sender without the field. Braking still needs a demand above 0.05. (type:uint8_t, values:UAVBRAKE_BRAKE_MODE)
         target                    : DECEL: the target deceleration, m/s^2, in (0, 20]; ignored otherwise. (type:float)
+        flags                     : Command flags. (type:uint8_t, values:UAVBRAKE_COMMAND_FLAGS)
 
         """
-        return MAVLink_brake_command_message(target_system, target_component, time_boot_ms, demand, arm, brake_mode, target)
+        return MAVLink_brake_command_message(target_system, target_component, time_boot_ms, demand, arm, brake_mode, target, flags)
 
-    def brake_command_send(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0, force_mavlink1: bool = False) -> None:
+    def brake_command_send(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0, flags: int = 0, force_mavlink1: bool = False) -> None:
         """
         Brake demand from the autopilot or the pilot, streamed at 10 Hz or
         more; the brake controller releases when it stops arriving.
@@ -17538,9 +17554,10 @@ class MAVLink(object):
         arm                       : Arm or disarm the brake controller. (type:uint8_t, values:UAVBRAKE_ARM)
         brake_mode                : Brake mode; 0 (MAX) from a sender without the field. Braking still needs a demand above 0.05. (type:uint8_t, values:UAVBRAKE_BRAKE_MODE)
         target                    : DECEL: the target deceleration, m/s^2, in (0, 20]; ignored otherwise. (type:float)
+        flags                     : Command flags. (type:uint8_t, values:UAVBRAKE_COMMAND_FLAGS)
 
         """
-        self.send(self.brake_command_encode(target_system, target_component, time_boot_ms, demand, arm, brake_mode, target), force_mavlink1=force_mavlink1)
+        self.send(self.brake_command_encode(target_system, target_component, time_boot_ms, demand, arm, brake_mode, target, flags), force_mavlink1=force_mavlink1)
 
     def component_metadata_encode(self, time_boot_ms: int, file_crc: int, uri: bytes) -> MAVLink_component_metadata_message:
         """

@@ -432,9 +432,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the brake mode from the brake onset (default: the scenario's "
                           "brake_mode, else max): max (at the friction limit), manual:D (the "
                           "demand D, 0..1, sets the clamp force), decel:A (a deceleration of A "
-                          "m/s^2) or decel:low|medium|high (1.7, 3.0, 4.5 m/s^2 by default, "
-                          "[modes] in the service config); the anti-skid under each. A "
-                          "timeline changes mode T s after the onset: decel:low,max@3")
+                          "m/s^2), decel:low|medium|high (1.7, 3.0, 4.5 m/s^2 by default, "
+                          "[modes] in the service config) or rto[:D] (rejected take-off: the "
+                          "onset is the reject, max at or above [modes] rto_min_speed_mps, "
+                          "else the demand D); the anti-skid under each. A timeline changes "
+                          "mode T s after the onset: decel:low,max@3")
     sim.add_argument("--log", metavar="FILE.mcap",
                      help="write every loop to an MCAP log (the daemon's schema, with the "
                           "plant's truth)")

@@ -1,8 +1,9 @@
 """Benchmark of the brake modes (docs/service.md#brake-modes), each landing judged on the plant's
 truth: ``decel`` targets on every library scenario (mean deceleration, RMS error from 1 s after
 the onset to the stop, lock), targets a surface cannot give against ``max``, ``manual``'s
-clamp force against the demanded one, ``manual:1``'s locks, and the fastest change of clamp
-force over 10 ms while a change of mode ramps it. Lockstep; without ``--quick`` also one
+clamp force against the demanded one, ``manual:1``'s locks, the fastest change of clamp
+force over 10 ms while a change of mode ramps it, and rejected take-offs above and below the
+minimum speed against ``max`` from the same instant. Lockstep; without ``--quick`` also one
 emulator-in-the-loop landing in real time against its lockstep twin."""
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from plant_emulator.scenario import available, load_scenario
+from plant_emulator.scenario import available, load_scenario, rejected_take_off
 from plant_emulator.sim import SimResult, nominal_model, simulate
 from service.config import load_service_config
 from service.core.brake_modes import parse_timeline
@@ -30,6 +31,9 @@ TRANSITION_AT_S = 3.0
 WINDOW_S = 0.01
 """The force-rate window [s]."""
 REAL_TIME = ("wet", "decel:medium,max@4")
+RTO_CASES = ((40.0, 1.0), (40.0, 0.3), (20.0, 0.3))
+"""(the reject's speed [m/s], its demand): above the shipped minimum speed (30 m/s), and
+below it."""
 
 
 def land(scenario: str, modes: str) -> SimResult:
@@ -105,10 +109,23 @@ def run(quick: bool) -> dict[str, Any]:
                                 "worst_force_rate_n_per_s":
                                     worst_mode_rate_n_per_s(r, TRANSITION_AT_S),
                                 "wheel_lock_time_s": r.metrics["wheel_lock_time_s"]})
+    rto = []
+    for scenario in ("dry", "wet"):
+        for speed_mps, demand in RTO_CASES:
+            case = rejected_take_off(load_scenario(scenario), speed_mps, demand)
+            got = simulate(case, record_state=False).metrics
+            m = simulate(case, brake_modes=parse_timeline("max"), record_state=False).metrics
+            rto.append({"scenario": scenario, "speed_mps": speed_mps, "demand": demand,
+                        "stopping_distance_m": got["stopping_distance_m"],
+                        "max_stopping_distance_m": m["stopping_distance_m"],
+                        "distance_vs_max": got["stopping_distance_m"]
+                        / m["stopping_distance_m"] - 1.0,
+                        "wheel_lock_time_s": got["wheel_lock_time_s"]})
     out: dict[str, Any] = {
         "side": "lockstep", "rate_limit_n_per_s": load_service_config().modes.force_rate_n_per_s,
         "decel": list(_decel(scenarios)), "beyond_the_surface": beyond,
-        "manual_force": manual, "manual_full_demand": full, "transitions": transitions}
+        "manual_force": manual, "manual_full_demand": full, "transitions": transitions,
+        "rto": rto}
     if not quick:
         out["real_time"] = real_time(*REAL_TIME)
     return out
@@ -156,6 +173,12 @@ def summary(result: dict[str, Any]) -> list[str]:
     for r in result["transitions"]:
         lines.append(f"  {r['brake_mode']:<28} {r['scenario']:<5} fastest "
                      f"{r['worst_force_rate_n_per_s'] / 1000:.1f} kN/s over 10 ms, lock "
+                     f"{r['wheel_lock_time_s']:.3f} s")
+    for r in result["rto"]:
+        lines.append(f"  rto:{r['demand']:g} at {r['speed_mps']:g} m/s on {r['scenario']}: "
+                     f"{r['stopping_distance_m']:.1f} m against max's "
+                     f"{r['max_stopping_distance_m']:.1f} m "
+                     f"({r['distance_vs_max'] * 100:+.1f} %), lock "
                      f"{r['wheel_lock_time_s']:.3f} s")
     rt = result.get("real_time")
     if rt:

@@ -13,6 +13,11 @@ metered pressure of a hydraulic brake and never raises it. Modes (docs/service.m
   A PI governor on the reference speed's filtered deceleration, with the force the target needs
   as feed-forward (docs/derivation.md section 12), sets the ceiling, as FlyByWire's A32NX
   ``AutobrakeDecelerationGovernor`` is a PI on filtered longitudinal acceleration.
+- ``rto``, ``rto:D``: rejected take-off, as the 737's RTO. It arms on the ground below
+  ``rto_arm_speed_mps`` with no demand, and disarms off the ground or above
+  ``rto_liftoff_speed_mps``. A reject (a demand, D; the autopilot's throttle-idle flag is
+  demand 1) at or above ``rto_min_speed_mps`` while armed brakes at ``max`` from that loop to
+  the stop; otherwise the brake follows the demand, as ``manual:D``.
 
 Every change of the ceiling once braking has begun (a change of mode, an override, a new demand,
 the governor's own corrections) is rate-limited at ``force_rate_n_per_s``; the anti-skid's
@@ -47,6 +52,7 @@ class BrakeModeKind(StrEnum):
     MAX = "max"
     MANUAL = "manual"
     DECEL = "decel"
+    RTO = "rto"
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,24 +61,28 @@ class BrakeMode:
 
     kind: BrakeModeKind
     value: float = 0.0
-    """``manual``: the demand 0..1; ``decel``: the target [m/s^2] (0 with a preset, and for
-    ``max``)."""
+    """``manual`` and ``rto``: the demand 0..1; ``decel``: the target [m/s^2] (0 with a
+    preset, and for ``max``)."""
     preset: str = ""
     """``decel`` by name: one of ``DECEL_PRESETS`` (its value comes from the parameters)."""
 
     @classmethod
     def parse(cls, text: str) -> BrakeMode:
-        """``max``, ``manual:D`` (0 <= D <= 1), ``decel:A`` (A > 0 [m/s^2]) or
-        ``decel:low|medium|high``; ConfigError saying what is expected otherwise."""
+        """``max``, ``manual:D`` (0 <= D <= 1), ``decel:A`` (A > 0 [m/s^2]),
+        ``decel:low|medium|high``, ``rto`` or ``rto:D`` (the reject's demand, 1 without D);
+        ConfigError saying what is expected otherwise."""
         name, _, arg = text.strip().partition(":")
-        expected = "expected max, manual:D (0..1), decel:A (m/s^2) or decel:low|medium|high"
+        expected = ("expected max, manual:D (0..1), decel:A (m/s^2), decel:low|medium|high, "
+                    "rto or rto:D")
         if name == "max" and not arg:
             return MAX_MODE
-        if name == "manual" and arg:
+        if name == "rto" and not arg:
+            return cls(BrakeModeKind.RTO, 1.0)
+        if name in ("manual", "rto") and arg:
             d = _number(arg, text, expected)
             if not 0.0 <= d <= 1.0:
-                raise ConfigError(f"brake mode {text!r}: the manual demand must lie in 0..1")
-            return cls(BrakeModeKind.MANUAL, d)
+                raise ConfigError(f"brake mode {text!r}: the {name} demand must lie in 0..1")
+            return cls(BrakeModeKind(name), d)
         if name == "decel" and arg in DECEL_PRESETS:
             return cls(BrakeModeKind.DECEL, preset=arg)
         if name == "decel" and arg:
@@ -86,6 +96,8 @@ class BrakeMode:
     def __str__(self) -> str:
         if self.kind == BrakeModeKind.MAX:
             return "max"
+        if self.kind == BrakeModeKind.RTO and self.value == 1.0:
+            return "rto"
         return f"{self.kind}:{self.preset or format(self.value, 'g')}"
 
     @classmethod
@@ -94,6 +106,8 @@ class BrakeMode:
         mode_id = command.brake_mode
         if mode_id == mc.BrakeModeId.MANUAL:
             return cls(BrakeModeKind.MANUAL, command.demand)
+        if mode_id == mc.BrakeModeId.RTO:
+            return cls(BrakeModeKind.RTO, 1.0 if command.throttle_idle else command.demand)
         if mode_id == mc.BrakeModeId.DECEL:
             return cls(BrakeModeKind.DECEL, command.target)
         if mode_id in _PRESET_OF:
@@ -103,8 +117,8 @@ class BrakeMode:
     def command_fields(self) -> tuple[mc.BrakeModeId, float, float]:
         """(brake_mode, demand, target) of the BRAKE_COMMAND that sets this mode and brakes:
         ``manual`` sends its demand, every other mode demand 1."""
-        if self.kind == BrakeModeKind.MANUAL:
-            return mc.BrakeModeId.MANUAL, self.value, 0.0
+        if self.kind in (BrakeModeKind.MANUAL, BrakeModeKind.RTO):
+            return self.to_mav(), self.value, 0.0
         if self.kind == BrakeModeKind.DECEL and not self.preset:
             return mc.BrakeModeId.DECEL, 1.0, self.value
         return self.to_mav(), 1.0, 0.0
@@ -113,6 +127,8 @@ class BrakeMode:
         """The mode as BRAKE_COMMAND and BRAKE_STATUS carry it."""
         if self.kind == BrakeModeKind.MANUAL:
             return mc.BrakeModeId.MANUAL
+        if self.kind == BrakeModeKind.RTO:
+            return mc.BrakeModeId.RTO
         if self.kind == BrakeModeKind.DECEL:
             return _ID_OF.get(self.preset, mc.BrakeModeId.DECEL)
         return mc.BrakeModeId.MAX
@@ -214,6 +230,14 @@ class ModeConfig:
     error [A/N] ..."""
     force_damping_asprad: float = 0.01
     """... and this damping on the motor speed [A s/rad] (the controllers' hold's)."""
+    rto_arm_speed_mps: float = 10.0
+    """``rto`` arms on the ground below this ground speed with no demand [m/s] (a taxi speed:
+    armed before the take-off roll) ..."""
+    rto_min_speed_mps: float = 30.0
+    """... a reject at or above this brakes at ``max`` [m/s] (the 737's is 88 kt, 45 m/s; below
+    it the brake follows the demand) ..."""
+    rto_liftoff_speed_mps: float = 0.0
+    """... and it disarms above this [m/s] (0: only when the aircraft leaves the ground)."""
     antiskid_handback_ratio: float = 0.5
     """A wheel's controller held at the ceiling with its slip below this share of its slip
     reference ... [-]"""
@@ -254,6 +278,10 @@ class ModeGovernor:
         self.model = model
         self.config = config
         self.n_wheels = n_wheels
+        self.rto_armed = False
+        """``rto`` is armed: a reject at or above ``rto_min_speed_mps`` brakes at ``max``."""
+        self.rto_triggered = False
+        """A reject triggered ``rto``: ``max`` to the stop."""
         stall_n = model.stall_clamp_force_n
         self.max_force_n = config.manual_max_force_n if 0.0 < config.manual_max_force_n \
             < stall_n else stall_n
@@ -281,12 +309,19 @@ class ModeGovernor:
         self._braking = [False] * self.n_wheels
         self._engaging = True
 
+    def arm_rto(self) -> None:
+        """Arm ``rto`` now, whatever the speed: the simulator's, whose plant starts at the
+        reject's speed and cannot fly the take-off roll before it."""
+        self.rto_armed = True
+
     def step(self, mode: BrakeMode, v_ref_mps: float | None, dt_s: float,
-             forces_n: Sequence[float], engaged: bool) -> list[float]:
+             forces_n: Sequence[float], engaged: bool, on_ground: bool = True) -> list[float]:
         """The ceilings for this loop [N] per wheel (inf: none). ``forces_n``: each wheel's
         measured clamp force (a mode that engages, or takes over from ``max``, ramps from
-        it); ``engaged``: braking is allowed (else everything resets)."""
+        it); ``engaged``: braking is allowed (else everything resets but ``rto``'s arming);
+        ``on_ground``: the autopilot's landed state (``rto`` disarms in the air)."""
         cfg = self.config
+        mode = self._resolve_rto(mode, v_ref_mps, on_ground, engaged)
         if not engaged:
             self.reset()
             return self.ceilings_n
@@ -327,12 +362,33 @@ class ModeGovernor:
         self._note_limit(dt_s)
         return ceilings
 
+    def _resolve_rto(self, mode: BrakeMode, v_ref_mps: float | None, on_ground: bool,
+                     demanding: bool) -> BrakeMode:
+        """The mode ``rto`` stands for this loop: ``max`` once a reject triggered it, else its
+        demand as ``manual``; any other mode as it is (and ``rto``'s state cleared)."""
+        cfg = self.config
+        if mode.kind != BrakeModeKind.RTO:
+            self.rto_armed = self.rto_triggered = False
+            return mode
+        v = v_ref_mps
+        if not on_ground or (cfg.rto_liftoff_speed_mps > 0.0 and v is not None
+                             and v > cfg.rto_liftoff_speed_mps):
+            self.rto_armed = self.rto_triggered = False  # airborne: nothing to reject
+        elif not demanding and not self.rto_triggered and v is not None \
+                and v < cfg.rto_arm_speed_mps:
+            self.rto_armed = True
+        elif self.rto_armed and demanding and v is not None and v >= cfg.rto_min_speed_mps:
+            self.rto_triggered = True
+        if self.rto_triggered:
+            return MAX_MODE
+        return BrakeMode(BrakeModeKind.MANUAL, mode.value)
+
     def target_of(self, mode: BrakeMode) -> float:
         """``mode``'s target as BRAKE_STATUS reports it: [m/s^2] for ``decel``, the demand for
         ``manual``, NaN for ``max``."""
         if mode.kind == BrakeModeKind.DECEL:
             return self.config.target_mps2(mode)
-        if mode.kind == BrakeModeKind.MANUAL:
+        if mode.kind in (BrakeModeKind.MANUAL, BrakeModeKind.RTO):
             return mode.value
         return math.nan
 
@@ -342,8 +398,12 @@ class ModeGovernor:
         then has no ``brake``, which means ``max``)."""
         if mode.kind == BrakeModeKind.MAX and all(math.isinf(c) for c in self.ceilings_n):
             return None
-        return {"mode": str(mode), "target": self.target_of(mode),
-                "decel_mps2": self.decel_mps2, "limited": self.limited}
+        record: dict[str, Any] = {"mode": str(mode), "target": self.target_of(mode),
+                                  "decel_mps2": self.decel_mps2, "limited": self.limited}
+        if mode.kind == BrakeModeKind.RTO:
+            record["rto"] = "triggered" if self.rto_triggered else \
+                "armed" if self.rto_armed else "disarmed"
+        return record
 
     def note_antiskid(self, braking: Sequence[bool], antiskid: Sequence[bool]) -> None:
         """After the wheels' step: per wheel, whether it is braking under the slip loop or the

@@ -337,11 +337,12 @@ class BrakePipeline:
              brake_allowed: bool, ground_speed_mps: float | None = None,
              ground_speed_age_s: float = 0.0,
              wheel_ok: Sequence[bool] | None = None, gap_s: float = 0.0,
-             brake_mode: BrakeMode = MAX_MODE) -> list[WheelOutput]:
+             brake_mode: BrakeMode = MAX_MODE, on_ground: bool = True) -> list[WheelOutput]:
         """One loop. ``wheel_ok[w]`` False: wheel w's inputs failed validation (FAULT).
         ``gap_s`` [s]: how much longer than ``dt_s`` it has been since the last loop (0: on
         time); a braking wheel's controller then re-enters (``WheelController.resume``).
-        ``brake_mode``: the aircraft's brake mode (``max``: no ceiling, as without it)."""
+        ``brake_mode``: the aircraft's brake mode (``max``: no ceiling, as without it);
+        ``on_ground``: the autopilot's landed state (``rto`` disarms in the air)."""
         cfg, model = self.config, self.model
         # The reference speed integrates the acceleration over the time that passed, a gap's
         # included: over one period after a 50 ms stall it was 0.4 m/s fast at 6 m/s, a slip
@@ -354,7 +355,8 @@ class BrakePipeline:
         # comparisons below false there.
         ref_mps = v_ref if v_ref is not None else float("nan")
         ceilings = self.governor.step(brake_mode, v_ref, dt_s + gap_s,
-                                      [s.clamp_force_n for s in wheels], brake_allowed)
+                                      [s.clamp_force_n for s in wheels], brake_allowed,
+                                      on_ground)
         braking = [False] * len(wheels)
         held = [False] * len(wheels)
         for w, sensors in enumerate(wheels):

@@ -128,6 +128,7 @@ class ModeReporter:
         self._modes: list[str] = [Mode.STANDBY] * n_wheels
         self._brake_mode = MAX_MODE
         self._limit_said = False
+        self._rto = (False, False)
 
     def report_brake_mode(self, mode: BrakeMode, governor: ModeGovernor) -> None:
         """Says a change of the commanded brake mode, and once per mode engaged, at WARNING,
@@ -137,6 +138,14 @@ class ModeReporter:
                      "service")
             self._brake_mode = mode
             self._limit_said = False
+        rto = (governor.rto_armed, governor.rto_triggered)
+        if rto != self._rto:
+            if governor.rto_triggered:
+                self.say(dialect.MAV_SEVERITY_WARNING, "RTO: reject, maximum braking", "service")
+            elif rto[0] != self._rto[0]:
+                self.say(dialect.MAV_SEVERITY_INFO, f"RTO {'armed' if rto[0] else 'disarmed'}",
+                         "service")
+            self._rto = rto
         if governor.limited and not self._limit_said:
             achieved = governor.decel_mps2
             self.say(dialect.MAV_SEVERITY_WARNING,

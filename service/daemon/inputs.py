@@ -142,5 +142,8 @@ class MavlinkInputs:
             inp.landed = inp.stamp(parsed.on_ground, now_s)
         elif isinstance(parsed, mc.BrakeCommand) and parsed.is_for(self.system_id,
                                                                     self.component_id):
-            inp.brake = inp.stamp((parsed.demand, parsed.armed), now_s)
             inp.brake_mode = BrakeMode.from_command(parsed)
+            # In RTO the throttle-idle flag is a reject: demand 1.
+            demand = inp.brake_mode.value if parsed.brake_mode == mc.BrakeModeId.RTO \
+                else parsed.demand
+            inp.brake = inp.stamp((demand, parsed.armed), now_s)

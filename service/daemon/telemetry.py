@@ -40,6 +40,18 @@ def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, flo
         brake_mode=mode.to_mav(),
         brake_target=governor.target_of(mode) if governor is not None else math.nan,
         deceleration_mps2=governor.decel_mps2 if governor is not None else math.nan,
-        brake_flags=mc.BrakeFlags.LIMITED if governor is not None and governor.limited
-        else mc.BrakeFlags.NONE))
+        brake_flags=brake_flags(governor)))
+
+
+def brake_flags(governor: ModeGovernor | None) -> mc.BrakeFlags:
+    """BRAKE_STATUS ``brake_flags`` of the pipeline's governor (none without one)."""
+    flags = mc.BrakeFlags.NONE
+    if governor is not None:
+        if governor.limited:
+            flags |= mc.BrakeFlags.LIMITED
+        if governor.rto_armed:
+            flags |= mc.BrakeFlags.RTO_ARMED
+        if governor.rto_triggered:
+            flags |= mc.BrakeFlags.RTO_TRIGGERED
+    return flags
 

@@ -100,6 +100,8 @@ class CheckedInputs:
     that has not coasted too long."""
     brake_mode: BrakeMode
     """The last valid BRAKE_COMMAND's brake mode (``max`` before any)."""
+    on_ground: bool
+    """The autopilot's landed state says ON_GROUND (fresh or not)."""
     ground_speed_mps: float | None
     """A new ground-speed sample for the reference [m/s], None if there is none this loop."""
     ground_speed_age_s: float
@@ -215,7 +217,7 @@ class InputCheck:
             allowed, usable = False, (True,) * self.n_wheels
         return CheckedInputs(
             sensors=sensors, usable=usable, accel_mps2=accel, braking_allowed=allowed,
-            brake_mode=inputs.brake_mode,
+            brake_mode=inputs.brake_mode, on_ground=on_ground,
             ground_speed_mps=gs.sample_mps, ground_speed_age_s=gs.sample_age_s,
             faults=faults, ema=tuple(e.value if e is not None else None for e in emas),
             ages=InputAges(age_s(ground, now_s), age_s(acc, now_s),

@@ -76,6 +76,24 @@ def test_the_stall_bench_lands_each_stall_with_and_without_the_re_entry() -> Non
     assert dry["reentry"]["landings"][0]["at_s"] == dry["no_reentry"]["landings"][0]["at_s"]
 
 
+def test_the_modes_bench_judges_each_mode_on_the_plant(capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    assert main(["bench", "--quick", "--json", "--only", "modes"]) == 0
+    out = json.loads(capsys.readouterr().out)["modes"]
+    assert out["side"] == "lockstep" and "real_time" not in out  # --quick: no real time
+    assert {(r["scenario"], r["brake_mode"]) for r in out["decel"]} == {
+        (s, m) for s in ("dry", "wet") for m in ("decel:low", "decel:3", "decel:high")}
+    for r in out["decel"]:
+        target = {"decel:low": 1.7, "decel:3": 3.0, "decel:high": 4.5}[r["brake_mode"]]
+        assert r["mean_deceleration_mps2"] == pytest.approx(target, abs=0.2)
+    for r in out["beyond_the_surface"]:
+        assert r["efficiency_below_max"] == pytest.approx(
+            r["max_efficiency"] - r["braking_efficiency"])
+    assert all(0.0 < r["worst_force_rate_n_per_s"] for r in out["transitions"])
+    slow = [r for r in out["rto"] if r["speed_mps"] < 30.0]
+    assert slow and all(r["distance_vs_max"] > 0.3 for r in slow)
+
+
 def test_the_floor_loop_counts_a_miss_when_its_work_ends_after_the_next_deadline() -> None:
     from service.bench.service import floor_loop
 
