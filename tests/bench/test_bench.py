@@ -89,7 +89,7 @@ def test_the_modes_bench_judges_each_mode_on_the_plant(capsys: pytest.CaptureFix
     for r in out["beyond_the_surface"]:
         assert r["efficiency_below_max"] == pytest.approx(
             r["max_efficiency"] - r["braking_efficiency"])
-    assert all(0.0 < r["worst_force_rate_n_per_s"] for r in out["transitions"])
+    assert all(r["worst_force_rate_n_per_s"] > 0.0 for r in out["transitions"])
     slow = [r for r in out["rto"] if r["speed_mps"] < 30.0]
     assert slow and all(r["distance_vs_max"] > 0.3 for r in slow)
 
