@@ -173,6 +173,10 @@ class SensorParams:
     wheel_speed_jitter_s: float = 0.0
     """WHEEL_DISTANCE delivery jitter: each message a further uniform 0..jitter later, in
     order [s]."""
+    position_noise_m: float = 1.0
+    """The GNSS position's noise along the runway, standard deviation [m] (optional; a
+    standalone receiver's; it comes in the ground speed's message, GLOBAL_POSITION_INT, at its
+    rate and latency)."""
     ground_speed_jitter_s: float = 0.0
     """Ground-speed delivery jitter [s], as ``wheel_speed_jitter_s``."""
     accel_rate_hz: float | None = None
@@ -233,6 +237,9 @@ class InitialConditions:
     """Initial slip of every braked wheel [-]; None means the wheels are at rest (spin-up)."""
     brake_onset_s: float
     """Time after touchdown at which braking is allowed to start [s]."""
+    touchdown_position_m: float = 0.0
+    """Where the touchdown point lies past the runway threshold [m] (optional; runway
+    patches' ``start_m`` stay measured from the touchdown point)."""
 
 
 @dataclass(frozen=True, slots=True)

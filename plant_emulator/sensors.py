@@ -38,13 +38,17 @@ class GroundSpeedSample:
     """Measured ground speed [m/s]."""
     measured_at_s: Final[float]
     """Plant time at which it was measured [s]; it arrives ``latency`` later."""
+    position_m: Final[float]
+    """The GNSS position of the same fix [m past the runway threshold]."""
 
     # Final fields and an explicit __init__, not frozen=True: mypyc compiles this __init__
     # (a frozen dataclass's is generated at run time, 0.4-1.1 us a call); compiled, the
     # fields are read-only at run time too, and mypy holds them read-only everywhere.
-    def __init__(self, speed_mps: float, measured_at_s: float) -> None:
+    def __init__(self, speed_mps: float, measured_at_s: float,
+                 position_m: float = math.nan) -> None:
         self.speed_mps = speed_mps
         self.measured_at_s = measured_at_s
+        self.position_m = position_m
 
 
 @dataclass(init=False, unsafe_hash=True, slots=True)
@@ -210,6 +214,11 @@ class Sensors:
         self._gauss_next: float | None = None
         self.tick_rate_hz = tick_rate_hz
         self.jitter_rng = random.Random(f"uavbrake-sensor-jitter-{seed}")
+        # The GNSS position's noise from a generator of its own: the other streams' draws, and
+        # so every landing of a seed, are as they were before the position was modelled.
+        self.position_rng = random.Random(f"uavbrake-sensor-position-{seed}")
+        self._position_noise_m = params.position_noise_m
+        self._touchdown_position_m = plant.params.initial.touchdown_position_m
         # The noise levels as plain attributes: SensorParams is not compiled (plant.py says why).
         self._ground_speed_noise_mps = params.ground_speed_noise_mps
         self._ground_speed_latency_s = params.ground_speed_latency_s
@@ -330,7 +339,8 @@ class Sensors:
         while self._next_gs_s <= gs_now + 1e-12:
             self._in_flight.append(GroundSpeedSample(
                 max(plant.speed_mps + self._gauss(0.0, self._ground_speed_noise_mps), 0.0),
-                self._next_gs_s))
+                self._next_gs_s, self._touchdown_position_m + plant.position_m
+                + self.position_rng.gauss(0.0, self._position_noise_m)))
             arrival = self._next_gs_s + self._ground_speed_latency_s
             if self._ground_speed_jitter_s > 0.0:
                 arrival += self._ground_speed_jitter_s * self.jitter_rng.random()

@@ -217,10 +217,12 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         ema_ok = fresh(frame.ema_age_s, limits.ema_status_s)
         gs_speed: float | None = None
         gs_age_s = 0.0
+        position_fix: tuple[float, float] | None = None
         if gs is not None:
             coast_from_s = gs.measured_at_s
             if fresh(plant.t_s - gs.measured_at_s, limits.ground_speed_s):
                 gs_speed, gs_age_s = gs.speed_mps, plant.t_s - gs.measured_at_s
+                position_fix = (gs.position_m, gs_age_s)
         coasting = not fresh(plant.t_s - coast_from_s, limits.ground_speed_coast_s)
         usable = [c.source is not None and ema_ok and not coasting for c in choices]
         if arming_refused_for_rate(choices, mavlink_rate_hz, limits) or \
@@ -241,7 +243,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
                           ema_sample_age_s if c.source == "can" else mavlink_age_s,
                           frame.ema_new if c.source == "can" else bool(frame.wheel_samples))
              for w, c in enumerate(choices)],
-            accel, dt_ctrl, allowed, gs_speed, gs_age_s, usable, brake_mode=brake_mode)
+            accel, dt_ctrl, allowed, gs_speed, gs_age_s, usable, brake_mode=brake_mode,
+            position_fix=position_fix)
         # A negative command is the EMA's RELEASE mode, as the daemon sends it on CAN.
         currents = [plant.release_current_a(w) if o.command.current_a < 0.0
                     else o.command.current_a for w, o in enumerate(outputs)]
@@ -319,6 +322,8 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         "plant": plant_summary(params),
     })
     metrics.update(mode_metrics(trace, timeline, onset))
+    metrics["stop_position_m"] = params.initial.touchdown_position_m + float(
+        trace["position_m"][-1])
     if scenario.model_error:
         metrics["model_error"] = dict(scenario.model_error)
     metrics["sensor_path"] = sensor_path(sensors, scenario.controller_rate_hz, refused)

@@ -77,6 +77,7 @@ class BrakeModeId(enum.IntEnum):
     DECEL_MEDIUM = dialect.UAVBRAKE_BRAKE_MODE_DECEL_MEDIUM
     DECEL_HIGH = dialect.UAVBRAKE_BRAKE_MODE_DECEL_HIGH
     RTO = dialect.UAVBRAKE_BRAKE_MODE_RTO
+    STOP_AT = dialect.UAVBRAKE_BRAKE_MODE_STOP_AT
 
 
 class BrakeFlags(enum.IntFlag):
@@ -86,10 +87,14 @@ class BrakeFlags(enum.IntFlag):
     LIMITED = dialect.UAVBRAKE_BRAKE_FLAGS_LIMITED
     RTO_ARMED = dialect.UAVBRAKE_BRAKE_FLAGS_RTO_ARMED
     RTO_TRIGGERED = dialect.UAVBRAKE_BRAKE_FLAGS_RTO_TRIGGERED
+    STOP_OVERRUN = dialect.UAVBRAKE_BRAKE_FLAGS_STOP_OVERRUN
+    POSITION_LOST = dialect.UAVBRAKE_BRAKE_FLAGS_POSITION_LOST
 
 
 MAX_TARGET_DECEL_MPS2 = 20.0
 """Largest DECEL target a BRAKE_COMMAND may carry [m/s^2] (2 g)."""
+MAX_STOP_POSITION_M = 10_000.0
+"""Farthest STOP_AT target a BRAKE_COMMAND may carry [m past the threshold]."""
 
 
 class LandedState(enum.IntEnum):
@@ -122,6 +127,11 @@ class GroundSpeed:
     """Horizontal speed over ground [m/s], >= 0."""
     source: str
     """Message name it came from."""
+    lat_deg: float | None = None
+    """GLOBAL_POSITION_INT's latitude [deg]; None from VFR_HUD, or at exactly (0, 0), which
+    autopilots send without a position."""
+    lon_deg: float | None = None
+    """Its longitude [deg]."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,6 +270,8 @@ class BrakeStatus:
     deceleration_mps2: float = math.nan
     """The achieved deceleration, from the reference speed [m/s^2]; NaN before braking."""
     brake_flags: BrakeFlags = BrakeFlags.NONE
+    stop_position_m: float = math.nan
+    """Where the aircraft stops at the deceleration achieved [m past the threshold]."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -366,6 +378,9 @@ def _check_target(mode: BrakeModeId, target: float) -> None:
     if mode == BrakeModeId.DECEL and not 0.0 < target <= MAX_TARGET_DECEL_MPS2:
         raise ProtocolError(f"BRAKE_COMMAND DECEL target {target} m/s^2 outside "
                             f"(0, {MAX_TARGET_DECEL_MPS2:g}]")
+    if mode == BrakeModeId.STOP_AT and not 0.0 <= target <= MAX_STOP_POSITION_M:
+        raise ProtocolError(f"BRAKE_COMMAND STOP_AT target {target} m outside "
+                            f"0..{MAX_STOP_POSITION_M:g}")
 
 
 def build_brake_status(status: BrakeStatus) -> MAVLinkMessage:
@@ -382,7 +397,7 @@ def build_brake_status(status: BrakeStatus) -> MAVLinkMessage:
         [int(f) for f in _pad([w.ema_faults for w in wheels])], len(wheels),
         status.clock_offset_us, status.timesync_rtt_us, status.sample_age_max_s,
         int(status.brake_mode), status.brake_target, status.deceleration_mps2,
-        int(status.brake_flags))
+        int(status.brake_flags), status.stop_position_m)
 
 
 def build_timesync(tc1_ns: int, ts1_ns: int) -> MAVLinkMessage:
@@ -475,7 +490,13 @@ def parse_ground_speed(msg: dialect.MAVLink_global_position_int_message
     name = msg.get_type()
     if isinstance(msg, dialect.MAVLink_global_position_int_message):
         speed = math.hypot(msg.vx, msg.vy) / 100.0
-        return GroundSpeed(msg.time_boot_ms, _plausible_speed(name, speed), name)
+        if msg.lat == 0 and msg.lon == 0:
+            return GroundSpeed(msg.time_boot_ms, _plausible_speed(name, speed), name)
+        if not (-900_000_000 <= msg.lat <= 900_000_000
+                and -1_800_000_000 <= msg.lon <= 1_800_000_000):
+            raise ProtocolError(f"{name} lat {msg.lat} lon {msg.lon} (degE7) outside the globe")
+        return GroundSpeed(msg.time_boot_ms, _plausible_speed(name, speed), name,
+                           msg.lat * 1e-7, msg.lon * 1e-7)
     if isinstance(msg, dialect.MAVLink_vfr_hud_message):
         return GroundSpeed(None, _plausible_speed(name, float(msg.groundspeed)), name)
     raise ProtocolError(f"{name} carries no ground speed")
@@ -524,7 +545,7 @@ def parse_brake_command(msg: dialect.MAVLink_brake_command_message) -> BrakeComm
     _check_target(mode, target)
     return BrakeCommand(msg.target_system, msg.target_component, msg.time_boot_ms,
                         float(msg.demand), msg.arm == dialect.UAVBRAKE_ARM_ARM, mode,
-                        target if mode == BrakeModeId.DECEL else 0.0,
+                        target if mode in (BrakeModeId.DECEL, BrakeModeId.STOP_AT) else 0.0,
                         bool(msg.flags & dialect.UAVBRAKE_COMMAND_FLAGS_THROTTLE_IDLE))
 
 
@@ -545,7 +566,8 @@ def parse_brake_status(msg: dialect.MAVLink_brake_status_message) -> BrakeStatus
                            sample_age_max_s=msg.sample_age_max,
                            brake_mode=BrakeModeId(msg.brake_mode),
                            brake_target=msg.brake_target, deceleration_mps2=msg.deceleration,
-                           brake_flags=BrakeFlags(msg.brake_flags))
+                           brake_flags=BrakeFlags(msg.brake_flags),
+                           stop_position_m=msg.stop_position)
     except ValueError as error:
         raise ProtocolError(f"BRAKE_STATUS: {error}") from error
 

@@ -74,6 +74,9 @@
       <entry value="6" name="UAVBRAKE_BRAKE_MODE_RTO">
         <description>Rejected take-off: arms on the ground below BRK_RTO_ARM_SPD with no demand, disarms off the ground or above BRK_RTO_LIFTOFF. A reject (a demand, or the THROTTLE_IDLE flag) at or above BRK_RTO_MIN_SPD brakes at MAX to the stop; otherwise the demand sets the clamp force, as MANUAL.</description>
       </entry>
+      <entry value="7" name="UAVBRAKE_BRAKE_MODE_STOP_AT">
+        <description>Stop at the runway position in target (m past the runway threshold, 0..10000): the brake controller tracks the deceleration that stops the aircraft there, from its GNSS position along the runway (the threshold and the runway heading are parameters BRK_THR_LAT, BRK_THR_LON, BRK_RWY_HDG); refused, with a STATUSTEXT, while no threshold is configured (both 0).</description>
+      </entry>
     </enum>
     <enum name="UAVBRAKE_COMMAND_FLAGS" bitmask="true">
       <description>BRAKE_COMMAND flags.</description>
@@ -91,6 +94,12 @@
       </entry>
       <entry value="4" name="UAVBRAKE_BRAKE_FLAGS_RTO_TRIGGERED">
         <description>A reject triggered RTO: maximum braking to the stop.</description>
+      </entry>
+      <entry value="8" name="UAVBRAKE_BRAKE_FLAGS_STOP_OVERRUN">
+        <description>STOP_AT: the runway's friction (the controller's estimate, else the planning friction) stops the aircraft beyond the point; it brakes at the limit.</description>
+      </entry>
+      <entry value="16" name="UAVBRAKE_BRAKE_FLAGS_POSITION_LOST">
+        <description>STOP_AT: no GNSS position for BRK_POS_TIMEOUT; braking at the last target deceleration.</description>
       </entry>
     </enum>
     <enum name="COMP_METADATA_TYPE">
@@ -124,9 +133,10 @@
       <field type="uint32_t" name="timesync_rtt" units="us">Round trip of the TIMESYNC exchange the offset comes from; 0: no answer yet, and the sample ages are the configured worst case.</field>
       <field type="float" name="sample_age_max" units="s">Largest age, since its measurement on the autopilot, of the timestamped samples (WHEEL_DISTANCE, GLOBAL_POSITION_INT, the IMU) the last loop read; NaN: none read yet.</field>
       <field type="uint8_t" name="brake_mode" enum="UAVBRAKE_BRAKE_MODE">The brake mode in force (the last valid BRAKE_COMMAND's).</field>
-      <field type="float" name="brake_target">The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL); NaN for MAX.</field>
+      <field type="float" name="brake_target">The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL, RTO), the stop point in m past the threshold (STOP_AT); NaN for MAX.</field>
       <field type="float" name="deceleration" units="m/s/s">Achieved deceleration, from the reference speed as the brake controller sees it, low-passed; NaN before braking.</field>
       <field type="uint8_t" name="brake_flags" enum="UAVBRAKE_BRAKE_FLAGS" display="bitmask">Brake-mode flags.</field>
+      <field type="float" name="stop_position" units="m">Where the aircraft stops at the deceleration achieved, m past the runway threshold; NaN without a position or while not braking.</field>
     </message>
     <message id="42651" name="BRAKE_COMMAND">
       <description>Brake demand from the autopilot or the pilot, streamed at 10 Hz or more; the brake controller releases when it stops arriving.</description>
@@ -137,7 +147,7 @@
       <field type="uint8_t" name="arm" enum="UAVBRAKE_ARM">Arm or disarm the brake controller.</field>
       <extensions/>
       <field type="uint8_t" name="brake_mode" enum="UAVBRAKE_BRAKE_MODE">Brake mode; 0 (MAX) from a sender without the field. Braking still needs a demand above 0.05.</field>
-      <field type="float" name="target">DECEL: the target deceleration, m/s^2, in (0, 20]; ignored otherwise.</field>
+      <field type="float" name="target">DECEL: the target deceleration, m/s^2, in (0, 20]; STOP_AT: the stop point, m past the runway threshold, 0..10000; ignored otherwise.</field>
       <field type="uint8_t" name="flags" enum="UAVBRAKE_COMMAND_FLAGS" display="bitmask">Command flags.</field>
     </message>
     <message id="397" name="COMPONENT_METADATA">

@@ -18,6 +18,13 @@ metered pressure of a hydraulic brake and never raises it. Modes (docs/service.m
   ``rto_liftoff_speed_mps``. A reject (a demand, D; the autopilot's throttle-idle flag is
   demand 1) at or above ``rto_min_speed_mps`` while armed brakes at ``max`` from that loop to
   the stop; otherwise the brake follows the demand, as ``manual:D``.
+- ``stop-at:X``: stop X metres past the runway threshold. Each loop the deceleration that stops
+  the aircraft there, ``v^2 / (2 (X - x))`` from the position along the runway ``x`` (GNSS
+  fixes projected on the runway axis, integrated between them with the reference speed), is
+  ``decel``'s target; the stop point it predicts at the deceleration achieved is published. One
+  the runway cannot give (the controller's friction estimate, or ``planning_friction``) brakes
+  at the limit and is said; a position lost for ``position_timeout_s`` falls back to ``decel``
+  at the last target.
 
 Every change of the ceiling once braking has begun (a change of mode, an override, a new demand,
 the governor's own corrections) is rate-limited at ``force_rate_n_per_s``; the anti-skid's
@@ -44,6 +51,14 @@ DECEL_PRESETS = ("low", "medium", "high")
 """The named targets of ``decel``, each a parameter (``ModeConfig.decel_<name>_mps2``)."""
 
 
+MAX_STOP_POSITION_M = mc.MAX_STOP_POSITION_M
+"""The farthest stop point ``stop-at`` takes [m past the threshold]."""
+POSITION_GAIN = 0.3
+"""Share of each GNSS fix's residual applied to the position along the runway [-], as the
+reference speed's ground-speed gain."""
+GRAVITY_MPS2 = 9.80665
+EARTH_RADIUS_M = 6_371_008.8
+"""The Earth's mean radius (IUGG) [m]."""
 CEILING_LEAD_STEPS = 2.0
 """A falling ceiling stays within this many loops' rate of the measured force [-]."""
 
@@ -53,6 +68,7 @@ class BrakeModeKind(StrEnum):
     MANUAL = "manual"
     DECEL = "decel"
     RTO = "rto"
+    STOP_AT = "stop-at"
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,7 +78,7 @@ class BrakeMode:
     kind: BrakeModeKind
     value: float = 0.0
     """``manual`` and ``rto``: the demand 0..1; ``decel``: the target [m/s^2] (0 with a
-    preset, and for ``max``)."""
+    preset, and for ``max``); ``stop-at``: the stop point [m past the runway threshold]."""
     preset: str = ""
     """``decel`` by name: one of ``DECEL_PRESETS`` (its value comes from the parameters)."""
 
@@ -73,7 +89,7 @@ class BrakeMode:
         ConfigError saying what is expected otherwise."""
         name, _, arg = text.strip().partition(":")
         expected = ("expected max, manual:D (0..1), decel:A (m/s^2), decel:low|medium|high, "
-                    "rto or rto:D")
+                    "rto, rto:D or stop-at:X (m past the threshold)")
         if name == "max" and not arg:
             return MAX_MODE
         if name == "rto" and not arg:
@@ -83,6 +99,12 @@ class BrakeMode:
             if not 0.0 <= d <= 1.0:
                 raise ConfigError(f"brake mode {text!r}: the {name} demand must lie in 0..1")
             return cls(BrakeModeKind(name), d)
+        if name == "stop-at" and arg:
+            x = _number(arg, text, expected)
+            if not 0.0 <= x <= MAX_STOP_POSITION_M:
+                raise ConfigError(f"brake mode {text!r}: the stop point must lie in 0.."
+                                  f"{MAX_STOP_POSITION_M:g} m past the threshold")
+            return cls(BrakeModeKind.STOP_AT, x)
         if name == "decel" and arg in DECEL_PRESETS:
             return cls(BrakeModeKind.DECEL, preset=arg)
         if name == "decel" and arg:
@@ -108,6 +130,8 @@ class BrakeMode:
             return cls(BrakeModeKind.MANUAL, command.demand)
         if mode_id == mc.BrakeModeId.RTO:
             return cls(BrakeModeKind.RTO, 1.0 if command.throttle_idle else command.demand)
+        if mode_id == mc.BrakeModeId.STOP_AT:
+            return cls(BrakeModeKind.STOP_AT, command.target)
         if mode_id == mc.BrakeModeId.DECEL:
             return cls(BrakeModeKind.DECEL, command.target)
         if mode_id in _PRESET_OF:
@@ -119,8 +143,9 @@ class BrakeMode:
         ``manual`` sends its demand, every other mode demand 1."""
         if self.kind in (BrakeModeKind.MANUAL, BrakeModeKind.RTO):
             return self.to_mav(), self.value, 0.0
-        if self.kind == BrakeModeKind.DECEL and not self.preset:
-            return mc.BrakeModeId.DECEL, 1.0, self.value
+        if (self.kind == BrakeModeKind.DECEL and not self.preset) \
+                or self.kind == BrakeModeKind.STOP_AT:
+            return self.to_mav(), 1.0, self.value
         return self.to_mav(), 1.0, 0.0
 
     def to_mav(self) -> mc.BrakeModeId:
@@ -129,6 +154,8 @@ class BrakeMode:
             return mc.BrakeModeId.MANUAL
         if self.kind == BrakeModeKind.RTO:
             return mc.BrakeModeId.RTO
+        if self.kind == BrakeModeKind.STOP_AT:
+            return mc.BrakeModeId.STOP_AT
         if self.kind == BrakeModeKind.DECEL:
             return _ID_OF.get(self.preset, mc.BrakeModeId.DECEL)
         return mc.BrakeModeId.MAX
@@ -238,6 +265,20 @@ class ModeConfig:
     it the brake follows the demand) ..."""
     rto_liftoff_speed_mps: float = 0.0
     """... and it disarms above this [m/s] (0: only when the aircraft leaves the ground)."""
+    threshold_lat_deg: float = 0.0
+    """``stop-at``: the runway threshold's latitude [deg] (0 with a longitude of 0: no
+    runway, and ``stop-at`` is refused; (0, 0) is also MAVLink's position unknown) ..."""
+    threshold_lon_deg: float = 0.0
+    """... its longitude [deg] ..."""
+    runway_heading_deg: float = 0.0
+    """... and the runway's true heading, the direction of the landing roll [deg from north,
+    clockwise]."""
+    planning_friction: float = 0.3
+    """``stop-at``: the friction that plans the stop while the controller has no estimate of
+    its own [-] (a wet runway's) ..."""
+    position_timeout_s: float = 1.0
+    """... and without a GNSS fix for this long it falls back to ``decel`` at its last
+    target [s]."""
     antiskid_handback_ratio: float = 0.5
     """A wheel's controller held at the ceiling with its slip below this share of its slip
     reference ... [-]"""
@@ -250,11 +291,47 @@ class ModeConfig:
     @classmethod
     def from_table(cls, values: dict[str, Any], path: Path) -> ModeConfig:
         """From a parsed ``[modes]`` table; every value finite and >= 0, the presets, the
-        rate and the filter > 0."""
-        return build(cls, values, f"{path} [modes]",
-                     {k: Bound.POSITIVE for k in ("decel_low_mps2", "decel_medium_mps2",
-                                                  "decel_high_mps2", "force_rate_n_per_s",
-                                                  "decel_filter_s")})
+        rate and the filter > 0; the threshold on the globe, the heading in [0, 360)."""
+        where = f"{path} [modes]"
+        cfg = build(cls, values, where,
+                    {**{k: Bound.POSITIVE for k in ("decel_low_mps2", "decel_medium_mps2",
+                                                   "decel_high_mps2", "force_rate_n_per_s",
+                                                   "decel_filter_s")},
+                     "threshold_lat_deg": None, "threshold_lon_deg": None})
+        for key, limit in (("threshold_lat_deg", 90.0), ("threshold_lon_deg", 180.0)):
+            value = getattr(cfg, key)
+            if not -limit <= value <= limit:
+                raise ConfigError(f"{where}: {key} = {value!r} must lie in -{limit:g}..{limit:g} "
+                                  f"(both 0: no runway)")
+        if not cfg.runway_heading_deg < 360.0:
+            raise ConfigError(f"{where}: runway_heading_deg = {cfg.runway_heading_deg!r} must "
+                              f"lie in [0, 360)")
+        return cfg
+
+    @property
+    def runway(self) -> bool:
+        """A runway threshold is configured (``stop-at`` needs one)."""
+        return not (self.threshold_lat_deg == 0.0 and self.threshold_lon_deg == 0.0)
+
+    def along_runway_m(self, lat_deg: float, lon_deg: float) -> float:
+        """A position's distance past the threshold along the runway [m]: projected on the
+        local tangent plane at the threshold (an equirectangular projection, exact to a
+        millimetre over a few kilometres) and on the runway's heading."""
+        lat0 = math.radians(self.threshold_lat_deg)
+        north_m = math.radians(lat_deg - self.threshold_lat_deg) * EARTH_RADIUS_M
+        east_m = math.radians(lon_deg - self.threshold_lon_deg) * EARTH_RADIUS_M * math.cos(lat0)
+        heading = math.radians(self.runway_heading_deg)
+        return north_m * math.cos(heading) + east_m * math.sin(heading)
+
+    def runway_position(self, along_m: float) -> tuple[float, float]:
+        """The (latitude, longitude) [deg] ``along_m`` past the threshold on the runway's
+        axis: the inverse of ``along_runway_m`` (the emulator sends it)."""
+        heading = math.radians(self.runway_heading_deg)
+        lat0 = math.radians(self.threshold_lat_deg)
+        return (self.threshold_lat_deg
+                + math.degrees(along_m * math.cos(heading) / EARTH_RADIUS_M),
+                self.threshold_lon_deg
+                + math.degrees(along_m * math.sin(heading) / (EARTH_RADIUS_M * math.cos(lat0))))
 
     def target_mps2(self, mode: BrakeMode) -> float:
         """A ``decel`` mode's target [m/s^2], its preset's value where it names one."""
@@ -282,6 +359,22 @@ class ModeGovernor:
         """``rto`` is armed: a reject at or above ``rto_min_speed_mps`` brakes at ``max``."""
         self.rto_triggered = False
         """A reject triggered ``rto``: ``max`` to the stop."""
+        self.position_m = math.nan
+        """The position along the runway [m past the threshold] (NaN before a GNSS fix)."""
+        self._fix_age_s = math.inf
+        """Since the last GNSS fix arrived [s]."""
+        self.position_lost = False
+        """``stop-at`` has fallen back to ``decel``: no fix for ``position_timeout_s``."""
+        self.predicted_stop_m = math.nan
+        """Where the aircraft stops at the deceleration achieved [m past the threshold]."""
+        self.overrun_m = math.nan
+        """``stop-at``: how far beyond its point the runway's friction stops the aircraft [m]
+        (NaN or <= 0: it can stop there)."""
+        self.planning_decel_mps2 = math.nan
+        """The deceleration the stop is planned with [m/s^2] ..."""
+        self.planned_from_estimate = False
+        """... from the controllers' friction estimate (else ``planning_friction``)."""
+        self._stop_decel_mps2 = math.nan
         stall_n = model.stall_clamp_force_n
         self.max_force_n = config.manual_max_force_n if 0.0 < config.manual_max_force_n \
             < stall_n else stall_n
@@ -315,13 +408,20 @@ class ModeGovernor:
         self.rto_armed = True
 
     def step(self, mode: BrakeMode, v_ref_mps: float | None, dt_s: float,
-             forces_n: Sequence[float], engaged: bool, on_ground: bool = True) -> list[float]:
+             forces_n: Sequence[float], engaged: bool, on_ground: bool = True,
+             position_fix: tuple[float, float] | None = None,
+             friction_decel_mps2: float = math.nan) -> list[float]:
         """The ceilings for this loop [N] per wheel (inf: none). ``forces_n``: each wheel's
         measured clamp force (a mode that engages, or takes over from ``max``, ramps from
-        it); ``engaged``: braking is allowed (else everything resets but ``rto``'s arming);
-        ``on_ground``: the autopilot's landed state (``rto`` disarms in the air)."""
+        it); ``engaged``: braking is allowed (else everything resets but ``rto``'s arming and
+        the position); ``on_ground``: the autopilot's landed state (``rto`` disarms in the
+        air); ``position_fix``: a new GNSS fix, (position [m past the threshold], its age [s]);
+        ``friction_decel_mps2``: the deceleration the controllers' friction estimate gives
+        (NaN: none; ``stop-at`` then plans with ``planning_friction``)."""
         cfg = self.config
+        self._track_position(v_ref_mps, dt_s, position_fix)
         mode = self._resolve_rto(mode, v_ref_mps, on_ground, engaged)
+        mode = self._resolve_stop_at(mode, v_ref_mps, engaged, friction_decel_mps2)
         if not engaged:
             self.reset()
             return self.ceilings_n
@@ -362,6 +462,59 @@ class ModeGovernor:
         self._note_limit(dt_s)
         return ceilings
 
+    def _track_position(self, v_ref_mps: float | None, dt_s: float,
+                        fix: tuple[float, float] | None) -> None:
+        """The position along the runway: the reference speed integrated, and each fix,
+        carried to now over its age at the speed and deceleration there are, corrects it by
+        ``POSITION_GAIN`` of its residual (the first one sets it)."""
+        v = 0.0 if v_ref_mps is None else v_ref_mps
+        self._fix_age_s += dt_s
+        if not math.isnan(self.position_m):
+            self.position_m += v * dt_s
+        if fix is None:
+            return
+        position_m, age_s = fix
+        decel = 0.0 if math.isnan(self.decel_mps2) else self.decel_mps2
+        now_m = position_m + v * age_s + 0.5 * decel * age_s * age_s
+        self.position_m = now_m if math.isnan(self.position_m) \
+            else self.position_m + POSITION_GAIN * (now_m - self.position_m)
+        self._fix_age_s = age_s
+
+    def _resolve_stop_at(self, mode: BrakeMode, v_ref_mps: float | None, engaged: bool,
+                         friction_decel_mps2: float) -> BrakeMode:
+        """The ``decel`` that ``stop-at`` stands for this loop: ``v^2 / (2 d)`` to its point
+        ``d`` ahead (the EMA's reach once past it), the last one while the position is lost;
+        and the predicted stop and overrun."""
+        cfg = self.config
+        v = v_ref_mps
+        reach = self.model.stall_clamp_force_n / self.n_per_mps2
+        self.predicted_stop_m = math.nan
+        if engaged and v is not None and not math.isnan(self.position_m) \
+                and not math.isnan(self.decel_mps2) and self.decel_mps2 > 0.1:
+            self.predicted_stop_m = self.position_m + v * v / (2.0 * self.decel_mps2)
+        if mode.kind != BrakeModeKind.STOP_AT:
+            self.position_lost = False
+            self._stop_decel_mps2 = self.overrun_m = self.planning_decel_mps2 = math.nan
+            return mode
+        lost = math.isnan(self.position_m) or self._fix_age_s > cfg.position_timeout_s
+        if lost or v is None:
+            self.position_lost = True
+            if math.isnan(self._stop_decel_mps2):
+                return MAX_MODE  # never had a target: the friction limit is the safe side
+            return BrakeMode(BrakeModeKind.DECEL, self._stop_decel_mps2)
+        self.position_lost = False
+        ahead_m = mode.value - self.position_m
+        a = reach if ahead_m <= 0.0 else min(v * v / (2.0 * ahead_m), reach)
+        if engaged:
+            self._stop_decel_mps2 = max(a, 0.01)
+        estimated = math.isfinite(friction_decel_mps2)
+        plan = friction_decel_mps2 if estimated else cfg.planning_friction * GRAVITY_MPS2
+        self.planning_decel_mps2 = plan
+        self.planned_from_estimate = estimated
+        self.overrun_m = math.nan if not engaged else \
+            self.position_m + v * v / (2.0 * plan) - mode.value if plan > 0.0 else math.inf
+        return BrakeMode(BrakeModeKind.DECEL, max(a, 0.01))
+
     def _resolve_rto(self, mode: BrakeMode, v_ref_mps: float | None, on_ground: bool,
                      demanding: bool) -> BrakeMode:
         """The mode ``rto`` stands for this loop: ``max`` once a reject triggered it, else its
@@ -388,7 +541,7 @@ class ModeGovernor:
         ``manual``, NaN for ``max``."""
         if mode.kind == BrakeModeKind.DECEL:
             return self.config.target_mps2(mode)
-        if mode.kind in (BrakeModeKind.MANUAL, BrakeModeKind.RTO):
+        if mode.kind in (BrakeModeKind.MANUAL, BrakeModeKind.RTO, BrakeModeKind.STOP_AT):
             return mode.value
         return math.nan
 
@@ -403,6 +556,11 @@ class ModeGovernor:
         if mode.kind == BrakeModeKind.RTO:
             record["rto"] = "triggered" if self.rto_triggered else \
                 "armed" if self.rto_armed else "disarmed"
+        if mode.kind == BrakeModeKind.STOP_AT:
+            record.update(position_m=self.position_m, predicted_stop_m=self.predicted_stop_m,
+                          stop_decel_mps2=self._stop_decel_mps2,
+                          planning_decel_mps2=self.planning_decel_mps2,
+                          overrun_m=self.overrun_m, position_lost=self.position_lost)
         return record
 
     def note_antiskid(self, braking: Sequence[bool], antiskid: Sequence[bool]) -> None:

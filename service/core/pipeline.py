@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from protocols.errors import ConfigError
-from service.core.brake_modes import MAX_MODE, BrakeMode, ModeConfig, ModeGovernor
+from service.core.brake_modes import MAX_MODE, BrakeMode, BrakeModeKind, ModeConfig, ModeGovernor
 from service.core.controllers.base import (
     NominalModel,
     WheelCommand,
@@ -337,12 +337,15 @@ class BrakePipeline:
              brake_allowed: bool, ground_speed_mps: float | None = None,
              ground_speed_age_s: float = 0.0,
              wheel_ok: Sequence[bool] | None = None, gap_s: float = 0.0,
-             brake_mode: BrakeMode = MAX_MODE, on_ground: bool = True) -> list[WheelOutput]:
+             brake_mode: BrakeMode = MAX_MODE, on_ground: bool = True,
+             position_fix: tuple[float, float] | None = None) -> list[WheelOutput]:
         """One loop. ``wheel_ok[w]`` False: wheel w's inputs failed validation (FAULT).
         ``gap_s`` [s]: how much longer than ``dt_s`` it has been since the last loop (0: on
         time); a braking wheel's controller then re-enters (``WheelController.resume``).
         ``brake_mode``: the aircraft's brake mode (``max``: no ceiling, as without it);
-        ``on_ground``: the autopilot's landed state (``rto`` disarms in the air)."""
+        ``on_ground``: the autopilot's landed state (``rto`` disarms in the air);
+        ``position_fix``: a new GNSS fix, (position [m past the runway threshold], its age
+        [s]), for ``stop-at``."""
         cfg, model = self.config, self.model
         # The reference speed integrates the acceleration over the time that passed, a gap's
         # included: over one period after a 50 ms stall it was 0.4 m/s fast at 6 m/s, a slip
@@ -356,7 +359,9 @@ class BrakePipeline:
         ref_mps = v_ref if v_ref is not None else float("nan")
         ceilings = self.governor.step(brake_mode, v_ref, dt_s + gap_s,
                                       [s.clamp_force_n for s in wheels], brake_allowed,
-                                      on_ground)
+                                      on_ground, position_fix,
+                                      self._friction_decel_mps2()
+                                      if brake_mode.kind == BrakeModeKind.STOP_AT else math.nan)
         braking = [False] * len(wheels)
         held = [False] * len(wheels)
         for w, sensors in enumerate(wheels):
@@ -438,6 +443,20 @@ class BrakePipeline:
                                    held[w] and not math.isinf(ceiling_n)))
         self.governor.note_antiskid(braking, held)
         return out
+
+    def _friction_decel_mps2(self) -> float:
+        """The deceleration the controllers' friction estimates give [m/s^2]: the sum of their
+        peak tyre forces (state ``peak_friction_force_n``) over the mass; NaN while any has
+        none it trusts (a baseline; before the estimate is excited: its prior)."""
+        total_n = 0.0
+        for c in self.controllers:
+            state = c.state()
+            force_n = state.get("peak_friction_force_n", math.nan)
+            if not (math.isfinite(force_n) and force_n > 0.0
+                    and state.get("estimate_trusted", 0.0) > 0.5):
+                return math.nan
+            total_n += force_n
+        return total_n / self.model.mass_kg
 
     def _governs(self, w: int, slip: float, ceiling_n: float) -> bool:
         """Whether the brake mode's force loop commands braking wheel ``w`` this loop, not its

@@ -49,7 +49,8 @@ class BrakeControl:
         outputs = tuple(self.pipeline.step(
             checked.sensors, checked.accel_mps2, self.period_s, checked.braking_allowed,
             checked.ground_speed_mps, checked.ground_speed_age_s, checked.usable,
-            gap_s if gap_s > self.period_s else 0.0, checked.brake_mode, checked.on_ground))
+            gap_s if gap_s > self.period_s else 0.0, checked.brake_mode, checked.on_ground,
+            checked.position_fix))
         v_ref = self.pipeline.reference.speed_mps
         pipeline = self.pipeline
         self.check.track_stuck_wheels(outputs, v_ref, [pipeline.lock_threshold(w)

@@ -13,7 +13,7 @@ from typing import Protocol
 
 from protocols import mavlink_codec as mc
 from protocols.generated import uavbrake as dialect
-from service.core.brake_modes import MAX_MODE, BrakeMode, ModeGovernor
+from service.core.brake_modes import MAX_MODE, BrakeMode, BrakeModeKind, ModeGovernor
 from service.core.modes import Mode
 from service.core.pipeline import WheelOutput
 from service.daemon.counters import Counters
@@ -129,15 +129,26 @@ class ModeReporter:
         self._brake_mode = MAX_MODE
         self._limit_said = False
         self._rto = (False, False)
+        self._overrun_said = False
+        self._position_lost_said = False
+        self._refusal_said = False
 
-    def report_brake_mode(self, mode: BrakeMode, governor: ModeGovernor) -> None:
-        """Says a change of the commanded brake mode, and once per mode engaged, at WARNING,
-        that the anti-skid limits it (``ModeGovernor.limited``: the runway cannot give it)."""
+    def report_brake_mode(self, mode: BrakeMode, governor: ModeGovernor,
+                          refused: bool = False) -> None:
+        """Says a change of the brake mode in force, once per mode engaged, at WARNING, that
+        the anti-skid limits it (``ModeGovernor.limited``: the runway cannot give it), and
+        once a refused ``stop-at`` (``refused``: no runway threshold configured)."""
+        if refused and not self._refusal_said:
+            self.say(dialect.MAV_SEVERITY_WARNING,
+                     "stop-at refused: no runway threshold ([modes] threshold_lat_deg, "
+                     f"threshold_lon_deg; BRK_THR_LAT, BRK_THR_LON): brake mode stays {mode}",
+                     "service")
+        self._refusal_said = refused
         if mode != self._brake_mode:
             self.say(dialect.MAV_SEVERITY_INFO, f"brake mode {self._brake_mode} -> {mode}",
                      "service")
             self._brake_mode = mode
-            self._limit_said = False
+            self._limit_said = self._overrun_said = False
         rto = (governor.rto_armed, governor.rto_triggered)
         if rto != self._rto:
             if governor.rto_triggered:
@@ -146,12 +157,31 @@ class ModeReporter:
                 self.say(dialect.MAV_SEVERITY_INFO, f"RTO {'armed' if rto[0] else 'disarmed'}",
                          "service")
             self._rto = rto
+        if mode.kind == BrakeModeKind.STOP_AT:
+            self._report_stop_at(mode, governor)
         if governor.limited and not self._limit_said:
             achieved = governor.decel_mps2
             self.say(dialect.MAV_SEVERITY_WARNING,
                      f"brake mode {mode} limited by the anti-skid at {achieved:.1f} m/s^2: "
                      f"the runway gives less than the mode asks", "service")
             self._limit_said = True
+
+    def _report_stop_at(self, mode: BrakeMode, governor: ModeGovernor) -> None:
+        """``stop-at``: once per mode, at WARNING, a point the runway cannot stop the aircraft
+        at (from the first braking loop: by the plan's friction), and a lost position."""
+        overrun = governor.overrun_m > 0.0 and governor.planning_decel_mps2 > 0.0
+        if overrun and not self._overrun_said:
+            basis = ("the controller's friction estimate" if governor.planned_from_estimate
+                     else "the planning friction (BRK_PLAN_FRIC; no estimate yet)")
+            self.say(dialect.MAV_SEVERITY_WARNING,
+                     f"{mode}: stop {governor.overrun_m:.0f} m beyond it at "
+                     f"{governor.planning_decel_mps2:.1f} m/s^2, {basis}: braking at the limit",
+                     "service")
+            self._overrun_said = True
+        if governor.position_lost and not self._position_lost_said:
+            self.say(dialect.MAV_SEVERITY_WARNING,
+                     f"{mode}: no GNSS position: decel at the last target", "service")
+        self._position_lost_said = governor.position_lost
 
     def report(self, outputs: Sequence[WheelOutput], faults: int) -> None:
         """This loop's ``outputs``; ``faults``: the input fault bits the event names."""

@@ -68,6 +68,9 @@ class Inputs:
         """value: (demand 0..1 [-], armed)."""
         self.brake_mode: BrakeMode = MAX_MODE
         """The brake mode of the last valid BRAKE_COMMAND (``max`` before any)."""
+        self.position: tuple[int, float, float] | None = None
+        """The last GNSS position, (the ``ground_speed`` sample's ``seq`` it came with,
+        latitude [deg], longitude [deg]): the two are one GLOBAL_POSITION_INT."""
         self.ema: list[Stamped[cc.EmaStatus] | None] = [None] * n_wheels
         """value: the wheel's EMA status."""
         self.sender_clock: tuple[float, float] | None = None
@@ -133,6 +136,8 @@ class MavlinkInputs:
             measured_s = (parsed.time_boot_ms * 1e-3 if parsed.time_boot_ms is not None
                           else None)
             inp.ground_speed = inp.stamp((parsed.speed_mps, measured_s), now_s, measured_s)
+            if parsed.lat_deg is not None and parsed.lon_deg is not None:
+                inp.position = (inp.ground_speed.seq, parsed.lat_deg, parsed.lon_deg)
         elif isinstance(parsed, mc.BodyAccel):
             if self._last_wheel_distance is None:
                 # No WHEEL_DISTANCE (wheel speed from CAN): the IMU's stream ties the clocks.

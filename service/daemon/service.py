@@ -346,7 +346,8 @@ class Service:
         log's, the held CAN ones and a link's signing mismatch)."""
         faults = step.inputs.faults
         self.mode_report.report(step.outputs, faults)
-        self.mode_report.report_brake_mode(step.inputs.brake_mode, self.pipeline.governor)
+        self.mode_report.report_brake_mode(step.inputs.brake_mode, self.pipeline.governor,
+                                           step.inputs.mode_refused)
         if self.run_log.degraded():
             faults |= int(mc.BrakeFault.LOG_DEGRADED)
         return self.fault_report.report(faults, now_s, self.ema,

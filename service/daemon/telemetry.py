@@ -40,6 +40,7 @@ def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, flo
         brake_mode=mode.to_mav(),
         brake_target=governor.target_of(mode) if governor is not None else math.nan,
         deceleration_mps2=governor.decel_mps2 if governor is not None else math.nan,
+        stop_position_m=governor.predicted_stop_m if governor is not None else math.nan,
         brake_flags=brake_flags(governor)))
 
 
@@ -53,5 +54,9 @@ def brake_flags(governor: ModeGovernor | None) -> mc.BrakeFlags:
             flags |= mc.BrakeFlags.RTO_ARMED
         if governor.rto_triggered:
             flags |= mc.BrakeFlags.RTO_TRIGGERED
+        if governor.overrun_m > 0.0:
+            flags |= mc.BrakeFlags.STOP_OVERRUN
+        if governor.position_lost:
+            flags |= mc.BrakeFlags.POSITION_LOST
     return flags
 

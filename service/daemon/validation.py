@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from protocols import can_codec as cc
 from protocols import mavlink_codec as mc
 from service.config import ServiceConfig, staleness_limits
-from service.core.brake_modes import BrakeMode
+from service.core.brake_modes import MAX_MODE, BrakeMode, BrakeModeKind
 from service.core.freshness import (
     MAX_WHEEL_SPEED_RADPS,
     WheelSpeedChoice,
@@ -102,6 +102,12 @@ class CheckedInputs:
     """The last valid BRAKE_COMMAND's brake mode (``max`` before any)."""
     on_ground: bool
     """The autopilot's landed state says ON_GROUND (fresh or not)."""
+    position_fix: tuple[float, float] | None
+    """With this loop's ground-speed sample, its GNSS position: (metres past the runway
+    threshold along the runway, its age [s]); None without one, or without a runway."""
+    mode_refused: bool
+    """The last BRAKE_COMMAND asked for ``stop-at`` with no runway threshold configured: the
+    brake stays in the mode it was in (``brake_mode``)."""
     ground_speed_mps: float | None
     """A new ground-speed sample for the reference [m/s], None if there is none this loop."""
     ground_speed_age_s: float
@@ -160,6 +166,8 @@ class InputCheck:
         """[m/s]"""
         self._high_slip_loops = [0] * self.n_wheels
         self._ground_seq_used = -1
+        self.modes = cfg.modes
+        self._mode_in_force = MAX_MODE
         self._gs_repeats = (math.nan, 0)
         """(last ground speed [m/s], how many samples in a row repeated it)."""
         self._gs_frozen_since_s = 0.0
@@ -211,13 +219,19 @@ class InputCheck:
         age_refused = arming_refused_for_age(choices, arrival_age_s, limits)
         if rate_refused or age_refused:
             allowed = False  # STANDBY, released: the service says why (StreamMonitor)
+        mode, refused = self._brake_mode(inputs.brake_mode)
+        fix = None
+        pos = inputs.position
+        if gs.sample_mps is not None and pos is not None and self.modes.runway \
+                and ground is not None and pos[0] == ground.seq:
+            fix = (self.modes.along_runway_m(pos[1], pos[2]), gs.sample_age_s)
         if inputs.arm_refused:
             # The autopilot's key does not match: released, and STANDBY rather than a FAULT of
             # the inputs the key keeps out (the fault bits still say which are missing).
             allowed, usable = False, (True,) * self.n_wheels
         return CheckedInputs(
             sensors=sensors, usable=usable, accel_mps2=accel, braking_allowed=allowed,
-            brake_mode=inputs.brake_mode, on_ground=on_ground,
+            brake_mode=mode, on_ground=on_ground, position_fix=fix, mode_refused=refused,
             ground_speed_mps=gs.sample_mps, ground_speed_age_s=gs.sample_age_s,
             faults=faults, ema=tuple(e.value if e is not None else None for e in emas),
             ages=InputAges(age_s(ground, now_s), age_s(acc, now_s),
@@ -319,6 +333,14 @@ class InputCheck:
                                         new))
             usable.append(bool(ema_ok and wheel_speed_ok and plausible and not ema_fault))
         return tuple(sensors), tuple(usable), faults
+
+    def _brake_mode(self, commanded: BrakeMode) -> tuple[BrakeMode, bool]:
+        """The brake mode in force, and whether the commanded one is refused: ``stop-at``
+        without a runway threshold keeps the mode there was."""
+        if commanded.kind == BrakeModeKind.STOP_AT and not self.modes.runway:
+            return self._mode_in_force, True
+        self._mode_in_force = commanded
+        return commanded, False
 
     def _ground_speed(self, gs: Stamped[tuple[float, float | None]] | None,
                       sender_clock: tuple[float, float] | None, on_ground: bool,

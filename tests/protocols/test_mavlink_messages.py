@@ -100,16 +100,17 @@ def test_extended_sys_state_round_trip(state: mc.LandedState) -> None:
 brake_commands = st.builds(mc.BrakeCommand, st.integers(0, 255), st.integers(0, 255),
                            st.integers(0, 2**32 - 1), st.floats(0, 1), st.booleans(),
                            st.sampled_from(mc.BrakeModeId),
-                           st.floats(0.5, mc.MAX_TARGET_DECEL_MPS2, width=32))
+                           st.floats(0.5, mc.MAX_TARGET_DECEL_MPS2, width=32), st.booleans())
 
 
 @given(brake_commands)
 def test_brake_command_round_trip(command: mc.BrakeCommand) -> None:
     got = mc.parse_message(_trip(mc.build_brake_command(command)))
-    target = command.target if command.brake_mode == mc.BrakeModeId.DECEL else 0.0
+    target = command.target if command.brake_mode in (mc.BrakeModeId.DECEL,
+                                                      mc.BrakeModeId.STOP_AT) else 0.0
     assert got == mc.BrakeCommand(command.target_system, command.target_component,
                                   command.time_boot_ms, _f32(command.demand), command.armed,
-                                  command.brake_mode, target)
+                                  command.brake_mode, target, command.throttle_idle)
 
 
 def test_brake_command_from_a_sender_without_the_mode_fields() -> None:
@@ -131,7 +132,8 @@ wheel_telemetry = st.builds(mc.WheelTelemetry, f32s, f32s, f32s, f32s, f32s, f32
                  st.integers(0, 511).map(mc.BrakeFault),
                  st.lists(wheel_telemetry, max_size=4).map(tuple),
                  st.integers(-2**63, 2**63 - 1), st.integers(0, 2**32 - 1), f32s,
-                 st.sampled_from(mc.BrakeModeId), f32s, f32s, st.sampled_from(mc.BrakeFlags)))
+                 st.sampled_from(mc.BrakeModeId), f32s, f32s, st.sampled_from(mc.BrakeFlags),
+                 f32s))
 def test_brake_status_round_trip(status: mc.BrakeStatus) -> None:
     assert mc.parse_message(_trip(mc.build_brake_status(status))) == status
 
