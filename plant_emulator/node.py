@@ -424,8 +424,10 @@ class EmulatorNode:
         if airborne and tick % max(1, round(self.settings.rate_hz / 10)) == 0:
             self._send_mav(mc.build_global_position_int(t_us // 1000, pl.speed_mps, 0.0))
         elif gs is not None and not airborne:
+            lat_e7, lon_e7 = self._lat_lon_e7(gs.position_m)
             self._send_mav(mc.build_global_position_int(sender_us(gs.measured_at_s) // 1000,
-                                                        gs.speed_mps, 0.0))
+                                                        gs.speed_mps, 0.0, lat_e7=lat_e7,
+                                                        lon_e7=lon_e7))
         junk, flood = faults.mavlink_extra(pl.t_s)
         if junk:
             self._write_mav(junk)
@@ -439,6 +441,15 @@ class EmulatorNode:
             self._write_mav(data)
         for _ in range(flood):
             self._send_mav(mc.build_heartbeat())
+
+    def _lat_lon_e7(self, position_m: float) -> tuple[int, int]:
+        """A GNSS fix ``position_m`` past the threshold on the scenario's runway, in degE7; (0,
+        0), position unknown, without a runway."""
+        axis = self.scenario.runway_axis
+        if not axis.runway or not math.isfinite(position_m):
+            return 0, 0
+        lat, lon = axis.runway_position(position_m)
+        return round(lat * 1e7), round(lon * 1e7)
 
     def _send_mav(self, msg: Any) -> None:
         """Pack and send one message through the fault injector's byte hook."""

@@ -41,7 +41,7 @@ from plant_emulator.params import (
     WheelParams,
 )
 from protocols.errors import ConfigError
-from service.core.brake_modes import MAX_MODE, BrakeMode
+from service.core.brake_modes import MAX_MODE, BrakeMode, ModeConfig
 from service.core.controllers.base import SlipReference
 from service.core.resources import config_file
 from service.core.typed_toml import (
@@ -87,6 +87,11 @@ class Scenario:
     brake_mode: BrakeMode = MAX_MODE
     """The brake mode from the brake onset (optional key ``brake_mode``, as ``uavbrake sim
     --brake-mode`` takes it; ``max`` without it)."""
+    runway_axis: ModeConfig = ModeConfig()
+    """Where the runway lies on the globe (optional keys ``threshold_lat_deg``,
+    ``threshold_lon_deg``, ``runway_heading_deg``; none without them): the emulator's
+    GLOBAL_POSITION_INT carries the position along it (0, 0 without it), and the service in the
+    harness is configured with it."""
 
     @property
     def nominal_plant(self) -> PlantParams:
@@ -301,6 +306,9 @@ def scenario_from_table(data: dict[str, Any], where: str, default_name: str) -> 
         nominal=nominal if errors else None,
         model_error=tuple(sorted(errors.items())),
         brake_mode=_brake_mode(data.get("brake_mode", "max"), where),
+        runway_axis=ModeConfig.from_table(
+            {k: data[k] for k in ("threshold_lat_deg", "threshold_lon_deg",
+                                  "runway_heading_deg") if k in data}, Path(where)),
     )
     _check_controller_rate(plant.plant_rate_hz, rate, where)
     if plant.plant_rate_hz < 2000.0:

@@ -260,3 +260,65 @@ def test_the_throttle_idle_flag_is_a_reject_in_rto() -> None:
             1, 191, 0, 0.0, True, mc.BrakeModeId.RTO, throttle_idle=throttle_idle)), 1.0)
         assert inputs.brake is not None and inputs.brake.value[0] == demand
         assert inputs.brake_mode.kind == BrakeModeKind.RTO
+
+
+# ------------------------------------------------------------------ stop at a point
+
+
+@pytest.mark.parametrize("scenario", ["dry", "wet", "wet-to-dry"])
+@pytest.mark.parametrize("beyond", [1.1, 2.0])
+def test_stop_at_stops_within_5_m_of_a_point_beyond_the_oracles_stop(scenario: str,
+                                                                    beyond: float) -> None:
+    """GNSS position noise at its default (1 m); the point ``beyond`` times the oracle's stop
+    from the onset."""
+    s = load_scenario(scenario)
+    reference = simulate(s, record_state=False).metrics  # max: the onset's position
+    onset_m = reference["stop_position_m"] - reference["stopping_distance_m"]
+    target_m = onset_m + beyond * reference["ideal_stopping_distance_m"]
+    r = simulate(s, brake_modes=parse_timeline(f"stop-at:{target_m:.1f}"),
+                 record_state=False).metrics
+    assert r["wheel_lock_time_s"] == 0.0
+    assert r["stop_position_m"] == pytest.approx(target_m, abs=5.0)
+
+
+def test_a_point_short_of_the_friction_brakes_at_max_and_reports_the_overrun() -> None:
+    s = load_scenario("dry")
+    maximum = simulate(s, record_state=False).metrics
+    records: list[dict] = []
+    r = simulate(s, brake_modes=parse_timeline("stop-at:100"), loop_sink=records.append,
+                 record_state=False).metrics
+    assert r["stop_position_m"] == pytest.approx(maximum["stop_position_m"], rel=0.01)
+    braking = [d["aircraft"]["brake"] for d in records
+               if d["wheels"][0]["mode"] == "BRAKING"]
+    assert braking[0]["overrun_m"] > 0.0  # said from the first braking loop
+    late = braking[len(braking) // 2]
+    assert late["predicted_stop_m"] == pytest.approx(maximum["stop_position_m"], abs=10.0)
+
+
+def test_the_runway_axis_projects_a_position_and_back() -> None:
+    axis = ModeConfig(threshold_lat_deg=-33.9461, threshold_lon_deg=151.1772,
+                      runway_heading_deg=341.0)
+    for along_m in (0.0, 250.0, 2500.0):
+        lat, lon = axis.runway_position(along_m)
+        assert axis.along_runway_m(lat, lon) == pytest.approx(along_m, abs=1e-3)
+    lat, lon = axis.runway_position(1000.0)
+    assert lat > axis.threshold_lat_deg and lon < axis.threshold_lon_deg  # 341: north-west
+    assert not ModeConfig().runway and axis.runway
+
+
+def test_stop_at_without_a_position_falls_back_to_decel_at_its_last_target() -> None:
+    g = governor()
+    stop, dt, forces = BrakeMode.parse("stop-at:800"), 0.002, [0.0, 0.0]
+    g.step(stop, 50.0, dt, forces, engaged=True, position_fix=(100.0, 0.1))
+    target = g.target_mps2
+    assert target == pytest.approx(50.0 ** 2 / (2 * (800.0 - (100.0 + 50.0 * 0.1))), rel=0.01)
+    assert not g.position_lost
+    while not g.position_lost:  # the position integrated from the last fix, the target with it
+        before = g.target_mps2
+        g.step(stop, 50.0, dt, forces, engaged=True)
+    assert before > target  # the point came nearer at 50 m/s
+    for _ in range(100):
+        assert g.target_mps2 == pytest.approx(before)  # held: decel at the last target
+        g.step(stop, 50.0, dt, forces, engaged=True)
+    g.step(stop, 50.0, dt, forces, engaged=True, position_fix=(200.0, 0.1))
+    assert not g.position_lost

@@ -121,6 +121,18 @@ class VirtualClock:
         return self.now_s
 
 
+def with_runway(cfg: ServiceConfig, scenario: Scenario) -> ServiceConfig:
+    """``cfg`` with the scenario's runway threshold and heading, where the scenario places
+    its runway on the globe: the service of a landing is configured for the runway the
+    emulator lands on (``stop-at``); ``cfg`` itself otherwise."""
+    axis = scenario.runway_axis
+    if not axis.runway:
+        return cfg
+    return override(cfg, modes={"threshold_lat_deg": axis.threshold_lat_deg,
+                                "threshold_lon_deg": axis.threshold_lon_deg,
+                                "runway_heading_deg": axis.runway_heading_deg})
+
+
 def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
                 faults: list[Fault] | tuple[Fault, ...] = (), seed: int = 0,
                 on_tick: Callable[[EmulatorNode, Service], None] | None = None,
@@ -156,6 +168,7 @@ def run_landing(scenario: Scenario, cfg: ServiceConfig, log_dir: Path,
     # In real time as root both loops run SCHED_FIFO, as they would on the aircraft: a loaded
     # machine then distorts the landing far less.
     fifo = LOOP_FIFO_PRIORITY if os.geteuid() == 0 and not virtual_time else 0
+    cfg = with_runway(cfg, scenario)
     cfg = override(cfg, mavlink={"connection": f"udpin:127.0.0.1:{port}",
                                  "gcs_connection": gcs_connection},
                    can={"interface": "virtual", "channel": f"uavbrake-landing-{port}"},

@@ -115,9 +115,15 @@ def run_demo(scenario_name: str, controller: str | None, seed: int, out_root: Pa
             "max_lateness_us": c.max_lateness_us, "mode_transitions": c.transitions,
             "can": run.can_counts, "mavlink": [dataclasses.asdict(m) for m in run.mavlink]}
     else:
+        axis = scenario.runway_axis
+        runway = [f"modes.threshold_lat_deg={axis.threshold_lat_deg!r}",
+                  f"modes.threshold_lon_deg={axis.threshold_lon_deg!r}",
+                  f"modes.runway_heading_deg={axis.runway_heading_deg!r}"] \
+            if axis.runway else []
         emulator, service_stats, log_paths = _land_across_processes(
-            scenario, cfg, config_path, [*settings, *([f"controller.name={controller}"]
-                                                     if controller else [])],
+            scenario, cfg, config_path, [*settings, *runway,
+                                         *([f"controller.name={controller}"]
+                                           if controller else [])],
             out_dir, seed, gcs, progress, speed, brake_modes)
     lockstep = simulate(scenario, cfg.controller.name, cfg.slip_reference(), seed,
                         service_config=cfg, brake_modes=brake_modes).metrics

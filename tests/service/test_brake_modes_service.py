@@ -67,3 +67,45 @@ def test_brake_status_carries_the_mode_its_target_and_the_limit() -> None:
     assert msg.brake_mode == mc.BrakeModeId.DECEL_MEDIUM
     assert msg.brake_target == pytest.approx(PRODUCT.modes.decel_medium_mps2)
     assert msg.brake_flags == mc.BrakeFlags.LIMITED
+
+
+def runway_scenario(tmp_path: Path, touchdown_m: float = 300.0) -> Path:
+    """``dry`` on a runway placed on the globe, touching down ``touchdown_m`` past its
+    threshold."""
+    dry = Path(__file__).parents[2] / "configs" / "scenarios" / "dry.toml"
+    path = tmp_path / "runway.toml"
+    path.write_text(f'extends = "{dry}"\nthreshold_lat_deg = 47.4582\n'
+                    f"threshold_lon_deg = 8.5481\nrunway_heading_deg = 137.0\n"
+                    f"[initial]\ntouchdown_position_m = {touchdown_m}\n")
+    return path
+
+
+def test_stop_at_through_the_daemon_stops_at_its_point(tmp_path: Path) -> None:
+    """The emulator's GLOBAL_POSITION_INT carries lat/lon on a runway at 137 degrees; the
+    service, configured with the same threshold, projects it, tracks the stop point and stops
+    within 5 m of it, as its lockstep twin does."""
+    scenario = load_scenario(runway_scenario(tmp_path))
+    target_m = 600.0
+    modes = parse_timeline(f"stop-at:{target_m:g}")
+    run = run_landing(scenario, PRODUCT, tmp_path / "log", virtual_time=True,
+                      brake_modes=modes)
+    texts = [text for _, text in run.events]
+    assert any(t.endswith("brake mode max -> stop-at:600") for t in texts)
+    twin = simulate(scenario, brake_modes=modes, record_state=False).metrics
+    assert twin["stop_position_m"] == pytest.approx(target_m, abs=5.0)
+    onset_m = twin["stop_position_m"] - twin["stopping_distance_m"]
+    e = run.emulator
+    assert e.stopped and e.wheel_lock_time_s == 0.0
+    assert onset_m + e.stopping_distance_m == pytest.approx(target_m, abs=5.0)
+
+
+def test_stop_at_without_a_runway_is_refused_and_the_mode_stays(tmp_path: Path) -> None:
+    modes = parse_timeline("decel:3,stop-at:600@1")
+    run = run_landing(load_scenario("dry"), PRODUCT, tmp_path, virtual_time=True,
+                      brake_modes=modes)
+    texts = [text for _, text in run.events]
+    refused = [t for t in texts if "stop-at refused: no runway threshold" in t]
+    assert len(refused) == 1 and refused[0].endswith("brake mode stays decel:3")
+    loops = read_log(run.log_paths[0])[0][TOPIC_LOOP]
+    assert {m.data["aircraft"]["brake"]["mode"] for m in loops
+            if "brake" in m.data["aircraft"]} == {"decel:3"}
