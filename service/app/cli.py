@@ -22,6 +22,7 @@ examples:
   uavbrake sim --scenario configs/scenarios/my-runway.toml --seed 3
   uavbrake sim --scenario wet --brake-mode decel:medium      autobrake at 3 m/s^2
   uavbrake sim --brake-mode decel:low,max@3 --json           max from 3 s after the onset
+  uavbrake sim --scenario wet --brake-mode stop-at:600        stop 600 m past the threshold
 
 Scenarios live in configs/scenarios/*.toml (a name, or a path to your own file that
 `extends = "_common.toml"`). Gains live in configs/controllers.toml, one table per controller.
@@ -433,10 +434,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "brake_mode, else max): max (at the friction limit), manual:D (the "
                           "demand D, 0..1, sets the clamp force), decel:A (a deceleration of A "
                           "m/s^2), decel:low|medium|high (1.7, 3.0, 4.5 m/s^2 by default, "
-                          "[modes] in the service config) or rto[:D] (rejected take-off: the "
+                          "[modes] in the service config), rto[:D] (rejected take-off: the "
                           "onset is the reject, max at or above [modes] rto_min_speed_mps, "
-                          "else the demand D); the anti-skid under each. A timeline changes "
-                          "mode T s after the onset: decel:low,max@3")
+                          "else the demand D) or stop-at:X (stop X m past the runway "
+                          "threshold: the touchdown lies [initial] touchdown_position_m past "
+                          "it); the anti-skid under each. A timeline changes mode T s after "
+                          "the onset: decel:low,max@3")
     sim.add_argument("--log", metavar="FILE.mcap",
                      help="write every loop to an MCAP log (the daemon's schema, with the "
                           "plant's truth)")

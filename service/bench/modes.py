@@ -2,8 +2,9 @@
 truth: ``decel`` targets on every library scenario (mean deceleration, RMS error from 1 s after
 the onset to the stop, lock), targets a surface cannot give against ``max``, ``manual``'s
 clamp force against the demanded one, ``manual:1``'s locks, the fastest change of clamp
-force over 10 ms while a change of mode ramps it, and rejected take-offs above and below the
-minimum speed against ``max`` from the same instant. Lockstep; without ``--quick`` also one
+force over 10 ms while a change of mode ramps it, rejected take-offs above and below the
+minimum speed against ``max`` from the same instant, and ``stop-at`` points beyond and short of
+the oracle's stop (GNSS position noise at its default). Lockstep; without ``--quick`` also one
 emulator-in-the-loop landing in real time against its lockstep twin."""
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ TRANSITION_AT_S = 3.0
 WINDOW_S = 0.01
 """The force-rate window [s]."""
 REAL_TIME = ("wet", "decel:medium,max@4")
+STOP_AT_SCENARIOS = ("dry", "wet", "wet-to-dry")
+STOP_AT_BEYOND = (1.1, 2.0, 0.5)
+"""Stop points, as multiples of the oracle's stop beyond the onset (0.5: short of it)."""
 RTO_CASES = ((40.0, 1.0), (40.0, 0.3), (20.0, 0.3))
 """(the reject's speed [m/s], its demand): above the shipped minimum speed (30 m/s), and
 below it."""
@@ -121,11 +125,26 @@ def run(quick: bool) -> dict[str, Any]:
                         "distance_vs_max": got["stopping_distance_m"]
                         / m["stopping_distance_m"] - 1.0,
                         "wheel_lock_time_s": got["wheel_lock_time_s"]})
+    stop_at = []
+    for scenario in STOP_AT_SCENARIOS[:1] if quick else STOP_AT_SCENARIOS:
+        s = load_scenario(scenario)
+        reference = simulate(s, record_state=False).metrics
+        onset_m = reference["stop_position_m"] - reference["stopping_distance_m"]
+        for factor in STOP_AT_BEYOND:
+            target_m = onset_m + factor * reference["ideal_stopping_distance_m"]
+            got = simulate(s, brake_modes=parse_timeline(f"stop-at:{target_m:.1f}"),
+                           record_state=False).metrics
+            stop_at.append({"scenario": scenario, "target_m": target_m,
+                            "beyond_the_oracle": factor,
+                            "stop_position_m": got["stop_position_m"],
+                            "error_m": got["stop_position_m"] - target_m,
+                            "max_stop_position_m": reference["stop_position_m"],
+                            "wheel_lock_time_s": got["wheel_lock_time_s"]})
     out: dict[str, Any] = {
         "side": "lockstep", "rate_limit_n_per_s": load_service_config().modes.force_rate_n_per_s,
         "decel": list(_decel(scenarios)), "beyond_the_surface": beyond,
         "manual_force": manual, "manual_full_demand": full, "transitions": transitions,
-        "rto": rto}
+        "rto": rto, "stop_at": stop_at}
     if not quick:
         out["real_time"] = real_time(*REAL_TIME)
     return out
@@ -180,6 +199,11 @@ def summary(result: dict[str, Any]) -> list[str]:
                      f"{r['max_stopping_distance_m']:.1f} m "
                      f"({r['distance_vs_max'] * 100:+.1f} %), lock "
                      f"{r['wheel_lock_time_s']:.3f} s")
+    for r in result["stop_at"]:
+        lines.append(f"  stop-at {r['target_m']:.1f} m ({r['beyond_the_oracle']:g} x the "
+                     f"oracle) on {r['scenario']}: stopped at {r['stop_position_m']:.1f} m "
+                     f"({r['error_m']:+.1f} m; max stops at {r['max_stop_position_m']:.1f} m), "
+                     f"lock {r['wheel_lock_time_s']:.3f} s")
     rt = result.get("real_time")
     if rt:
         lines.append(f"  real time: {rt['brake_mode']} on {rt['scenario']}: "
