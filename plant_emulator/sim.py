@@ -260,7 +260,9 @@ def simulate(scenario: Scenario, controller: str = "adaptive-optimal",
         governor = pipeline.governor
         mode_rec.append(str(governor.mode) if allowed else str(brake_mode))
         decel_rec.append(governor.decel_mps2)
-        target_rec.append(governor.target_mps2)
+        # The RMS error is decel's: stop-at's target moves with the distance left.
+        target_rec.append(governor.target_mps2 if brake_mode.kind == BrakeModeKind.DECEL
+                          else math.nan)
         for o in outputs:
             slip_measured_rec.append(o.slip)
             slip_reference_rec.append(o.command.slip_reference)

@@ -23,7 +23,7 @@ from service.core.brake_modes import parse_timeline
 
 DECEL_TARGETS = ("decel:low", "decel:3", "decel:high")
 BEYOND = (("dry", "decel:12"), ("wet", "decel:9"), ("snow", "decel:medium"),
-          ("ice", "decel:low"), ("dry-ice-patch", "decel:high"))
+          ("ice", "decel:low"), ("dry-ice-patch", "decel:12"))
 """(scenario, a target its surface cannot give everywhere)."""
 MANUAL_DEMAND = 0.3
 TRANSITIONS = ("max,decel:3@3", "decel:3,max@3", "decel:medium,manual:0.2@3",

@@ -427,11 +427,11 @@ class BrakePipeline:
                 held[w] = not cmd.at_ceiling
                 self._note_binding(w, lam, ceiling_n, cmd.at_ceiling, dt_s)
             elif mode == Mode.LOW_SPEED:
-                # Below the cut-off the force of the last 0.2 s is held; a wheel that was
-                # braking at the mode's ceiling follows the ceiling (the governor moves it).
+                # Below the cut-off the force of the last 0.2 s is held, under the mode's
+                # ceiling (it may lower the force, never raise it above what was braked).
                 hold_n = self._hold_force_n[w]
                 held[w] = hold_n < CEILING_BOUND_FRACTION * ceiling_n
-                target_n = hold_n if held[w] or math.isinf(ceiling_n) else ceiling_n
+                target_n = min(hold_n, ceiling_n)
                 cmd = WheelCommand(self._force_hold_a(target_n, sensors.clamp_force_n)
                                    if math.isinf(ceiling_n)
                                    else self._mode_force_a(target_n, sensors), float("nan"))

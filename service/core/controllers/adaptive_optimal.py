@@ -345,7 +345,6 @@ class AdaptiveOptimalController:
         self._force_avg_n = 0.0
         self._ceiling_n = math.inf          # the brake mode's force ceiling this step
         self._capped = False                # the last slip-loop step held at the ceiling
-        self._hold_capped = False           # the hold follows the ceiling
         self._holding = False
         self._hold_deep = False
         """Whether the hold is in a deep-slip release (``_hold``)."""
@@ -654,18 +653,15 @@ class AdaptiveOptimalController:
         g, m = self._g, self._m
         if not self._holding:
             self._holding = True
-            self._hold_force_n = g.hold_force_fraction * self._force_avg_n
             # Held at a brake mode's ceiling, the slip loop needed more than the ceiling: the
-            # hold follows the ceiling (the mode's governor keeps moving it), not a fraction of
-            # the force the ceiling allowed.
-            self._hold_capped = self._capped
+            # hold keeps the ceiling's force, which is below that, not a fraction of it. It
+            # does not follow a rising ceiling (a governor short of its target raises it):
+            # following one, the hold met snow's peak at 12 m/s and locked (decel:low, 0.15 s).
+            self._hold_force_n = self._force_avg_n if self._capped \
+                else g.hold_force_fraction * self._force_avg_n
         limit = m.current_limit_a
         if slip - self._lam_out > self._deep_slip_margin(self._lam_out):
             if not self._hold_deep:
-                if self._hold_capped:
-                    # The ceiling it followed was above what the surface gives here.
-                    self._hold_capped = False
-                    self._hold_force_n = min(self._ceiling_n, force_n)
                 self._hold_force_n *= 0.9
             self._hold_deep = True
             self._deep_releases += 1
@@ -673,14 +669,12 @@ class AdaptiveOptimalController:
             return WheelCommand(current_a=u, slip_reference=self._lam_out)
         self._hold_deep = False
         ceiling = self._ceiling_n
-        capped = self._hold_capped and math.isfinite(ceiling)
-        u = self._force_law_a(ceiling if capped else min(self._hold_force_n, ceiling), force_n,
-                              motor_speed_radps)
+        u = self._force_law_a(min(self._hold_force_n, ceiling), force_n, motor_speed_radps)
         if math.isfinite(ceiling):
             u = max(0.0, u)  # under a mode its force comes down at the ceiling's rate
         self._u = u
         return WheelCommand(current_a=u, slip_reference=self._lam_out,
-                            at_ceiling=capped or ceiling <= self._hold_force_n)
+                            at_ceiling=ceiling <= self._hold_force_n)
 
     def _force_law_a(self, target_n: float, force_n: float, motor_speed_radps: float) -> float:
         """The hold's force law [A]: the static current for ``target_n`` (``k4/k3``), a
