@@ -322,3 +322,15 @@ def test_stop_at_without_a_position_falls_back_to_decel_at_its_last_target() -> 
         g.step(stop, 50.0, dt, forces, engaged=True)
     g.step(stop, 50.0, dt, forces, engaged=True, position_fix=(200.0, 0.1))
     assert not g.position_lost
+
+
+def test_a_new_demand_is_not_a_new_mode() -> None:
+    manual = BrakeMode.parse("manual:0.3")
+    assert manual.same_as(BrakeMode.parse("manual:0.8"))
+    assert BrakeMode.parse("rto").same_as(BrakeMode.parse("rto:0"))
+    assert not manual.same_as(BrakeMode.parse("decel:3"))
+    assert not BrakeMode.parse("decel:3").same_as(BrakeMode.parse("decel:4"))
+    from service.analysis.trace import mode_keys
+
+    keys = mode_keys(np.array(["max", "manual:0.3", "manual:0.5", "decel:3", "decel:4"]))
+    assert list(keys) == ["max", "manual", "manual", "decel:3", "decel:4"]

@@ -37,7 +37,7 @@ from protocols import mavlink_codec as mc
 from protocols.errors import ConfigError, ProtocolError
 from service.analysis.autopilot import rollout_metrics
 from service.analysis.log_import import load_trace
-from service.analysis.trace import LogTrace, Progress, plant_from_summary
+from service.analysis.trace import LogTrace, Progress, mode_keys, plant_from_summary
 from service.config import DEFAULT_CONFIG
 from service.core.metrics import (
     LOCK_SLIP,
@@ -185,8 +185,10 @@ def brake_mode_timeline(trace: LogTrace) -> list[dict[str, Any]]:
     m = trace.brake_mode
     if m is None or not m.size:
         return []
+    key = mode_keys(m)
     return [{"t_s": float(trace.t_s[k]), "from": str(m[k - 1]), "to": str(m[k])}
-            for k in np.nonzero(m[1:] != m[:-1])[0] + 1]
+            for k in np.nonzero(key[1:] != key[:-1])[0] + 1]
+
 
 
 def fault_timeline(trace: LogTrace) -> list[dict[str, Any]]:

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from service.analysis.trace import LogTrace, Progress
+from service.analysis.trace import LogTrace, Progress, mode_keys
 from service.core.metrics import reference_position_m
 from service.core.modes import Mode
 
@@ -257,8 +257,8 @@ def _brake_modes(ax: Axes, traces: list[LogTrace], many: bool) -> bool:
             true = -np.gradient(t.truth["speed_mps"], t.t_s)
             ax.plot(t.t_s, true, color=f"C{c}", lw=0.4, alpha=0.5,
                     label=f"{head}deceleration (plant)")
-        changes = np.concatenate(([0], np.nonzero(t.brake_mode[1:] != t.brake_mode[:-1])[0]
-                                  + 1))
+        key = mode_keys(t.brake_mode)
+        changes = np.concatenate(([0], np.nonzero(key[1:] != key[:-1])[0] + 1))
         for k in changes:
             ax.axvline(float(t.t_s[k]), color=f"C{c}", lw=0.5, alpha=0.6)
             ax.annotate(str(t.brake_mode[k]), (float(t.t_s[k]), 1.0),

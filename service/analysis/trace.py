@@ -150,6 +150,13 @@ class LogTrace:
         return self.run.get("plant") if self.run else None
 
 
+def mode_keys(modes: np.ndarray) -> np.ndarray:
+    """Each logged brake mode as the mode it is, whatever its demand (``manual:0.3`` and
+    ``manual:0.5`` are one ``manual``; ``BrakeMode.same_as``)."""
+    kind = np.char.partition(modes.astype(str), ":")[:, 0]
+    return np.where(np.isin(kind, ("manual", "rto")), kind, modes)
+
+
 def _floats(values: list[Any]) -> np.ndarray:
     """JSON numbers (None for NaN/inf) as a float array; None becomes NaN."""
     return np.array(values, dtype=float)

@@ -138,6 +138,13 @@ class BrakeMode:
             return cls(BrakeModeKind.DECEL, preset=_PRESET_OF[mode_id])
         return MAX_MODE
 
+    def same_as(self, other: BrakeMode) -> bool:
+        """The same mode, whatever its demand: ``manual`` and ``rto`` carry the pilot's or the
+        autopilot's demand, which moves all the time; a change of it is not a change of mode."""
+        if self.kind in (BrakeModeKind.MANUAL, BrakeModeKind.RTO):
+            return other.kind == self.kind
+        return self == other
+
     def command_fields(self) -> tuple[mc.BrakeModeId, float, float]:
         """(brake_mode, demand, target) of the BRAKE_COMMAND that sets this mode and brakes:
         ``manual`` sends its demand, every other mode demand 1."""

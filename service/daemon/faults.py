@@ -144,7 +144,7 @@ class ModeReporter:
                      f"threshold_lon_deg; BRK_THR_LAT, BRK_THR_LON): brake mode stays {mode}",
                      "service")
         self._refusal_said = refused
-        if mode != self._brake_mode:
+        if not mode.same_as(self._brake_mode):
             self.say(dialect.MAV_SEVERITY_INFO, f"brake mode {self._brake_mode} -> {mode}",
                      "service")
             self._brake_mode = mode

@@ -113,7 +113,8 @@ class Service:
         self.inputs = Inputs(n)
         ref = cfg.slip_reference()
         self.pipeline = BrakePipeline(cfg.model, cfg.pipeline,
-                                      lambda: cls(cfg.model, ref, self.params.gains), n)
+                                      lambda: cls(cfg.model, ref, self.params.gains), n,
+                                      modes=cfg.modes)
         self.validator = cc.FrameValidator(
             cfg.can.nodes, kinds={cc.FrameKind.STATUS, cc.FrameKind.STATUS_WHEEL,
                                   cc.FrameKind.HEARTBEAT},

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from plant_emulator.scenario import load_scenario
+from plant_emulator.scenario import load_scenario, rejected_take_off
 from plant_emulator.sim import simulate
 from protocols import mavlink_codec as mc
 from protocols.mcap_log import TOPIC_LOOP, read_log
-from service.config import load_service_config
+from service.config import load_service_config, override
 from service.core.brake_modes import BrakeMode, ModeGovernor, parse_timeline
 from service.core.controllers.base import WheelCommand
 from service.core.modes import Mode
@@ -109,3 +109,21 @@ def test_stop_at_without_a_runway_is_refused_and_the_mode_stays(tmp_path: Path) 
     loops = read_log(run.log_paths[0])[0][TOPIC_LOOP]
     assert {m.data["aircraft"]["brake"]["mode"] for m in loops
             if "brake" in m.data["aircraft"]} == {"decel:3"}
+
+
+def test_a_rejected_take_off_through_the_daemon_arms_and_brakes_at_max(tmp_path: Path) -> None:
+    """The plant cannot fly the take-off roll, so the service arms ``rto`` below an arming
+    speed raised above the reject's (50 m/s against 40): on the ground before the onset, with
+    no demand. The emulator's demand at the onset is the reject: max, within 2 % of the
+    lockstep twin's max from the same instant."""
+    scenario = rejected_take_off(load_scenario("dry"), 40.0, demand=0.3)
+    cfg = override(PRODUCT, modes={"rto_arm_speed_mps": 50.0})
+    run = run_landing(scenario, cfg, tmp_path, virtual_time=True)
+    texts = [text for _, text in run.events]
+    armed = [k for k, t in enumerate(texts) if t.endswith("RTO armed")]
+    reject = [k for k, t in enumerate(texts) if t.endswith("RTO: reject, maximum braking")]
+    assert armed and reject and armed[0] < reject[0]
+    twin = simulate(scenario, brake_modes=parse_timeline("max"), record_state=False).metrics
+    e = run.emulator
+    assert e.stopped and e.wheel_lock_time_s == 0.0
+    assert e.stopping_distance_m == pytest.approx(twin["stopping_distance_m"], rel=0.02)
