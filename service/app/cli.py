@@ -87,7 +87,8 @@ def _print_summary(m: dict[str, Any]) -> None:
         lines.append(f"  brake mode {m['brake_mode']}: deceleration "
                      + (f"{mean:.2f} m/s^2 mean" if mean is not None else "not measured")
                      + (f", {rms:.2f} m/s^2 RMS from the target" if rms is not None else "")
-                     + " (plant's truth, 1 s after the onset to the stop)")
+                     + " (plant's truth, 1 s after the onset to the stop); stopped "
+                     + f"{m['stop_position_m']:.1f} m past the runway threshold")
     lines += [
         f"  ideal stop {m['ideal_stopping_distance_m']:.1f} m  ->  braking efficiency "
         f"{m['braking_efficiency']:.3f}",
