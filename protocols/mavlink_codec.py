@@ -97,6 +97,14 @@ MAX_STOP_POSITION_M = 10_000.0
 """Farthest STOP_AT target a BRAKE_COMMAND may carry [m past the threshold]."""
 
 
+class ServiceRole(enum.IntEnum):
+    """UAVBRAKE_ROLE of the dialect (BRAKE_STATUS ``role``)."""
+
+    SOLE = dialect.UAVBRAKE_ROLE_SOLE
+    PRIMARY = dialect.UAVBRAKE_ROLE_PRIMARY
+    TOOK_OVER = dialect.UAVBRAKE_ROLE_TOOK_OVER
+
+
 class LandedState(enum.IntEnum):
     """MAV_LANDED_STATE."""
 
@@ -272,6 +280,8 @@ class BrakeStatus:
     brake_flags: BrakeFlags = BrakeFlags.NONE
     stop_position_m: float = math.nan
     """Where the aircraft stops at the deceleration achieved [m past the threshold]."""
+    role: ServiceRole = ServiceRole.SOLE
+    """The sending process's role (warm standby)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -397,7 +407,7 @@ def build_brake_status(status: BrakeStatus) -> MAVLinkMessage:
         [int(f) for f in _pad([w.ema_faults for w in wheels])], len(wheels),
         status.clock_offset_us, status.timesync_rtt_us, status.sample_age_max_s,
         int(status.brake_mode), status.brake_target, status.deceleration_mps2,
-        int(status.brake_flags), status.stop_position_m)
+        int(status.brake_flags), int(status.role), status.stop_position_m)
 
 
 def build_timesync(tc1_ns: int, ts1_ns: int) -> MAVLinkMessage:
@@ -567,7 +577,7 @@ def parse_brake_status(msg: dialect.MAVLink_brake_status_message) -> BrakeStatus
                            brake_mode=BrakeModeId(msg.brake_mode),
                            brake_target=msg.brake_target, deceleration_mps2=msg.deceleration,
                            brake_flags=BrakeFlags(msg.brake_flags),
-                           stop_position_m=msg.stop_position)
+                           stop_position_m=msg.stop_position, role=ServiceRole(msg.role))
     except ValueError as error:
         raise ProtocolError(f"BRAKE_STATUS: {error}") from error
 

@@ -78,6 +78,18 @@
         <description>Stop at the runway position in target (m past the runway threshold, 0..10000): the brake controller tracks the deceleration that stops the aircraft there, from its GNSS position along the runway (the threshold and the runway heading are parameters BRK_THR_LAT, BRK_THR_LON, BRK_RWY_HDG); refused, with a STATUSTEXT, while no threshold is configured (both 0).</description>
       </entry>
     </enum>
+    <enum name="UAVBRAKE_ROLE">
+      <description>BRAKE_STATUS role: which service process is in command.</description>
+      <entry value="0" name="UAVBRAKE_ROLE_SOLE">
+        <description>No warm standby is configured.</description>
+      </entry>
+      <entry value="1" name="UAVBRAKE_ROLE_PRIMARY">
+        <description>The primary, in command since its start; a standby may be waiting.</description>
+      </entry>
+      <entry value="2" name="UAVBRAKE_ROLE_TOOK_OVER">
+        <description>The standby, in command since the primary's process was gone.</description>
+      </entry>
+    </enum>
     <enum name="UAVBRAKE_COMMAND_FLAGS" bitmask="true">
       <description>BRAKE_COMMAND flags.</description>
       <entry value="1" name="UAVBRAKE_COMMAND_FLAGS_THROTTLE_IDLE">
@@ -136,6 +148,7 @@
       <field type="float" name="brake_target">The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL, RTO), the stop point in m past the threshold (STOP_AT); NaN for MAX.</field>
       <field type="float" name="deceleration" units="m/s/s">Achieved deceleration, from the reference speed as the brake controller sees it, low-passed; NaN before braking.</field>
       <field type="uint8_t" name="brake_flags" enum="UAVBRAKE_BRAKE_FLAGS" display="bitmask">Brake-mode flags.</field>
+      <field type="uint8_t" name="role" enum="UAVBRAKE_ROLE">The sending process's role: with a warm standby, whether it is the primary it started as or the standby that took over.</field>
       <field type="float" name="stop_position" units="m">Where the aircraft stops at the deceleration achieved, m past the runway threshold; NaN without a position or while not braking.</field>
     </message>
     <message id="42651" name="BRAKE_COMMAND">

@@ -59,6 +59,10 @@ class LoopConfig:
     real clock only. 0 (optional, the default): never."""
     inject_stall_after_s: float = 0.0
     """When the injected stall begins [s after the first BRAKING loop]."""
+    primary_lock_file: str = ""
+    """The warm standby's lock (``service/daemon/standby.py``): the process that holds an
+    exclusive ``flock`` on it commands; another waits on it as the standby. Optional; empty:
+    no standby, every process commands (as before)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -434,6 +434,18 @@ enums["UAVBRAKE_BRAKE_MODE"][7] = EnumEntry("UAVBRAKE_BRAKE_MODE_STOP_AT", """St
 UAVBRAKE_BRAKE_MODE_ENUM_END = 8
 enums["UAVBRAKE_BRAKE_MODE"][8] = EnumEntry("UAVBRAKE_BRAKE_MODE_ENUM_END", """""")
 
+# UAVBRAKE_ROLE
+enums["UAVBRAKE_ROLE"] = Enum()
+enums["UAVBRAKE_ROLE"].bitmask = False
+UAVBRAKE_ROLE_SOLE = 0
+enums["UAVBRAKE_ROLE"][0] = EnumEntry("UAVBRAKE_ROLE_SOLE", """No warm standby is configured.""")
+UAVBRAKE_ROLE_PRIMARY = 1
+enums["UAVBRAKE_ROLE"][1] = EnumEntry("UAVBRAKE_ROLE_PRIMARY", """The primary, in command since its start; a standby may be waiting.""")
+UAVBRAKE_ROLE_TOOK_OVER = 2
+enums["UAVBRAKE_ROLE"][2] = EnumEntry("UAVBRAKE_ROLE_TOOK_OVER", """The standby, in command since the primary's process was gone.""")
+UAVBRAKE_ROLE_ENUM_END = 3
+enums["UAVBRAKE_ROLE"][3] = EnumEntry("UAVBRAKE_ROLE_ENUM_END", """""")
+
 # UAVBRAKE_COMMAND_FLAGS
 enums["UAVBRAKE_COMMAND_FLAGS"] = Enum()
 enums["UAVBRAKE_COMMAND_FLAGS"].bitmask = True
@@ -6649,22 +6661,22 @@ class MAVLink_brake_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_BRAKE_STATUS
     msgname = "BRAKE_STATUS"
-    fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max", "brake_mode", "brake_target", "deceleration", "brake_flags", "stop_position"]
-    ordered_fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max", "brake_mode", "brake_target", "deceleration", "brake_flags", "stop_position"]
-    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "int64_t", "uint32_t", "float", "uint8_t", "float", "float", "uint8_t", "float"]
+    fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max", "brake_mode", "brake_target", "deceleration", "brake_flags", "role", "stop_position"]
+    ordered_fieldnames = ["time_usec", "reference_speed", "slip", "slip_reference", "current", "clamp_force", "peak_friction", "optimal_slip", "faults", "mode", "wheel_mode", "wheel_faults", "wheel_count", "clock_offset", "timesync_rtt", "sample_age_max", "brake_mode", "brake_target", "deceleration", "brake_flags", "role", "stop_position"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "int64_t", "uint32_t", "float", "uint8_t", "float", "float", "uint8_t", "uint8_t", "float"]
     fielddisplays_by_name: Dict[str, str] = {"faults": "bitmask", "brake_flags": "bitmask"}
-    fieldenums_by_name: Dict[str, str] = {"faults": "UAVBRAKE_FAULT", "mode": "UAVBRAKE_MODE", "wheel_mode": "UAVBRAKE_MODE", "brake_mode": "UAVBRAKE_BRAKE_MODE", "brake_flags": "UAVBRAKE_BRAKE_FLAGS"}
+    fieldenums_by_name: Dict[str, str] = {"faults": "UAVBRAKE_FAULT", "mode": "UAVBRAKE_MODE", "wheel_mode": "UAVBRAKE_MODE", "brake_mode": "UAVBRAKE_BRAKE_MODE", "brake_flags": "UAVBRAKE_BRAKE_FLAGS", "role": "UAVBRAKE_ROLE"}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "reference_speed": "m/s", "current": "A", "clamp_force": "N", "clock_offset": "us", "timesync_rtt": "us", "sample_age_max": "s", "deceleration": "m/s/s", "stop_position": "m"}
-    native_format = bytearray(b"<QfffffffIBBBBqIfBffBf")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]
-    lengths = [1, 1, 4, 4, 4, 4, 4, 4, 1, 1, 4, 4, 1, 1, 1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 4, 4, 4, 4, 4, 4, 0, 0, 4, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<QfffffffIBBBBqIfBffBBf")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
+    lengths = [1, 1, 4, 4, 4, 4, 4, 4, 1, 1, 4, 4, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 4, 4, 4, 4, 4, 4, 0, 0, 4, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 162
-    unpacker = struct.Struct("<Qf4f4f4f4f4f4fIB4B4BBqIfBffBf")
+    unpacker = struct.Struct("<Qf4f4f4f4f4f4fIB4B4BBqIfBffBBf")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0, stop_position: float = 0):
+    def __init__(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0, role: int = 0, stop_position: float = 0):
         MAVLink_message.__init__(self, MAVLink_brake_status_message.id, MAVLink_brake_status_message.msgname)
         self._fieldnames = MAVLink_brake_status_message.fieldnames
         self._instance_field = MAVLink_brake_status_message.instance_field
@@ -6689,10 +6701,11 @@ class MAVLink_brake_status_message(MAVLink_message):
         self.brake_target = brake_target
         self.deceleration = deceleration
         self.brake_flags = brake_flags
+        self.role = role
         self.stop_position = stop_position
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.reference_speed, self.slip[0], self.slip[1], self.slip[2], self.slip[3], self.slip_reference[0], self.slip_reference[1], self.slip_reference[2], self.slip_reference[3], self.current[0], self.current[1], self.current[2], self.current[3], self.clamp_force[0], self.clamp_force[1], self.clamp_force[2], self.clamp_force[3], self.peak_friction[0], self.peak_friction[1], self.peak_friction[2], self.peak_friction[3], self.optimal_slip[0], self.optimal_slip[1], self.optimal_slip[2], self.optimal_slip[3], self.faults, self.mode, self.wheel_mode[0], self.wheel_mode[1], self.wheel_mode[2], self.wheel_mode[3], self.wheel_faults[0], self.wheel_faults[1], self.wheel_faults[2], self.wheel_faults[3], self.wheel_count, self.clock_offset, self.timesync_rtt, self.sample_age_max, self.brake_mode, self.brake_target, self.deceleration, self.brake_flags, self.stop_position), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.reference_speed, self.slip[0], self.slip[1], self.slip[2], self.slip[3], self.slip_reference[0], self.slip_reference[1], self.slip_reference[2], self.slip_reference[3], self.current[0], self.current[1], self.current[2], self.current[3], self.clamp_force[0], self.clamp_force[1], self.clamp_force[2], self.clamp_force[3], self.peak_friction[0], self.peak_friction[1], self.peak_friction[2], self.peak_friction[3], self.optimal_slip[0], self.optimal_slip[1], self.optimal_slip[2], self.optimal_slip[3], self.faults, self.mode, self.wheel_mode[0], self.wheel_mode[1], self.wheel_mode[2], self.wheel_mode[3], self.wheel_faults[0], self.wheel_faults[1], self.wheel_faults[2], self.wheel_faults[3], self.wheel_count, self.clock_offset, self.timesync_rtt, self.sample_age_max, self.brake_mode, self.brake_target, self.deceleration, self.brake_flags, self.role, self.stop_position), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17474,7 +17487,7 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def brake_status_encode(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0, stop_position: float = 0) -> MAVLink_brake_status_message:
+    def brake_status_encode(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0, role: int = 0, stop_position: float = 0) -> MAVLink_brake_status_message:
         """
         Brake controller telemetry to the ground station, per braked wheel (up
         to 4; entries beyond wheel_count are 0).
@@ -17499,12 +17512,13 @@ class MAVLink(object):
         brake_target              : The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL, RTO), the stop point in m past the threshold (STOP_AT); NaN for MAX. (type:float)
         deceleration              : Achieved deceleration, from the reference speed as the brake controller sees it, low-passed; NaN before braking. [m/s/s] (type:float)
         brake_flags               : Brake-mode flags. (type:uint8_t, values:UAVBRAKE_BRAKE_FLAGS)
+        role                      : The sending process's role: with a warm standby, whether it is the primary it started as or the standby that took over. (type:uint8_t, values:UAVBRAKE_ROLE)
         stop_position             : Where the aircraft stops at the deceleration achieved, m past the runway threshold; NaN without a position or while not braking. [m] (type:float)
 
         """
-        return MAVLink_brake_status_message(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max, brake_mode, brake_target, deceleration, brake_flags, stop_position)
+        return MAVLink_brake_status_message(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max, brake_mode, brake_target, deceleration, brake_flags, role, stop_position)
 
-    def brake_status_send(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0, stop_position: float = 0, force_mavlink1: bool = False) -> None:
+    def brake_status_send(self, time_usec: int, reference_speed: float, slip: Sequence[float], slip_reference: Sequence[float], current: Sequence[float], clamp_force: Sequence[float], peak_friction: Sequence[float], optimal_slip: Sequence[float], faults: int, mode: int, wheel_mode: Sequence[int], wheel_faults: Sequence[int], wheel_count: int, clock_offset: int = 0, timesync_rtt: int = 0, sample_age_max: float = 0, brake_mode: int = 0, brake_target: float = 0, deceleration: float = 0, brake_flags: int = 0, role: int = 0, stop_position: float = 0, force_mavlink1: bool = False) -> None:
         """
         Brake controller telemetry to the ground station, per braked wheel (up
         to 4; entries beyond wheel_count are 0).
@@ -17529,10 +17543,11 @@ class MAVLink(object):
         brake_target              : The mode's target: a deceleration in m/s^2 (DECEL and its presets), the demand 0..1 (MANUAL, RTO), the stop point in m past the threshold (STOP_AT); NaN for MAX. (type:float)
         deceleration              : Achieved deceleration, from the reference speed as the brake controller sees it, low-passed; NaN before braking. [m/s/s] (type:float)
         brake_flags               : Brake-mode flags. (type:uint8_t, values:UAVBRAKE_BRAKE_FLAGS)
+        role                      : The sending process's role: with a warm standby, whether it is the primary it started as or the standby that took over. (type:uint8_t, values:UAVBRAKE_ROLE)
         stop_position             : Where the aircraft stops at the deceleration achieved, m past the runway threshold; NaN without a position or while not braking. [m] (type:float)
 
         """
-        self.send(self.brake_status_encode(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max, brake_mode, brake_target, deceleration, brake_flags, stop_position), force_mavlink1=force_mavlink1)
+        self.send(self.brake_status_encode(time_usec, reference_speed, slip, slip_reference, current, clamp_force, peak_friction, optimal_slip, faults, mode, wheel_mode, wheel_faults, wheel_count, clock_offset, timesync_rtt, sample_age_max, brake_mode, brake_target, deceleration, brake_flags, role, stop_position), force_mavlink1=force_mavlink1)
 
     def brake_command_encode(self, target_system: int, target_component: int, time_boot_ms: int, demand: float, arm: int, brake_mode: int = 0, target: float = 0, flags: int = 0) -> MAVLink_brake_command_message:
         """

@@ -25,6 +25,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "timesync": ("service.bench.timesync", "run"),
     "stall": ("service.bench.stall", "run"),
     "modes": ("service.bench.modes", "run"),
+    "restart": ("service.bench.restart", "run"),
 }
 
 

@@ -59,6 +59,7 @@ from service.daemon.param_table import ParamTable
 from service.daemon.params import ParamServer
 from service.daemon.run_log import RunLog
 from service.daemon.signing import SigningTimestamps, signing_config
+from service.daemon.standby import Role
 from service.daemon.status_sync import StatusSync, Trigger
 from service.daemon.streams import StreamMonitor
 from service.daemon.telemetry import brake_status
@@ -90,8 +91,11 @@ class Service:
     def __init__(self, cfg: ServiceConfig, links: list[MavlinkLink], bus: can.BusABC,
                  log_dir: Path, clock_s: Callable[[], float] = time.monotonic,
                  notifier: SdNotify | None = None,
-                 status: StatusListener | None = None, kernel_timestamps: bool = False) -> None:
+                 status: StatusListener | None = None, kernel_timestamps: bool = False,
+                 role: Role = Role.SOLE) -> None:
         self.links = links
+        self.role = role
+        """Sole, primary, or the standby that took over (``service/daemon/standby.py``)."""
         self.bus = bus
         self.clock_s = clock_s
         self.notifier = notifier or SdNotify("")
@@ -332,6 +336,7 @@ class Service:
         self.events.say(dialect.MAV_SEVERITY_INFO,
                         f"uavbrake {cfg.controller.name} {cfg.loop.rate_hz:g} Hz up, "
                         f"{'on the schedule' if self.status_sync is None else 'on EMA status'}"
+                        f"{'' if self.role == Role.SOLE else f', {self.role}'}"
                         f"{self._stored_line}")
         self.events.say_deferred()
         self.notifier.notify("READY=1\nSTATUS=control loop running")
@@ -362,7 +367,7 @@ class Service:
                            sample_ages_s: tuple[float, float, float]) -> None:
         msg = brake_status(step, self._controller_states(), faults, now_s - self.started_s,
                            self.timesync.status_fields(now_s, sample_ages_s),
-                           self.pipeline.governor)
+                           self.pipeline.governor, self.role)
         for link in self.links:
             link.send(msg)
 

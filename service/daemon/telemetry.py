@@ -11,16 +11,22 @@ from protocols import mavlink_codec as mc
 from service.core.brake_modes import ModeGovernor
 from service.core.modes import Mode, aircraft_mode
 from service.daemon.control import ControlStep
+from service.daemon.standby import Role
+
+ROLE_TO_MAV = {Role.SOLE: mc.ServiceRole.SOLE, Role.PRIMARY: mc.ServiceRole.PRIMARY,
+               Role.TOOK_OVER: mc.ServiceRole.TOOK_OVER}
+"""BRAKE_STATUS ``role`` of each ``Role``."""
 
 
 def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, float]],
                  faults: int, t_s: float, clock: tuple[int, int, float] = (0, 0, math.nan),
-                 governor: ModeGovernor | None = None) -> Any:
+                 governor: ModeGovernor | None = None, role: Role = Role.SOLE) -> Any:
     """The BRAKE_STATUS message of a loop at ``t_s`` [s since the start] with the reported
     ``faults`` bits; ``controller_states``: each wheel's ``WheelController.state()``;
     ``clock``: (clock_offset [us], timesync_rtt [us], sample_age_max [s])
     (``TimeSyncClient.status_fields``); ``governor``: the pipeline's, for the brake mode's
-    target, deceleration and limit flag (None: the mode alone)."""
+    target, deceleration and limit flag (None: the mode alone); ``role``: this process's
+    (``service/daemon/standby.py``)."""
     wheels = []
     for out, ema, state in zip(step.outputs, step.inputs.ema, controller_states, strict=True):
         wheels.append(mc.WheelTelemetry(
@@ -41,6 +47,7 @@ def brake_status(step: ControlStep, controller_states: Sequence[Mapping[str, flo
         brake_target=governor.target_of(mode) if governor is not None else math.nan,
         deceleration_mps2=governor.decel_mps2 if governor is not None else math.nan,
         stop_position_m=governor.predicted_stop_m if governor is not None else math.nan,
+        role=ROLE_TO_MAV[role],
         brake_flags=brake_flags(governor)))
 
 

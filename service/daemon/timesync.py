@@ -33,6 +33,11 @@ PENDING_REQUESTS = 16
 ``clock_sync.MAX_RTT_S`` is not used anyway)."""
 
 
+STARTUP_REQUESTS = 10
+"""The first TIMESYNC requests after a start ... [-]"""
+STARTUP_PERIOD_S = 0.02
+"""... go out this often [s]: ten round trips in 0.2 s for the offset filter to choose from."""
+
 class TimeSyncClient:
     """TIMESYNC on the autopilot link ``link``; the estimate goes to ``inputs.clock``."""
 
@@ -87,9 +92,14 @@ class TimeSyncClient:
             ts1 = _ns(now_s)
             self._sent_ns.append(ts1)
             self.link.send(mc.build_timesync(0, ts1))
-            # A microsecond early counts as due: loop times carry rounding errors.
-            self._next_request_s = now_s + 1.0 / cfg.rate_hz - 1e-6
+            # A microsecond early counts as due: loop times carry rounding errors. The first
+            # ones go out faster: after a start, a standby's takeover above all, the arming
+            # floor on the samples' age waits for an offset from a short round trip (at 5 Hz
+            # alone a takeover was refused for 0.25 s on ages 8 ms off).
             self.requests += 1
+            period_s = STARTUP_PERIOD_S if self.requests < STARTUP_REQUESTS \
+                else 1.0 / cfg.rate_hz
+            self._next_request_s = now_s + min(period_s, 1.0 / cfg.rate_hz) - 1e-6
         while self._answers:
             ts1, tc1, received_s = self._answers.popleft()
             self._take(ts1 * 1e-9, tc1 * 1e-9, received_s)

@@ -15,6 +15,9 @@ class SdNotify:
         self._sock: socket.socket | None = None
         if self.path:
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            # Never blocks: a reader that does not drain the socket (a test harness; systemd
+            # always does) costs a lost notification, not a stalled loop.
+            self._sock.setblocking(False)
         usec = os.environ.get("WATCHDOG_USEC", "")
         self.watchdog_period_s = int(usec) / 2e6 if usec.isdigit() else 0.0
         """Half of systemd's WatchdogSec, the usual ping period; 0 without a watchdog."""

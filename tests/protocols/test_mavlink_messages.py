@@ -133,7 +133,7 @@ wheel_telemetry = st.builds(mc.WheelTelemetry, f32s, f32s, f32s, f32s, f32s, f32
                  st.lists(wheel_telemetry, max_size=4).map(tuple),
                  st.integers(-2**63, 2**63 - 1), st.integers(0, 2**32 - 1), f32s,
                  st.sampled_from(mc.BrakeModeId), f32s, f32s, st.sampled_from(mc.BrakeFlags),
-                 f32s))
+                 f32s, st.sampled_from(mc.ServiceRole)))
 def test_brake_status_round_trip(status: mc.BrakeStatus) -> None:
     assert mc.parse_message(_trip(mc.build_brake_status(status))) == status
 

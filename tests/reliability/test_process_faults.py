@@ -93,6 +93,36 @@ def test_sigkill_restarted_service_resumes_control_within_the_bound(killed_landi
     assert killed_landing["resume_s"] <= RESUME_BOUND_S
 
 
+TAKEOVER_BOUND_S = 0.5
+"""From the primary's SIGKILL to the warm standby's first BRAKING loop [s] (issue 34)."""
+
+
+@pytest.mark.slow
+@pytest.mark.root
+def test_a_warm_standby_takes_over_within_half_a_second_of_a_sigkill(
+        tmp_path: Path) -> None:
+    """Two service processes on one primary lock; the primary SIGKILLed mid-braking. The
+    standby, imported and waiting on the lock, logged nothing before the kill (it never
+    commanded), and brakes within ``TAKEOVER_BOUND_S``; the landing stops."""
+    _skip_unless_unshare("-n")
+    from service.harness.takeover import run_in_namespace, takeover_s
+
+    result = run_in_namespace(tmp_path, 4.5)
+    assert result["emulator_rc"] == 0, result["emulator_stderr"]
+    assert result["primary_rc"] == -9 and result["standby_rc"] == 0, result["standby_stderr"]
+    assert result["standby_logs_before_kill"] == []
+    (taken_over,) = result["standby_logs"]
+    msgs, loss = read_log(taken_over)
+    assert loss.complete
+    took_s = takeover_s(result)
+    e = result["emulator"]
+    print(f"\nstandby: BRAKING {took_s:.3f} s after the primary's SIGKILL; stop "
+          f"{e['stopping_distance_m']:.1f} m, lock {e['wheel_lock_time_s']:.3f} s")
+    assert 0.0 < took_s <= TAKEOVER_BOUND_S
+    assert any("took-over" in m.data["text"] for m in msgs["/uavbrake/event"])
+    assert e["stopped"] and e["wheel_lock_time_s"] <= RESTART_LOCK_BOUND_S
+
+
 @pytest.mark.slow
 @pytest.mark.root
 def test_full_disk_degrades_the_log_and_control_goes_on(tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import numpy as np
 import pytest
 
 from plant_emulator.scenario import load_scenario
@@ -23,7 +24,7 @@ from service.bench import timesync as timesync_bench
 from service.config import load_service_config
 from service.core.resources import config_file
 from service.daemon.inputs import Inputs, MavlinkInputs
-from service.daemon.timesync import TimeSyncClient
+from service.daemon.timesync import STARTUP_PERIOD_S, STARTUP_REQUESTS, TimeSyncClient
 from service.daemon.validation import InputAges
 from tests.service.support import FakeLink
 from tests.service.test_daemon_streams import heard
@@ -46,15 +47,20 @@ def sent_timesyncs(link: FakeLink) -> list[mc.TimeSync]:
 
 
 def test_requests_go_out_at_the_rate_once_the_autopilot_is_heard() -> None:
+    """The first ``STARTUP_REQUESTS`` every ``STARTUP_PERIOD_S`` (a start, a takeover: an
+    offset from a short round trip soon), then at the rate."""
     c, link, _, _ = client(rate_hz=5.0)
     c.service(100.0)
     assert link.sent == []                            # nobody heard: nothing asked
     c.heard(heard(mc.build_heartbeat()), 100.0)
-    for k in range(11):                               # 1 s of 10 Hz loops
-        c.service(100.0 + 0.1 * k)
-    requests = sent_timesyncs(link)
-    assert [r.is_request for r in requests] == [True] * 6
-    assert [r.ts1_ns for r in requests] == [round((100.0 + 0.2 * k) * NS) for k in range(6)]
+    loop_s = 0.01
+    for k in range(round(1.2 / loop_s)):              # 1.2 s of 100 Hz loops
+        c.service(100.0 + loop_s * k)
+    stamps_s = [r.ts1_ns / NS for r in sent_timesyncs(link)]
+    fast = STARTUP_REQUESTS
+    assert stamps_s[:fast] == pytest.approx([100.0 + STARTUP_PERIOD_S * k for k in range(fast)],
+                                            abs=1e-6)
+    assert np.diff(stamps_s[fast - 1:]) == pytest.approx(0.2, abs=loop_s)
 
 
 def test_answers_become_the_clock_estimate_and_the_sample_ages() -> None:

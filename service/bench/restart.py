@@ -1,0 +1,46 @@
+"""Benchmark of the warm standby (docs/service.md#warm-standby): the primary SIGKILLed mid-braking
+with a standby waiting, in a private network namespace (as root), ``LANDINGS`` times (``--quick``:
+2), each a fresh dry landing. Per landing: from the kill to the standby's first BRAKING loop, the
+stop and the lock; and the worst."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from service.harness import namespaces
+from service.harness.takeover import run_in_namespace, takeover_s
+
+LANDINGS = 10
+KILL_AFTER_S = 4.5
+"""After the emulator starts [s]: mid-braking (braking runs from about 1 to 7 s)."""
+
+
+def run(quick: bool) -> dict[str, Any]:
+    why_not = namespaces.unavailable("-n")
+    if why_not is not None:
+        return {"skipped": f"unshare -n: {why_not}"}
+    landings = []
+    for k in range(2 if quick else LANDINGS):
+        with tempfile.TemporaryDirectory() as tmp:
+            result = run_in_namespace(Path(tmp) / f"landing-{k}", KILL_AFTER_S)
+            e = result.get("emulator") or {}
+            landings.append({"takeover_s": takeover_s(result),
+                             "stopped": e.get("stopped"),
+                             "stopping_distance_m": e.get("stopping_distance_m"),
+                             "wheel_lock_time_s": e.get("wheel_lock_time_s"),
+                             "standby_logged_before_kill": bool(
+                                 result["standby_logs_before_kill"])})
+    times: list[float] = [float(x["takeover_s"]) for x in landings]
+    return {"side": "real time, three processes", "landings": landings,
+            "takeover_s_max": max(times), "takeover_s_min": min(times),
+            "locks": sum(1 for x in landings if (x["wheel_lock_time_s"] or 0.0) > 0.0)}
+
+
+def summary(result: dict[str, Any]) -> list[str]:
+    if "skipped" in result:
+        return [f"  skipped: {result['skipped']}"]
+    return [f"  warm standby: {len(result['landings'])} SIGKILLs of the primary mid-braking, "
+            f"braking again {result['takeover_s_min'] * 1e3:.0f}-"
+            f"{result['takeover_s_max'] * 1e3:.0f} ms after each, {result['locks']} with a lock"]
