@@ -21,18 +21,19 @@ def run(quick: bool) -> dict[str, Any]:
     why_not = namespaces.unavailable("-n")
     if why_not is not None:
         return {"skipped": f"unshare -n: {why_not}"}
-    landings = []
+    landings: list[dict[str, Any]] = []
+    times: list[float] = []
     for k in range(2 if quick else LANDINGS):
         with tempfile.TemporaryDirectory() as tmp:
             result = run_in_namespace(Path(tmp) / f"landing-{k}", KILL_AFTER_S)
             e = result.get("emulator") or {}
-            landings.append({"takeover_s": takeover_s(result),
+            times.append(takeover_s(result))
+            landings.append({"takeover_s": times[-1],
                              "stopped": e.get("stopped"),
                              "stopping_distance_m": e.get("stopping_distance_m"),
                              "wheel_lock_time_s": e.get("wheel_lock_time_s"),
                              "standby_logged_before_kill": bool(
                                  result["standby_logs_before_kill"])})
-    times: list[float] = [float(x["takeover_s"]) for x in landings]
     return {"side": "real time, three processes", "landings": landings,
             "takeover_s_max": max(times), "takeover_s_min": min(times),
             "locks": sum(1 for x in landings if (x["wheel_lock_time_s"] or 0.0) > 0.0)}
