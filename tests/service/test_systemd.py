@@ -13,14 +13,18 @@ SYSTEMD = Path(__file__).resolve().parents[2] / "systemd"
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
-def test_systemd_analyze_verify_accepts_the_service_unit(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", ["uavbrake.service", "uavbrake@primary.service"])
+def test_systemd_analyze_verify_accepts_the_service_unit(tmp_path: Path, name: str) -> None:
+    """The unit, and the same file as the template the warm standby runs twice."""
     # verify checks that ExecStart exists: point it at this checkout's console script.
     script = Path(sys.executable).with_name("uavbrake")
-    unit = tmp_path / "uavbrake.service"
-    unit.write_text((SYSTEMD / "uavbrake.service").read_text().replace(
+    source = "uavbrake@.service" if "@" in name else "uavbrake.service"
+    unit = tmp_path / (source if "@" in name else name)
+    unit.write_text((SYSTEMD / source).read_text().replace(
         "/opt/uavbrake/.venv/bin/uavbrake", str(script)))
-    r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
-                       text=True, timeout=60, check=False)
+    target = tmp_path / name if "@" in name else unit
+    r = subprocess.run(["systemd-analyze", "verify", str(target)], capture_output=True,
+                       text=True, timeout=60, check=False, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "Unknown key" not in r.stderr and "Unknown section" not in r.stderr, r.stderr
 
@@ -31,6 +35,12 @@ def test_service_unit_has_what_the_daemon_needs() -> None:
                  "AF_CAN", "CAP_SYS_NICE", "ProtectSystem=strict", "NoNewPrivileges=yes",
                  "StateDirectory=uavbrake"):
         assert line in text
+
+
+def test_the_standby_template_is_the_service_unit() -> None:
+    template = SYSTEMD / "uavbrake@.service"
+    assert template.is_symlink() and template.resolve() == (SYSTEMD / "uavbrake.service")
+    assert "RuntimeDirectoryPreserve=yes" in template.read_text()
 
 
 def test_network_files_bring_up_can0_and_vcan0() -> None:
