@@ -107,6 +107,8 @@ class EmulatorResult:
     late_ticks: int
     """Ticks made up late (the plant stepped for them, the sensors were sent once)."""
     ticks: int
+    timeout_release_ticks: int = 0
+    """Wheel-ticks an EMA released by its own command timeout (after its first command)."""
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -144,6 +146,8 @@ class EmulatorNode:
         self.heartbeat_seq = 0
         self.faults = faults if faults is not None else FaultInjector()
         self.brake_modes: Timeline = settings.brake_modes or [(0.0, scenario.brake_mode)]
+        self.timeout_release_ticks = 0
+        """Wheel-ticks in which an EMA drove its own RELEASE: its last command timed out."""
         sp = scenario.plant.sensors
         self._link_rng = random.Random(seed ^ 0x7153)
         """The TIMESYNC legs' jitter: a generator of its own, so the sensors draw what they
@@ -223,8 +227,10 @@ class EmulatorNode:
         for w, (c, rx, validity_s) in enumerate(zip(self.commands, self.command_rx_s,
                                                      self.command_validity_s, strict=True)):
             limit_s = min(timeout_s, validity_s) if validity_s > 0.0 else timeout_s
-            currents.append(self.plant.release_current_a(w) if t_s - rx > limit_s or c < 0.0
-                            else c)
+            timed_out = t_s - rx > limit_s
+            if timed_out and rx > -math.inf:
+                self.timeout_release_ticks += 1
+            currents.append(self.plant.release_current_a(w) if timed_out or c < 0.0 else c)
         return self.faults.currents(self.plant, currents, self.plant.t_s)
 
     def _send_can(self, arbitration_id: int, data: bytes, *, error_frame: bool = False) -> None:
@@ -482,7 +488,7 @@ class EmulatorNode:
             max_slip_after_spin_up=float(m["max_slip"]),
             wheel_lock_time_s=float(m["wheel_lock_time_s"]),
             commands_accepted=counts.pop("accepted"), command_rejects=counts,
-            late_ticks=late, ticks=ticks)
+            late_ticks=late, ticks=ticks, timeout_release_ticks=self.timeout_release_ticks)
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """Benchmark of the warm standby (docs/service.md#warm-standby): the primary SIGKILLed mid-braking
 with a standby waiting, in a private network namespace (as root), ``LANDINGS`` times (``--quick``:
-2), each a fresh dry landing. Per landing: from the kill to the standby's first BRAKING loop, the
-stop and the lock; and the worst."""
+2), each a fresh dry landing. Per landing: from the kill to the standby's first BRAKING loop (the
+loop whose EMA commands brake again), the stop, the lock, and whether the killed primary's log
+is complete up to the kill; and the worst."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from protocols.mcap_log import read_log
 from service.harness import namespaces
 from service.harness.takeover import run_in_namespace, takeover_s
 
@@ -28,7 +30,8 @@ def run(quick: bool) -> dict[str, Any]:
             result = run_in_namespace(Path(tmp) / f"landing-{k}", KILL_AFTER_S)
             e = result.get("emulator") or {}
             times.append(takeover_s(result))
-            landings.append({"takeover_s": times[-1],
+            killed_complete = all(read_log(p)[1].complete for p in result["primary_logs"])
+            landings.append({"takeover_s": times[-1], "killed_log_complete": killed_complete,
                              "stopped": e.get("stopped"),
                              "stopping_distance_m": e.get("stopping_distance_m"),
                              "wheel_lock_time_s": e.get("wheel_lock_time_s"),
@@ -36,7 +39,8 @@ def run(quick: bool) -> dict[str, Any]:
                                  result["standby_logs_before_kill"])})
     return {"side": "real time, three processes", "landings": landings,
             "takeover_s_max": max(times), "takeover_s_min": min(times),
-            "locks": sum(1 for x in landings if (x["wheel_lock_time_s"] or 0.0) > 0.0)}
+            "locks": sum(1 for x in landings if (x["wheel_lock_time_s"] or 0.0) > 0.0),
+            "killed_logs_complete": all(x["killed_log_complete"] for x in landings)}
 
 
 def summary(result: dict[str, Any]) -> list[str]:
@@ -44,4 +48,5 @@ def summary(result: dict[str, Any]) -> list[str]:
         return [f"  skipped: {result['skipped']}"]
     return [f"  warm standby: {len(result['landings'])} SIGKILLs of the primary mid-braking, "
             f"braking again {result['takeover_s_min'] * 1e3:.0f}-"
-            f"{result['takeover_s_max'] * 1e3:.0f} ms after each, {result['locks']} with a lock"]
+            f"{result['takeover_s_max'] * 1e3:.0f} ms after each, {result['locks']} with a lock, "
+            f"killed logs {'complete' if result['killed_logs_complete'] else 'INCOMPLETE'}"]

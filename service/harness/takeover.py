@@ -3,9 +3,11 @@
 (``service.harness.processes``). Run it inside a private network namespace
 (``run_in_namespace``); prints one JSON object.
 
-    python -m service.harness.takeover OUT_DIR KILL_AFTER_S
+    python -m service.harness.takeover OUT_DIR KILL_AFTER_S [STOP_S]
 
-``KILL_AFTER_S``: wall time after the emulator starts at which the primary is killed.
+``KILL_AFTER_S``: wall time after the emulator starts at which the primary is killed; with
+``STOP_S``, it is stopped (SIGSTOP) for that long instead, continued, and killed only at the
+end: a stalled primary keeps its lock, and the standby must not take over.
 ``takeover_s`` reads the result: from the kill to the standby's first BRAKING loop.
 """
 
@@ -30,6 +32,7 @@ EMULATOR_TIMEOUT_S = 120.0
 
 def main() -> int:
     out, kill_after_s = Path(sys.argv[1]), float(sys.argv[2])
+    stop_s = float(sys.argv[3]) if len(sys.argv) > 3 else 0.0
     out.mkdir(parents=True, exist_ok=True)
     buses = Buses.on_loopback("udp_multicast", CHANNEL)
     lock = [f"loop.primary_lock_file={out / 'primary.lock'}"]
@@ -45,10 +48,16 @@ def main() -> int:
             time.sleep(kill_after_s)
             standby_logs_before = sorted((out / "standby").glob("*.mcap"))
             kill_s = time.time()
-            primary.stop(signal.SIGKILL, timeout_s=10.0)
+            if stop_s > 0.0:
+                primary.popen.send_signal(signal.SIGSTOP)
+                time.sleep(stop_s)
+                primary.popen.send_signal(signal.SIGCONT)
+            else:
+                primary.stop(signal.SIGKILL, timeout_s=10.0)
             _, emulator_err = emulator.communicate(timeout=EMULATOR_TIMEOUT_S)
         finally:
-            for service in (primary, standby):
+            # The standby first: stopped first, a live primary would hand it the lock.
+            for service in (standby, primary):
                 service.stop()
             if emulator.poll() is None:
                 emulator.kill()
@@ -77,14 +86,15 @@ def takeover_s(result: dict[str, Any]) -> float:
     return braking[0] / 1e9 - result["kill_s"] if braking else math.inf
 
 
-def run_in_namespace(out: Path, kill_after_s: float, timeout_s: float = 300.0
-                     ) -> dict[str, Any]:
+def run_in_namespace(out: Path, kill_after_s: float, stop_s: float = 0.0,
+                     timeout_s: float = 300.0) -> dict[str, Any]:
     """This module in a private network namespace; its JSON result (RuntimeError with its
     stderr if it failed)."""
     from service.harness import namespaces
 
     r = subprocess.run(namespaces.in_private_network(
-        [sys.executable, "-m", "service.harness.takeover", str(out), f"{kill_after_s:g}"]),
+        [sys.executable, "-m", "service.harness.takeover", str(out), f"{kill_after_s:g}",
+         f"{stop_s:g}"]),
         capture_output=True, text=True, timeout=timeout_s, check=False)
     if r.returncode != 0:
         raise RuntimeError(f"takeover landing failed ({r.returncode}): {r.stderr[-3000:]}")

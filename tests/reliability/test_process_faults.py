@@ -125,6 +125,26 @@ def test_a_warm_standby_takes_over_within_half_a_second_of_a_sigkill(
 
 @pytest.mark.slow
 @pytest.mark.root
+def test_a_stalled_primary_keeps_its_lock_and_the_emas_release_themselves(
+        tmp_path: Path) -> None:
+    """The primary SIGSTOPped mid-braking for 1 s, then continued: alive, it holds the lock,
+    so the standby never takes over (there is never a second commander), and meanwhile each
+    EMA releases by its own 20 ms command timeout (systemd's watchdog would kill a primary
+    stalled this long; here it resumes)."""
+    _skip_unless_unshare("-n")
+    from service.harness.takeover import run_in_namespace
+
+    result = run_in_namespace(tmp_path, 4.5, stop_s=1.0)
+    assert result["emulator_rc"] == 0, result["emulator_stderr"]
+    assert result["standby_logs"] == [], result["standby_stderr"]
+    e = result["emulator"]
+    # Two wheels, 500 ticks a second: most of the second, released by the EMAs themselves.
+    assert e["timeout_release_ticks"] >= 2 * 500 * 0.5
+    assert e["stopped"]
+
+
+@pytest.mark.slow
+@pytest.mark.root
 def test_full_disk_degrades_the_log_and_control_goes_on(tmp_path: Path) -> None:
     _skip_unless_unshare("-m")
     logs = tmp_path / "tiny"
