@@ -23,6 +23,11 @@ def run(quick: bool) -> dict[str, Any]:
     why_not = namespaces.unavailable("-n")
     if why_not is not None:
         return {"skipped": f"unshare -n: {why_not}"}
+    from plant_emulator.scenario import load_scenario
+    from plant_emulator.sim import simulate
+
+    lockstep_m = float(simulate(load_scenario("dry"), record_state=False)
+                       .metrics["stopping_distance_m"])
     landings: list[dict[str, Any]] = []
     times: list[float] = []
     for k in range(2 if quick else LANDINGS):
@@ -34,10 +39,13 @@ def run(quick: bool) -> dict[str, Any]:
             landings.append({"takeover_s": times[-1], "killed_log_complete": killed_complete,
                              "stopped": e.get("stopped"),
                              "stopping_distance_m": e.get("stopping_distance_m"),
+                             "stop_vs_lockstep": (e["stopping_distance_m"] / lockstep_m - 1.0
+                                                  if e.get("stopping_distance_m") else None),
                              "wheel_lock_time_s": e.get("wheel_lock_time_s"),
                              "standby_logged_before_kill": bool(
                                  result["standby_logs_before_kill"])})
     return {"side": "real time, three processes", "landings": landings,
+            "lockstep_stopping_distance_m": lockstep_m,
             "takeover_s_max": max(times), "takeover_s_min": min(times),
             "locks": sum(1 for x in landings if (x["wheel_lock_time_s"] or 0.0) > 0.0),
             "killed_logs_complete": all(x["killed_log_complete"] for x in landings)}
