@@ -308,7 +308,7 @@ def scenario_from_table(data: dict[str, Any], where: str, default_name: str) -> 
         brake_mode=_brake_mode(data.get("brake_mode", "max"), where),
         runway_axis=ModeConfig.from_table(
             {k: data[k] for k in ("threshold_lat_deg", "threshold_lon_deg",
-                                  "runway_heading_deg") if k in data}, Path(where)),
+                                  "runway_heading_deg") if k in data}, where),
     )
     _check_controller_rate(plant.plant_rate_hz, rate, where)
     if plant.plant_rate_hz < 2000.0:

@@ -309,7 +309,8 @@ def load_service_config(path: str | Path | None = None,
         else SensorsConfig(),
         timesync=_section(TimeSyncConfig, data, "timesync", p) if "timesync" in data
         else TimeSyncConfig(),
-        modes=ModeConfig.from_table(table(data, "modes", str(p)), p) if "modes" in data
+        modes=ModeConfig.from_table(table(data, "modes", str(p)), f"{p} [modes]")
+        if "modes" in data
         else ModeConfig(),
     )
     check_service_config(cfg)

@@ -39,7 +39,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
 from typing import Any
 
 from protocols import mavlink_codec as mc
@@ -296,10 +295,9 @@ class ModeConfig:
     reference [-] (docs/derivation.md section 12)."""
 
     @classmethod
-    def from_table(cls, values: dict[str, Any], path: Path) -> ModeConfig:
+    def from_table(cls, values: dict[str, Any], where: str) -> ModeConfig:
         """From a parsed ``[modes]`` table; every value finite and >= 0, the presets, the
         rate and the filter > 0; the threshold on the globe, the heading in [0, 360)."""
-        where = f"{path} [modes]"
         cfg = build(cls, values, where,
                     {**{k: Bound.POSITIVE for k in ("decel_low_mps2", "decel_medium_mps2",
                                                    "decel_high_mps2", "force_rate_n_per_s",
